@@ -1,0 +1,173 @@
+"""The ``hairlab`` command line.
+
+Every stage is a command; ``hairlab run`` runs them all. Problems with the
+input print one line naming the file and the problem, and exit with status 2.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import warnings
+from pathlib import Path
+
+import click
+
+from .errors import HairlabError
+
+CONTEXT = {"help_option_names": ["-h", "--help"]}
+
+
+def _one_line_warnings(message, category, filename, lineno, file=None, line=None):
+    click.echo(f"hairlab: warning: {message}", err=True)
+
+
+def _command(fn):
+    """Shared behaviour: --quiet, one-line errors with exit status 2, one-line warnings."""
+
+    @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+    @click.pass_context
+    @functools.wraps(fn)
+    def wrapper(ctx, *args, quiet=False, **kwargs):
+        quiet = quiet or (ctx.obj or {}).get("quiet", False)
+        warnings.showwarning = _one_line_warnings
+        try:
+            return fn(*args, progress=not quiet, **kwargs)
+        except HairlabError as exc:
+            click.echo(f"hairlab: error: {exc}", err=True)
+            sys.exit(2)
+
+    return wrapper
+
+
+@click.group(context_settings=CONTEXT)
+@click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
+@click.version_option(package_name="hairlab")
+@click.pass_context
+def main(ctx, quiet):
+    """hairlab: 3D hair motion capture from multi-view video of dyed-stripe hair."""
+    ctx.obj = {"quiet": quiet}
+
+
+def _size(value: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in value.lower().split("x"))
+        return w, h
+    except ValueError:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT, got {value!r}") from None
+
+
+@main.command(context_settings=CONTEXT)
+@click.argument("out", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--frames", default=60, show_default=True, help="Frames to render.")
+@click.option("--size", default="1920x1080", show_default=True, help="Image size WIDTHxHEIGHT.")
+@click.option("--seed", default=0, show_default=True)
+@click.option("--cameras", default=8, show_default=True, help="Cameras on the circle.")
+@click.option("--wind", default=1.0, show_default=True, help="Wind strength (1 = gusty breeze).")
+@click.option("--head-motion", default=0.0, show_default=True, help="Head motion (0 = still, 1 = moving).")
+@click.option("--label-cameras", default=None, help="Comma-separated cameras with first-frame labels (default all).")
+@click.option("--force", is_flag=True, help="Replace an existing OUT/session.")
+@_command
+def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, force, progress):
+    """Write a synthetic capture: OUT/session (videos, calibration, labels) and OUT/truth."""
+    from .synth import SynthOptions, synthesize
+
+    try:
+        opts = SynthOptions(frames=frames, size=_size(size), seed=seed, cameras=cameras, wind=wind,
+                            head_motion=head_motion,
+                            label_cameras=tuple(label_cameras.split(",")) if label_cameras else None)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+    try:
+        paths = synthesize(out, opts, progress=progress, overwrite=force)
+    except (FileExistsError, ValueError) as exc:
+        raise HairlabError(out, str(exc)) from None
+    click.echo(f"session  {paths['session']}\ntruth    {paths['truth']}")
+
+
+SESSION = click.argument("session", type=click.Path(exists=False, path_type=Path))
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@_command
+def check(session, progress):
+    """Validate a session and list every problem found."""
+    from .session import Session
+
+    problems = Session(session).problems()
+    for p in problems:
+        click.echo(p)
+    if problems:
+        click.echo(f"hairlab: {len(problems)} problem(s) found", err=True)
+        sys.exit(2)
+    click.echo(f"{session}: ok")
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@_command
+def detect(session, progress):
+    """Detect stripe regions in every video -> output/detections.parquet."""
+    from .pipeline import run_detect
+
+    click.echo(run_detect(session, progress=progress))
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@_command
+def track(session, progress):
+    """Name and track stripe points in every camera -> output/tracks2d.parquet."""
+    from .pipeline import run_track
+
+    click.echo(run_track(session, progress=progress))
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@_command
+def triangulate(session, progress):
+    """Triangulate named points and fill gaps -> output/points3d.parquet."""
+    from .pipeline import run_triangulate
+
+    click.echo(run_triangulate(session, progress=progress))
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@_command
+def run(session, progress):
+    """Run every stage in order (detect, track, triangulate)."""
+    from .pipeline import run as run_all
+
+    report = run_all(session, progress=progress)
+    click.echo("\n".join(report.lines()))
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@click.argument("truth", type=click.Path(exists=False, file_okay=False, path_type=Path))
+@click.option("--within", default=20.0, show_default=True, help="Error threshold in mm.")
+@_command
+def evaluate(session, truth, within, progress):
+    """Compare output/points3d.parquet with a synthetic capture's truth folder."""
+    from .evaluate import compare_points3d
+    from .io import read_parquet
+    from .session import Session
+    from .tables import POINTS3D, TRUTH3D
+
+    s = Session(session)
+    est = read_parquet(s.output("points3d"), list(POINTS3D))
+    ref = read_parquet(Path(truth) / "points3d.parquet", list(TRUTH3D))
+    r = compare_points3d(est, ref, within_mm=within)
+    click.echo(
+        f"truth points      {r['points']}\n"
+        f"covered           {100 * r['covered']:.1f} %  (measured {100 * r['measured']:.1f} %)\n"
+        f"within {within:g} mm     {100 * r['within']:.2f} %\n"
+        f"error, all        median {r['median_mm']:.2f} mm, RMSE {r['rmse_mm']:.2f} mm\n"
+        f"error, measured   median {r['measured_median_mm']:.2f} mm, RMSE {r['measured_rmse_mm']:.2f} mm")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

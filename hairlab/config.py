@@ -1,0 +1,257 @@
+"""``hairlab.toml``: the session configuration, parsed and validated.
+
+The file has one table per stage. Every key is declared here, with its type and
+default; an unknown key, a wrong type or a missing required key raises
+:class:`~hairlab.errors.HairlabError` naming the file and the key.
+
+Example
+-------
+>>> cfg = config_from_dict({
+...     "capture": {"fps": 29.97, "videos": {"cam0": "videos/cam0.mp4"}},
+...     "hair": {"strands": ["s00"], "stripe_colors": {"s00": ["red"] * 6}},
+... })
+>>> cfg.hair.stripe_spacing
+0.04
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import tomllib
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import tomli_w
+
+from .errors import HairlabError
+from .tables import DYES
+
+__all__ = [
+    "Config", "CaptureConfig", "HairConfig", "LabelsConfig", "DetectConfig",
+    "TrackConfig", "TriangulateConfig", "load_config", "config_from_dict", "config_to_dict",
+    "save_config",
+]
+
+REQUIRED = dataclasses.MISSING
+
+
+@dataclass(frozen=True)
+class CaptureConfig:
+    fps: float
+    videos: dict[str, str]
+    calibration: str = "calibration.toml"
+    #: optional background plates (videos of the empty backdrop), camera -> path
+    background: dict[str, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class HairConfig:
+    strands: list[str]
+    stripe_colors: dict[str, list[str]]
+    stripes_per_strand: int = 6
+    stripe_spacing: float = 0.04  # metres, centre to centre
+
+
+@dataclass(frozen=True)
+class LabelsConfig:
+    first_frame: str = "labels/first_frame.csv"
+    #: a click snaps to the nearest detection of the stripe's dye within this many pixels
+    snap_tolerance: float = 12.0
+
+
+@dataclass(frozen=True)
+class DetectConfig:
+    method: str = "paper"
+    #: a pixel is of dye c when c's share of R+G+B exceeds this
+    ratio_threshold: float = 0.5
+    #: ... and R+G+B is at least this (ratios of dark pixels are noise)
+    min_brightness: int = 120
+    #: background subtraction: max |frame - background| over channels at least this
+    background_threshold: int = 40
+    #: structuring element size for erosion then dilation (pixels)
+    morph_kernel: int = 3
+    #: median filter aperture (odd, pixels)
+    median_size: int = 3
+    #: connected regions smaller than this (pixels) are noise
+    min_area: int = 12
+
+
+@dataclass(frozen=True)
+class TrackConfig:
+    method: str = "nearest"
+    #: a point whose nearest detection is farther than this (pixels) is lost
+    max_distance: float = 30.0
+
+
+@dataclass(frozen=True)
+class TriangulateConfig:
+    method: str = "dlt"
+    fill: str = "paper"
+    #: gaps of at most this many frames are interpolated linearly, longer ones hold (§4.4: "under 5")
+    max_interpolated_gap: int = 4
+
+
+@dataclass(frozen=True)
+class Config:
+    capture: CaptureConfig
+    hair: HairConfig
+    labels: LabelsConfig = field(default_factory=LabelsConfig)
+    detect: DetectConfig = field(default_factory=DetectConfig)
+    track: TrackConfig = field(default_factory=TrackConfig)
+    triangulate: TriangulateConfig = field(default_factory=TriangulateConfig)
+
+    @property
+    def cameras(self) -> list[str]:
+        """Camera names in the order of ``[capture.videos]``."""
+        return list(self.capture.videos)
+
+    def stripe_color(self, strand: str, stripe: int) -> str:
+        return self.hair.stripe_colors[strand][stripe]
+
+
+_CHOICES = {
+    ("detect", "method"): ("paper",),
+    ("track", "method"): ("nearest",),
+    ("triangulate", "method"): ("dlt",),
+    ("triangulate", "fill"): ("paper",),
+}
+
+
+def _check_type(value, tp, where: str, path) -> object:
+    """Return `value` converted to `tp`, or raise naming `where`."""
+    origin = typing.get_origin(tp)
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise HairlabError(path, f"{where} must be a number, got {value!r}")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise HairlabError(path, f"{where} must be an integer, got {value!r}")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise HairlabError(path, f"{where} must be a string, got {value!r}")
+        return value
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise HairlabError(path, f"{where} must be a list, got {value!r}")
+        return [_check_type(v, item, f"{where}[{i}]", path) for i, v in enumerate(value)]
+    if origin is dict:
+        _, item = typing.get_args(tp)
+        if not isinstance(value, dict):
+            raise HairlabError(path, f"{where} must be a table, got {value!r}")
+        return {str(k): _check_type(v, item, f"{where}.{k}", path) for k, v in value.items()}
+    raise TypeError(tp)  # pragma: no cover - schema error
+
+
+def _section(cls, data, name: str, path):
+    if not isinstance(data, dict):
+        raise HairlabError(path, f"[{name}] must be a table")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            raise HairlabError(path, f"unknown key '{key}' in [{name}] (known: {', '.join(fields)})")
+    kwargs = {}
+    for fname, f in fields.items():
+        if fname in data:
+            value = _check_type(data[fname], hints[fname], f"{name}.{fname}", path)
+            choices = _CHOICES.get((name, fname))
+            if choices and value not in choices:
+                raise HairlabError(path, f"{name}.{fname} = {value!r} is not one of {', '.join(choices)}")
+            kwargs[fname] = value
+        elif f.default is REQUIRED and f.default_factory is REQUIRED:
+            raise HairlabError(path, f"missing required key '{fname}' in [{name}]")
+    return cls(**kwargs)
+
+
+def config_from_dict(data: dict, path: str | os.PathLike | None = None) -> Config:
+    """Validate a parsed ``hairlab.toml`` and return a :class:`Config`.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed TOML document.
+    path : path-like, optional
+        The file it came from, named in error messages.
+    """
+    hints = typing.get_type_hints(Config)
+    sections = {f.name: f for f in dataclasses.fields(Config)}
+    for key in data:
+        if key not in sections:
+            raise HairlabError(path, f"unknown section [{key}] (known: {', '.join(sections)})")
+    kwargs = {}
+    for name, f in sections.items():
+        if name in data:
+            kwargs[name] = _section(hints[name], data[name], name, path)
+        elif f.default_factory is REQUIRED:
+            raise HairlabError(path, f"missing required section [{name}]")
+    cfg = Config(**kwargs)
+    _check_semantics(cfg, path)
+    return cfg
+
+
+def _check_semantics(cfg: Config, path) -> None:
+    cap, hair = cfg.capture, cfg.hair
+    if cap.fps <= 0:
+        raise HairlabError(path, f"capture.fps must be positive, got {cap.fps}")
+    if not cap.videos:
+        raise HairlabError(path, "capture.videos lists no camera")
+    for cam in cap.background:
+        if cam not in cap.videos:
+            raise HairlabError(path, f"capture.background names camera '{cam}' that capture.videos lacks")
+    if not hair.strands:
+        raise HairlabError(path, "hair.strands is empty")
+    if len(set(hair.strands)) != len(hair.strands):
+        raise HairlabError(path, "hair.strands has duplicate names")
+    if hair.stripes_per_strand < 1:
+        raise HairlabError(path, "hair.stripes_per_strand must be at least 1")
+    if hair.stripe_spacing <= 0:
+        raise HairlabError(path, "hair.stripe_spacing must be positive")
+    for strand in hair.strands:
+        if strand not in hair.stripe_colors:
+            raise HairlabError(path, f"hair.stripe_colors lacks strand '{strand}'")
+    for strand, colors in hair.stripe_colors.items():
+        if strand not in hair.strands:
+            raise HairlabError(path, f"hair.stripe_colors names unknown strand '{strand}'")
+        if len(colors) != hair.stripes_per_strand:
+            raise HairlabError(
+                path, f"hair.stripe_colors.{strand} has {len(colors)} colours, "
+                f"expected stripes_per_strand = {hair.stripes_per_strand}")
+        for c in colors:
+            if c not in DYES:
+                raise HairlabError(path, f"hair.stripe_colors.{strand}: unknown colour '{c}' (use {', '.join(DYES)})")
+    if cfg.detect.median_size % 2 != 1:
+        raise HairlabError(path, "detect.median_size must be odd")
+    if cfg.triangulate.max_interpolated_gap < 0:
+        raise HairlabError(path, "triangulate.max_interpolated_gap must be >= 0")
+
+
+def load_config(path: str | os.PathLike) -> Config:
+    """Read and validate ``hairlab.toml``."""
+    path = Path(path)
+    if not path.is_file():
+        raise HairlabError(path, "file not found")
+    try:
+        data = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise HairlabError(path, f"not valid TOML ({exc})") from None
+    return config_from_dict(data, path)
+
+
+def config_to_dict(cfg: Config) -> dict:
+    """The TOML document for `cfg` (inverse of :func:`config_from_dict`)."""
+    out = dataclasses.asdict(cfg)
+    if not out["capture"]["background"]:
+        del out["capture"]["background"]
+    return out
+
+
+def save_config(cfg: Config, path: str | os.PathLike) -> None:
+    """Write `cfg` as TOML, atomically."""
+    from .io import write_text
+
+    write_text(tomli_w.dumps(config_to_dict(cfg)), path)

@@ -1,0 +1,100 @@
+"""Atomic file output and checked table input.
+
+Outputs are written to a temporary file in the destination folder and renamed
+into place, so an interrupted or failed run never leaves a half-written file
+and never destroys the previous result.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+import pandas as pd
+
+from .errors import HairlabError
+
+__all__ = ["atomic_path", "write_parquet", "write_csv", "write_text", "read_parquet", "read_csv"]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike):
+    """Yield a temporary path next to `path`; rename it onto `path` on success.
+
+    On any exception the temporary file is removed and `path` is untouched.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+def write_parquet(df: pd.DataFrame, path: str | os.PathLike) -> Path:
+    """Write `df` to Parquet atomically and return the path."""
+    with atomic_path(path) as tmp:
+        df.to_parquet(tmp, index=False)
+    return Path(path)
+
+
+def write_csv(df: pd.DataFrame, path: str | os.PathLike) -> Path:
+    """Write `df` to CSV atomically (no index) and return the path."""
+    with atomic_path(path) as tmp:
+        df.to_csv(tmp, index=False)
+    return Path(path)
+
+
+def write_text(text: str, path: str | os.PathLike) -> Path:
+    """Write `text` atomically and return the path."""
+    with atomic_path(path) as tmp:
+        Path(tmp).write_text(text)
+    return Path(path)
+
+
+def read_parquet(path: str | os.PathLike, columns: list[str] | tuple[str, ...] = ()) -> pd.DataFrame:
+    """Read a Parquet table, raising :class:`HairlabError` naming the file on failure.
+
+    Parameters
+    ----------
+    path : path-like
+        The file.
+    columns : sequence of str
+        Columns that must be present.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise HairlabError(path, "file not found (run the stage that writes it first)")
+    try:
+        df = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow raises several unrelated types for corrupt files
+        raise HairlabError(path, f"not a readable Parquet file ({type(exc).__name__}: {exc})") from None
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise HairlabError(path, f"missing column(s) {', '.join(missing)}")
+    return df
+
+
+def read_csv(path: str | os.PathLike, columns: list[str] | tuple[str, ...] = ()) -> pd.DataFrame:
+    """Read a CSV table, raising :class:`HairlabError` naming the file on failure."""
+    path = Path(path)
+    if not path.is_file():
+        raise HairlabError(path, "file not found")
+    try:
+        df = pd.read_csv(path, skipinitialspace=True)
+    except pd.errors.EmptyDataError:
+        df = pd.DataFrame(columns=list(columns))
+    except Exception as exc:
+        raise HairlabError(path, f"not a readable CSV file ({exc})") from None
+    df.columns = [str(c).strip() for c in df.columns]
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise HairlabError(path, f"missing column(s) {', '.join(missing)}; expected {','.join(columns)}")
+    return df

@@ -1,0 +1,83 @@
+"""The tidy tables that flow between stages, defined once.
+
+Each stage owns one table with fixed columns::
+
+    video -> DETECTIONS -> TRACKS2D (+ LABELS) -> POINTS3D
+
+Column order and dtypes live here; every stage builds its output with
+:func:`empty` / :func:`conform` so an empty result is still correctly typed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+__all__ = [
+    "DETECTIONS", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D",
+    "DYES", "TRACK_STATUS", "POINT_STATUS", "empty", "conform",
+]
+
+#: Dye names, in the order used for integer codes.
+DYES = ("red", "green", "blue")
+
+#: Status of a 2D track point.
+TRACK_STATUS = ("labelled", "tracked", "corrected", "lost")
+
+#: Status of a 3D point: measured by triangulation, filled, or never seen.
+POINT_STATUS = ("measured", "interpolated", "held", "missing")
+
+# name -> dtype; "str" is pandas' string dtype.
+DETECTIONS = {
+    "camera": "str", "frame": "int64", "x": "float64", "y": "float64",
+    "area": "int64", "color": "str",
+}
+LABELS = {
+    "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",
+    "x": "float64", "y": "float64",
+}
+TRACKS2D = {
+    "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",
+    "x": "float64", "y": "float64", "status": "str",
+}
+POINTS3D = {
+    "frame": "int64", "strand": "str", "stripe": "int64",
+    "x": "float64", "y": "float64", "z": "float64",
+    "reprojection_error": "float64", "n_cameras": "int64", "status": "str",
+}
+TRUTH3D = {
+    "frame": "int64", "strand": "str", "stripe": "int64",
+    "x": "float64", "y": "float64", "z": "float64",
+}
+TRUTH2D = {
+    "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",
+    "x": "float64", "y": "float64", "visible": "float64", "in_frame": "bool",
+}
+
+
+def _dtype(kind: str):
+    return "str" if kind == "str" else np.dtype(kind)
+
+
+def empty(schema: dict) -> pd.DataFrame:
+    """An empty table with the columns and dtypes of `schema`."""
+    return pd.DataFrame({c: pd.Series(dtype=_dtype(k)) for c, k in schema.items()})
+
+
+def conform(df: pd.DataFrame, schema: dict) -> pd.DataFrame:
+    """`df` with exactly the columns of `schema`, in order, cast to its dtypes.
+
+    Extra columns are kept after the schema's columns (stages may add
+    diagnostics); a missing column is a programming error.
+    """
+    missing = [c for c in schema if c not in df.columns]
+    if missing:
+        raise KeyError(f"table lacks columns {missing}")
+    extra = [c for c in df.columns if c not in schema]
+    out = df[list(schema) + extra].copy()
+    for c, k in schema.items():
+        if k == "str":
+            out[c] = out[c].astype("str")
+        else:
+            out[c] = out[c].astype(k)
+    return out.reset_index(drop=True)

@@ -1,0 +1,64 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from hairlab.config import DetectConfig
+from hairlab.detect import background_plate, detect_frame, detect_video
+from hairlab.session import Session
+from hairlab.tables import DETECTIONS
+
+
+def test_empty_frame_gives_typed_empty_table():
+    df = detect_frame(np.full((50, 60, 3), 235, np.uint8))
+    assert list(df.columns) == list(DETECTIONS) and len(df) == 0
+    assert df.frame.dtype == np.int64 and df.x.dtype == np.float64
+
+
+def test_regions_colours_and_area_threshold():
+    img = np.full((80, 80, 3), 235, np.uint8)
+    img[10:20, 10:16] = (200, 30, 30)
+    img[40:52, 30:40] = (30, 160, 60)
+    img[60:70, 60:72] = (30, 60, 180)
+    img[5:7, 70:72] = (200, 30, 30)  # 4 px speck: noise
+    img[30:40, 60:70] = (45, 35, 30)  # dark undyed hair: not a stripe
+    df = detect_frame(img, frame=3, camera="c").sort_values("color")
+    assert df.color.tolist() == ["blue", "green", "red"]
+    assert (df.frame == 3).all() and (df.camera == "c").all()
+    red = df[df.color == "red"].iloc[0]
+    assert (red.x, red.y) == (12.5, 14.5)
+    assert 50 <= red.area <= 60  # the median filter clips corners: the paper's morphological bias
+
+
+def test_bad_input_names_parameter():
+    with pytest.raises(ValueError, match="rgb"):
+        detect_frame(np.zeros((10, 10), np.uint8))
+    with pytest.raises(ValueError, match="background"):
+        detect_frame(np.zeros((10, 10, 3), np.uint8), background=np.zeros((5, 5, 3), np.uint8))
+
+
+def test_paper_detector_on_synthetic_video(small_capture):
+    s = Session(small_capture["session"])
+    cam = "cam1"
+    plate = background_plate(s.path(s.config.capture.background[cam]))
+    det = detect_video(s.video_path(cam), camera=cam, background=plate, options=s.config.detect)
+    assert set(det.frame) == set(range(12))
+    truth = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    t = truth[(truth.camera == cam) & truth.in_frame & (truth.visible >= 0.9)]
+    colors = s.config.hair.stripe_colors
+    t = t.assign(color=[colors[a][b] for a, b in zip(t.strand, t.stripe)])
+    found, errs = 0, []
+    for (f, c), g in t.groupby(["frame", "color"]):
+        d = det[(det.frame == f) & (det.color == c)]
+        if not len(d):
+            continue
+        dist = np.hypot(g.x.values[:, None] - d.x.values[None], g.y.values[:, None] - d.y.values[None]).min(1)
+        found += int((dist < 2.0).sum())
+        errs += list(dist[dist < 2.0])
+    recall = found / len(t)
+    # the paper's detector at 640x360: most well-visible stripes within 2 px, median well under a pixel
+    assert recall > 0.85, recall
+    assert np.median(errs) < 0.5
+    # the white-backdrop model finds the same stripes as the plate
+    det_w = detect_video(s.video_path(cam), camera=cam, stop=3, options=DetectConfig())
+    det_p = det[det.frame < 3]
+    assert abs(len(det_w) - len(det_p)) <= 0.05 * len(det_p) + 2

@@ -1,0 +1,58 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from hairlab.session import Session
+from hairlab.tables import TRACKS2D
+from hairlab.track import snap_labels, track, track_nearest
+
+
+def _det(rows):
+    return pd.DataFrame(rows, columns=["camera", "frame", "x", "y", "area", "color"])
+
+
+def test_snap_prefers_the_stripes_dye_and_is_one_to_one():
+    det = _det([("c", 0, 10.0, 10.0, 50, "red"), ("c", 0, 11.0, 10.0, 50, "green"),
+                ("c", 0, 30.0, 30.0, 50, "red")])
+    lab = pd.DataFrame({"camera": "c", "frame": 0, "strand": ["a", "b"], "stripe": [0, 0],
+                        "x": [11.5, 12.0], "y": [10.0, 11.0]})
+    out = snap_labels(lab, det, stripe_colors={"a": ["red"], "b": ["green"]}, tolerance=5)
+    assert out.set_index("strand").loc["a", ["x", "y"]].tolist() == [10.0, 10.0]
+    assert out.set_index("strand").loc["b", ["x", "y"]].tolist() == [11.0, 10.0]
+    assert (out.status == "labelled").all()
+    with pytest.warns(UserWarning, match="1 label"):
+        far = lab.assign(x=[50.0, 12.0])
+        out = snap_labels(far, det, stripe_colors={"a": ["red"], "b": ["green"]}, tolerance=5)
+    assert out.set_index("strand").loc["a", "x"] == 50.0
+
+
+def test_nearest_follows_and_loses():
+    # one point moving 3 px per frame; it vanishes in frame 3 and comes back in frame 4
+    rows = [("c", f, 10.0 + 3 * f, 20.0, 40, "red") for f in range(6) if f != 3]
+    rows += [("c", f, 80.0, 80.0, 40, "red") for f in range(6)]  # a far distractor
+    seeds = pd.DataFrame({"camera": ["c"], "frame": [0], "strand": ["s"], "stripe": [0],
+                          "x": [10.0], "y": [20.0], "status": ["labelled"]})
+    t = track_nearest(_det(rows), seeds, n_frames=6, max_distance=8)
+    assert list(t.columns) == list(TRACKS2D)
+    assert t.status.tolist() == ["labelled", "tracked", "tracked", "lost", "tracked", "tracked"]
+    np.testing.assert_allclose(t.x.to_numpy()[[0, 1, 2, 4, 5]], [10, 13, 16, 22, 25])
+    assert np.isnan(t.x.iloc[3])
+
+
+def test_empty_inputs():
+    empty_det = _det([])
+    assert len(track(empty_det, pd.DataFrame(columns=["camera", "frame", "strand", "stripe", "x", "y"]),
+                     stripe_colors={}, n_frames=5)) == 0
+
+
+def test_tracking_synthetic_first_frames(ran_capture):
+    s = Session(ran_capture["session"])
+    t = pd.read_parquet(s.output("tracks2d"))
+    truth = pd.read_parquet(ran_capture["truth"] / "points2d.parquet")
+    m = t.merge(truth, on=["camera", "frame", "strand", "stripe"], suffixes=("", "_t"))
+    m["err"] = np.hypot(m.x - m.x_t, m.y - m.y_t)
+    f0 = m[m.frame == 0]
+    assert (f0.status == "labelled").all()
+    assert (f0.err < 3).mean() > 0.9  # the snapped labels sit on their stripes
+    f1 = m[m.frame == 1]
+    assert (f1.err < 3).mean() > 0.6  # the paper's tracker holds most points for a frame or so

@@ -145,6 +145,82 @@ def run(session, progress):
     click.echo("\n".join(report.lines()))
 
 
+VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".mts")
+
+
+@main.command(context_settings=CONTEXT)
+@click.option("--board", "board_spec", required=True, help="chessboard:COLSxROWS (inner corners) or charuco:COLSxROWS (squares).")
+@click.option("--square", required=True, type=float, help="Square side (metres; lengths come out in this unit).")
+@click.option("--marker", default=0.0, type=float, help="ChArUco marker side.")
+@click.option("--dict", "dictionary", default="DICT_4X4_50", show_default=True, help="ChArUco dictionary.")
+@click.option("--camera", "cameras", nargs=2, multiple=True, required=True, metavar="NAME SOURCE",
+              help="A camera and its images (a quoted glob) or video; repeat per camera. The first defines the world frame.")
+@click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path), help="calibration.toml to write.")
+@click.option("--report", type=click.Path(file_okay=False, path_type=Path), help="Write per-camera error tables and corner images here.")
+@click.option("--every", default=5, show_default=True, help="Videos: examine every N-th frame.")
+@click.option("--fix-intrinsics", is_flag=True, help="Keep each camera's Zhang intrinsics in the bundle adjustment.")
+@click.option("--world-board", type=int, default=None, help="World frame = the board in this view (e.g. lying on the floor).")
+@click.option("--world-points", type=click.Path(dir_okay=False, exists=True, path_type=Path),
+              help="World frame from named points: CSV camera,name,x,y,X,Y,Z.")
+@_command
+def calibrate(board_spec, square, marker, dictionary, cameras, output, report, every, fix_intrinsics, world_board,
+              world_points, progress):
+    """Calibrate cameras from board images or videos -> calibration.toml (anipose format)."""
+    from tqdm.auto import tqdm
+
+    from . import calibration as cal
+
+    try:
+        board = cal.Board.parse(board_spec, square=square, marker=marker, dictionary=dictionary)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc)) from None
+    names = [n for n, _ in cameras]
+    if len(set(names)) != len(names):
+        raise click.BadParameter("each --camera needs its own name")
+    views = []
+    for name, source in tqdm(cameras, desc="detect board", unit="camera", disable=not progress):
+        if Path(source).suffix.lower() in VIDEO_SUFFIXES:
+            views.append(cal.views_from_video(name, source, board, every=every))
+        else:
+            views.append(cal.views_from_images(name, source, board))
+    result = cal.calibrate_rig(views, board, refine_intrinsics=not fix_intrinsics)
+    group = result.group
+    if world_board is not None:
+        try:
+            group = cal.align_to_board(result, world_board)
+        except ValueError as exc:
+            raise HairlabError(output, str(exc)) from None
+    elif world_points is not None:
+        group = _align_world_points(group, world_points)
+    group.dump(output)
+    if report:
+        cal.write_report(result, board, report)
+    width = max(len(n) for n in names)
+    for name in names:
+        click.echo(f"{name:<{width}}  rms {result.camera_rms[name]:.3f} px  views {result.views_used[name]}")
+    click.echo(f"{'total':<{width}}  rms {result.rms:.3f} px  -> {output}")
+
+
+def _align_world_points(group, path):
+    import numpy as np
+
+    from .calibration import align_to_points
+    from .io import read_csv
+
+    df = read_csv(path, ["camera", "name", "x", "y", "X", "Y", "Z"])
+    names = sorted(df.name.astype(str).unique())
+    obs = np.full((len(group), len(names), 2), np.nan)
+    for row in df.itertuples():
+        if row.camera in group.names:
+            obs[group.names.index(row.camera), names.index(str(row.name))] = (row.x, row.y)
+    measured = group.triangulate(obs)
+    world = df.groupby(df.name.astype(str))[["X", "Y", "Z"]].first().loc[names].to_numpy(float)
+    ok = np.isfinite(measured).all(axis=1)
+    if ok.sum() < 3:
+        raise HairlabError(path, "fewer than 3 named points are seen by two cameras")
+    return align_to_points(group, measured[ok], world[ok])
+
+
 @main.command(context_settings=CONTEXT)
 @SESSION
 @click.argument("truth", type=click.Path(exists=False, file_okay=False, path_type=Path))

@@ -87,7 +87,10 @@ class TrackConfig:
 
 @dataclass(frozen=True)
 class TriangulateConfig:
+    #: "dlt" (N-view) or "parallel" (the paper's rectified two-camera stereo, eq. 2)
     method: str = "dlt"
+    #: the two cameras of method = "parallel" (default: the first two of [capture.videos])
+    stereo_pair: list[str] = field(default_factory=list)
     fill: str = "paper"
     #: gaps of at most this many frames are interpolated linearly, longer ones hold (§4.4: "under 5")
     max_interpolated_gap: int = 4
@@ -114,7 +117,7 @@ class Config:
 _CHOICES = {
     ("detect", "method"): ("paper",),
     ("track", "method"): ("nearest",),
-    ("triangulate", "method"): ("dlt",),
+    ("triangulate", "method"): ("dlt", "parallel"),
     ("triangulate", "fill"): ("paper",),
 }
 
@@ -226,6 +229,11 @@ def _check_semantics(cfg: Config, path) -> None:
                 raise HairlabError(path, f"hair.stripe_colors.{strand}: unknown colour '{c}' (use {', '.join(DYES)})")
     if cfg.detect.median_size % 2 != 1:
         raise HairlabError(path, "detect.median_size must be odd")
+    pair = cfg.triangulate.stereo_pair
+    if pair and (len(pair) != 2 or any(c not in cap.videos for c in pair) or pair[0] == pair[1]):
+        raise HairlabError(path, f"triangulate.stereo_pair must name two different cameras of capture.videos, got {pair}")
+    if cfg.triangulate.method == "parallel" and len(cap.videos) < 2:
+        raise HairlabError(path, "triangulate.method = 'parallel' needs two cameras")
     if cfg.triangulate.max_interpolated_gap < 0:
         raise HairlabError(path, "triangulate.max_interpolated_gap must be >= 0")
 

@@ -56,7 +56,8 @@ def tracks_to_array(tracks2d: pd.DataFrame, cameras: list[str], points: pd.Multi
 
 
 def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, strands: list[str],
-                       stripes_per_strand: int, n_frames: int, method: str = "dlt") -> pd.DataFrame:
+                       stripes_per_strand: int, n_frames: int, method: str = "dlt",
+                       stereo_pair: tuple[str, str] | None = None) -> pd.DataFrame:
     """Triangulate every frame x strand x stripe seen by at least two cameras.
 
     Parameters
@@ -68,7 +69,11 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, strands:
     strands : list of str
     stripes_per_strand : int
     n_frames : int
-    method : {"dlt"}
+    method : {"dlt", "parallel"}
+        ``"dlt"``: linear N-view triangulation over every camera holding the point;
+        ``"parallel"``: the paper's parallel stereo (eq. 2) on the rectified `stereo_pair`.
+    stereo_pair : (str, str), optional
+        The cameras of ``"parallel"`` (default: the first two).
 
     Returns
     -------
@@ -77,14 +82,24 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, strands:
         by fewer than two cameras have NaN coordinates and status ``"missing"``;
         ``reprojection_error`` is the mean pixel distance over the cameras used.
     """
-    if method != "dlt":
-        raise ValueError(f"method: unknown triangulation method {method!r} (known: 'dlt')")
+    if method not in ("dlt", "parallel"):
+        raise ValueError(f"method: unknown triangulation method {method!r} (known: 'dlt', 'parallel')")
     points = pd.MultiIndex.from_product([strands, range(stripes_per_strand)], names=["strand", "stripe"])
     M = len(points)
     if n_frames <= 0 or M == 0:
         return empty(POINTS3D)
-    obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
-    X = cameras.triangulate(obs)
+    if method == "parallel":
+        from .calibration import rectify_stereo, triangulate_parallel
+
+        pair = list(stereo_pair or cameras.names[:2])
+        if len(pair) != 2 or any(p not in cameras.names for p in pair):
+            raise ValueError(f"stereo_pair: expected two calibrated cameras, got {pair}")
+        cameras = cameras.subset(pair)
+        obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
+        X = triangulate_parallel(obs[0], obs[1], rectify_stereo(cameras.cameras[0], cameras.cameras[1]))
+    else:
+        obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
+        X = cameras.triangulate(obs)
     err = cameras.reprojection_errors(X, obs)  # (C, N), NaN where not observed
     n_cam = np.isfinite(obs).all(axis=-1).sum(axis=0)
     seen = np.isfinite(err)

@@ -69,3 +69,17 @@ def test_pipeline_covers_every_point(ran_capture):
     # the paper pipeline on frame 0 (labelled everywhere) is accurate
     f0 = compare_points3d(pts[pts.frame == 0], truth[truth.frame == 0])
     assert f0["median_mm"] < 2.0, f0
+
+
+def test_parallel_stereo_method_matches_dlt_on_exact_projections():
+    group = make_cameras(8, (960, 540), np.random.default_rng(3))
+    X = np.random.default_rng(4).uniform(-0.1, 0.1, (5, 3)) + [0, 0, 1.47]
+    rows = []
+    for cam in group.cameras[:3]:
+        for j, p in enumerate(cam.project(X)):
+            rows.append((cam.name, 0, "s", j, *p, "tracked"))
+    tracks = pd.DataFrame(rows, columns=["camera", "frame", "strand", "stripe", "x", "y", "status"])
+    par = triangulate_tracks(tracks, group, strands=["s"], stripes_per_strand=5, n_frames=1, method="parallel",
+                             stereo_pair=("cam1", "cam2"))
+    assert (par.n_cameras == 2).all()
+    np.testing.assert_allclose(par[["x", "y", "z"]].to_numpy(), X, atol=1e-6)

@@ -13,7 +13,7 @@ DEBS := xvfb xauth libgl1 libegl1 libgl1-mesa-dri libglx-mesa0 libxkbcommon-x11-
         libxcb-image0 libxcb-keysyms1 libxcb-randr0 libxcb-render-util0 libxcb-xinerama0 libxcb-xfixes0 \
         libxcb-shape0 libxcb-cursor0 libdbus-1-3 libfontconfig1
 
-.PHONY: setup demo test debs benchmark clean
+.PHONY: setup demo test debs benchmark bench-triangulate clean
 
 $(STAMP): pyproject.toml napari_plugin/pyproject.toml
 	@$(PYTHON) -c 'import venv, ensurepip' 2>/dev/null || { $(SUDO) apt-get update && $(SUDO) apt-get install -y python3-venv; }
@@ -43,5 +43,14 @@ test: setup debs
 benchmark: setup
 	$(BIN)/python benchmarks/pipeline_stages.py
 
+# aniposelib lives in its own venv: its OpenCV wheel would replace the headless one
+.bench-venv/.installed:
+	$(PYTHON) -m venv .bench-venv
+	.bench-venv/bin/python -m pip install --quiet aniposelib
+	touch $@
+
+bench-triangulate: setup .bench-venv/.installed
+	$(BIN)/python benchmarks/triangulate.py --aniposelib-python .bench-venv/bin/python
+
 clean:
-	rm -rf $(VENV) demo .pytest_cache
+	rm -rf $(VENV) .bench-venv demo .pytest_cache

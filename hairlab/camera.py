@@ -102,12 +102,9 @@ class Camera:
             Pixel x (column), y (row).
         """
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        out = np.full((len(pts), 2), np.nan)
-        ok = np.isfinite(pts).all(axis=1)
-        if ok.any():
-            proj, _ = cv2.projectPoints(pts[ok].reshape(-1, 1, 3), self.rvec, self.tvec, self.matrix, self.dist)
-            out[ok] = proj.reshape(-1, 2)
-        return out
+        Xc = pts @ self.rotation_matrix.T + self.tvec
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return distort(Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2], self.matrix, self.dist)
 
     def undistort_points(self, points: np.ndarray) -> np.ndarray:
         """Distorted pixels to normalised, undistorted image coordinates.
@@ -147,6 +144,19 @@ class Camera:
             dist=d.get("distortions", np.zeros(5)), rvec=d.get("rotation", np.zeros(3)),
             tvec=d.get("translation", np.zeros(3)),
         )
+
+
+def distort(x: np.ndarray, y: np.ndarray, matrix: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Normalised undistorted coordinates -> distorted pixels (OpenCV's k1, k2, p1, p2, k3 model).
+
+    Same result as ``cv2.projectPoints`` (tested), without its per-call overhead.
+    """
+    k1, k2, p1, p2, k3 = dist[:5]
+    r2 = x * x + y * y
+    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    return np.stack([matrix[0, 0] * xd + matrix[0, 1] * yd + matrix[0, 2], matrix[1, 1] * yd + matrix[1, 2]], axis=1)
 
 
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
@@ -286,22 +296,37 @@ class CameraGroup:
             raise HairlabError(path, str(exc)) from None
 
 
+def dlt_blocks(extrinsics: np.ndarray) -> np.ndarray:
+    """(4C, 16) constant blocks Q such that the DLT normal matrix of every point is ``W @ Q``.
+
+    For one view with projection rows P1, P2, P3 and normalised point (u, v), the two
+    DLT rows a = u P3 - P1 and b = v P3 - P2 give
+    a a^T + b b^T = (u^2 + v^2) P3 P3^T - u (P3 P1^T + P1 P3^T) - v (P3 P2^T + P2 P3^T) + P1 P1^T + P2 P2^T,
+    so the sum over views is one matrix product with weights W = (u^2 + v^2, u, v, 1) per view.
+    """
+    blocks = []
+    for P in extrinsics:
+        P1, P2, P3 = P
+        blocks += [np.outer(P3, P3), -(np.outer(P3, P1) + np.outer(P1, P3)),
+                   -(np.outer(P3, P2) + np.outer(P2, P3)), np.outer(P1, P1) + np.outer(P2, P2)]
+    return np.stack(blocks).reshape(4 * len(extrinsics), 16)
+
+
+def dlt_solve(normalized: np.ndarray, blocks: np.ndarray, use: np.ndarray, *, min_cameras: int = 2) -> np.ndarray:
+    """Inhomogeneous DLT from the used views: (C, N, 2) normalised points -> (N, 3), NaN if too few views."""
+    C, N, _ = normalized.shape
+    u = np.where(use, normalized[..., 0], 0.0)
+    v = np.where(use, normalized[..., 1], 0.0)
+    W = np.stack([u * u + v * v, u, v, use.astype(np.float64)], axis=-1).transpose(1, 0, 2).reshape(N, 4 * C)
+    M = (W @ blocks).reshape(N, 4, 4)
+    ok = use.sum(axis=0) >= max(min_cameras, 2)
+    X = np.full((N, 3), np.nan)
+    if ok.any():
+        X[ok] = np.linalg.solve(M[ok, :3, :3], -M[ok, :3, 3][..., None])[..., 0]
+    return X
+
+
 def _dlt(normalized: np.ndarray, extrinsics: np.ndarray, *, min_cameras: int = 2) -> np.ndarray:
     """Vectorised DLT: (C, N, 2) normalised coords and (C, 3, 4) ``[R|t]`` -> (N, 3)."""
-    C, N, _ = normalized.shape
-    valid = np.isfinite(normalized).all(axis=-1)  # (C, N)
-    u = np.where(valid, normalized[..., 0], 0.0)
-    v = np.where(valid, normalized[..., 1], 0.0)
-    P = extrinsics[:, None]  # (C, 1, 3, 4)
-    # Two rows per view: u * P3 - P1 and v * P3 - P2; a missing view contributes zeros.
-    rows_u = u[..., None] * P[..., 2, :] - P[..., 0, :]
-    rows_v = v[..., None] * P[..., 2, :] - P[..., 1, :]
-    w = valid[..., None].astype(np.float64)
-    A = np.concatenate([rows_u * w, rows_v * w], axis=0).transpose(1, 0, 2)  # (N, 2C, 4)
-    AtA = np.einsum("nki,nkj->nij", A, A)
-    _, vecs = np.linalg.eigh(AtA)
-    X = vecs[..., 0]  # eigenvector of the smallest eigenvalue
-    with np.errstate(divide="ignore", invalid="ignore"):
-        pts = X[:, :3] / X[:, 3:4]
-    pts[valid.sum(axis=0) < min_cameras] = np.nan
-    return pts
+    use = np.isfinite(normalized).all(axis=-1)
+    return dlt_solve(normalized, dlt_blocks(extrinsics), use, min_cameras=min_cameras)

@@ -87,8 +87,11 @@ class TrackConfig:
 
 @dataclass(frozen=True)
 class TriangulateConfig:
-    #: "dlt" (N-view) or "parallel" (the paper's rectified two-camera stereo, eq. 2)
-    method: str = "dlt"
+    #: "robust" (N-view DLT, outlier views rejected, refined), "dlt" (plain N-view)
+    #: or "parallel" (the paper's rectified two-camera stereo, eq. 2)
+    method: str = "robust"
+    #: a view reprojecting farther than this (pixels) is rejected by "robust"
+    outlier_threshold: float = 3.0
     #: the two cameras of method = "parallel" (default: the first two of [capture.videos])
     stereo_pair: list[str] = field(default_factory=list)
     fill: str = "paper"
@@ -117,7 +120,7 @@ class Config:
 _CHOICES = {
     ("detect", "method"): ("paper",),
     ("track", "method"): ("nearest",),
-    ("triangulate", "method"): ("dlt", "parallel"),
+    ("triangulate", "method"): ("robust", "dlt", "parallel"),
     ("triangulate", "fill"): ("paper",),
 }
 

@@ -63,7 +63,8 @@ def run_triangulate(session, *, progress: bool = False) -> Path:
     tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
     pts = triangulate_tracks(tracks, s.calibration, strands=cfg.hair.strands,
                              stripes_per_strand=cfg.hair.stripes_per_strand, n_frames=s.n_frames,
-                             method=cfg.triangulate.method, stereo_pair=cfg.triangulate.stereo_pair or None)
+                             method=cfg.triangulate.method, stereo_pair=cfg.triangulate.stereo_pair or None,
+                             threshold=cfg.triangulate.outlier_threshold)
     pts = fill_gaps(pts, method=cfg.triangulate.fill, max_interpolated_gap=cfg.triangulate.max_interpolated_gap)
     return write_parquet(pts, s.output("points3d"))
 

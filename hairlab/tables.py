@@ -24,8 +24,8 @@ DYES = ("red", "green", "blue")
 #: Status of a 2D track point.
 TRACK_STATUS = ("labelled", "tracked", "corrected", "lost")
 
-#: Status of a 3D point: measured by triangulation, filled, or never seen.
-POINT_STATUS = ("measured", "interpolated", "held", "missing")
+#: Status of a 3D point: measured by triangulation, filled (spline, pattern or held), or never seen.
+POINT_STATUS = ("measured", "interpolated", "pattern", "held", "missing")
 
 # name -> dtype; "str" is pandas' string dtype.
 DETECTIONS = {
@@ -44,6 +44,7 @@ POINTS3D = {
     "frame": "int64", "strand": "str", "stripe": "int64",
     "x": "float64", "y": "float64", "z": "float64",
     "reprojection_error": "float64", "n_cameras": "int64", "status": "str",
+    "cameras": "str",  # the cameras a point was triangulated from, comma-separated
 }
 TRUTH3D = {
     "frame": "int64", "strand": "str", "stripe": "int64",

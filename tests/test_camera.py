@@ -67,3 +67,12 @@ def test_bad_calibration_file(tmp_path):
     p.write_text("[cam_0]\nname = 'a'\n")
     with pytest.raises(HairlabError, match="not a valid camera"):
         CameraGroup.load(p)
+
+
+def test_numpy_projection_matches_opencv(group):
+    import cv2
+
+    X = np.random.default_rng(5).uniform(-0.3, 0.3, (400, 3)) + [0, 0, 1.5]
+    for cam in group.cameras:
+        ref = cv2.projectPoints(X.reshape(-1, 1, 3), cam.rvec, cam.tvec, cam.matrix, cam.dist)[0].reshape(-1, 2)
+        np.testing.assert_allclose(cam.project(X), ref, atol=1e-9)

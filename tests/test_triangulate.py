@@ -83,3 +83,26 @@ def test_parallel_stereo_method_matches_dlt_on_exact_projections():
                              stereo_pair=("cam1", "cam2"))
     assert (par.n_cameras == 2).all()
     np.testing.assert_allclose(par[["x", "y", "z"]].to_numpy(), X, atol=1e-6)
+
+
+def test_robust_rejects_wrong_views_and_refines():
+    from hairlab.triangulate import triangulate_points
+
+    group = make_cameras(8, (1920, 1080), np.random.default_rng(0))
+    rng = np.random.default_rng(7)
+    X = rng.uniform(-0.15, 0.15, (2000, 3)) + [0, 0, 1.47]
+    p = group.project(X) + rng.normal(0, 0.3, (8, 2000, 2))
+    swapped = rng.random((8, 2000)) < 0.05  # a view that took another point's detection
+    p[swapped] = group.project(X[rng.permutation(2000)])[swapped]
+    p[:, :10][:, :, :] = np.nan  # ten points nobody saw
+    Y, used = triangulate_points(group, p, threshold=3.0)
+    e = np.linalg.norm(Y - X, axis=1) * 1000
+    ok = np.isfinite(e)
+    assert not ok[:10].any()
+    assert ok.mean() > 0.98
+    assert np.median(e[ok]) < 0.2 and np.sqrt(np.mean(e[ok] ** 2)) < 1.0  # mm
+    # the rejected views are the swapped ones
+    far = np.linalg.norm(group.project(X) - p, axis=-1) > 10
+    assert not (used & far).any()
+    dlt = np.linalg.norm(group.triangulate(p) - X, axis=1) * 1000
+    assert np.sqrt(np.nanmean(dlt**2)) > 5 * np.sqrt(np.mean(e[ok] ** 2))  # plain DLT is poisoned

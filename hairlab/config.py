@@ -80,9 +80,14 @@ class DetectConfig:
 
 @dataclass(frozen=True)
 class TrackConfig:
+    #: "multiview" (3D prediction, one-to-one matching by dye in every camera) or
+    #: "nearest" (the paper's 2D nearest neighbour)
     method: str = "nearest"
-    #: a point whose nearest detection is farther than this (pixels) is lost
+    #: "nearest": a point whose nearest detection is farther than this (pixels) is lost
     max_distance: float = 30.0
+    #: "multiview": matching gate around the 3D prediction, and around the refined point (metres)
+    gate: float = 0.02
+    refine_gate: float = 0.008
 
 
 @dataclass(frozen=True)
@@ -119,7 +124,7 @@ class Config:
 
 _CHOICES = {
     ("detect", "method"): ("paper",),
-    ("track", "method"): ("nearest",),
+    ("track", "method"): ("multiview", "nearest"),
     ("triangulate", "method"): ("robust", "dlt", "parallel"),
     ("triangulate", "fill"): ("paper",),
 }

@@ -147,9 +147,149 @@ def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: in
     return conform(out, TRACKS2D)
 
 
+def _assign(pred: np.ndarray, scale: np.ndarray, dets: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+    """One-to-one matching of predicted pixels to detections, cost in metres (px / (f / depth)).
+
+    Returns (point index, detection index) pairs within `gate`.
+    """
+    if not len(pred) or not len(dets):
+        return np.empty(0, int), np.empty(0, int)
+    cost = np.hypot(pred[:, None, 0] - dets[None, :, 0], pred[:, None, 1] - dets[None, :, 1]) / scale[:, None]
+    cost = np.where(np.isfinite(cost), cost, np.inf)
+    big = 1e6
+    r, c = linear_sum_assignment(np.where(cost <= gate, cost, big))
+    ok = cost[r, c] <= gate
+    return r[ok], c[ok]
+
+
+def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, points: pd.MultiIndex,
+                    stripe_colors: dict[str, list[str]], n_frames: int, gate: float = 0.02,
+                    refine_gate: float = 0.008, threshold: float = 3.0, progress: bool = False) -> pd.DataFrame:
+    """Track every point in 3D and name it in every camera.
+
+    The labelled points are triangulated in their first frame; each later frame
+    predicts every point with constant velocity, projects the prediction into
+    every camera, matches detections of the stripe's dye one-to-one
+    (``linear_sum_assignment``) within `gate` metres at the point's depth,
+    triangulates robustly (wrong views rejected), and matches again around the
+    reprojection of the result within `refine_gate`. Cameras without labels are
+    named by that reprojection, so labels in two cameras suffice.
+
+    Parameters
+    ----------
+    detections : pandas.DataFrame
+        :data:`~hairlab.tables.DETECTIONS` of all cameras.
+    seeds : pandas.DataFrame
+        Snapped labels (:func:`snap_labels`).
+    cameras : CameraGroup
+        Calibrated cameras, in the order of the output.
+    points : pandas.MultiIndex
+        (strand, stripe) of every point.
+    stripe_colors : dict
+    n_frames : int
+    gate, refine_gate : float
+        Matching gates in metres.
+    threshold : float
+        Outlier-view threshold of the triangulation (pixels).
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`~hairlab.tables.TRACKS2D` for every camera, frame and point; status
+        ``labelled`` (a snapped label), ``tracked`` (matched) or ``lost``.
+    """
+    from tqdm.auto import tqdm
+
+    from .triangulate import tracks_to_array, triangulate_points
+
+    C, M = len(cameras), len(points)
+    names = cameras.names
+    dye = np.array([stripe_colors[s][j] for s, j in points])
+    f_px = np.array([c.matrix[0, 0] for c in cameras.cameras])
+    det = detections[detections.camera.isin(names)]
+    by_key = {k: g[["x", "y"]].to_numpy() for k, g in det.groupby(["camera", "frame", "color"], sort=False)}
+    xs = np.full((n_frames, C, M, 2), np.nan)
+    status = np.full((n_frames, C, M), "lost", dtype=object)
+    X = np.full((n_frames, M, 3), np.nan)
+    start = int(seeds.frame.min()) if len(seeds) else n_frames
+
+    seed_obs = tracks_to_array(seeds[seeds.frame == start], names, points, 1)[:, :M]  # (C, M, 2)
+    X0, _ = triangulate_points(cameras, seed_obs, threshold=threshold)
+
+    def match(Xp, f, g, out_xy, out_status):
+        """Match projections of Xp into every camera; fills out_xy (C, M, 2)."""
+        for ci, cam in enumerate(cameras.cameras):
+            pred = cam.project(Xp)
+            depth = cam.world_to_camera(Xp)[:, 2]
+            scale = f_px[ci] / np.where(depth > 0, depth, np.nan)
+            for d in np.unique(dye):
+                sel = np.flatnonzero(dye == d)
+                dets = by_key.get((names[ci], f, d))
+                if dets is None:
+                    continue
+                ok = np.isfinite(pred[sel]).all(axis=1) & np.isfinite(scale[sel])
+                r, c = _assign(pred[sel][ok], scale[sel][ok], dets, g)
+                idx = sel[ok][r]
+                out_xy[ci, idx] = dets[c]
+                out_status[ci, idx] = "tracked"
+
+    prev = X0
+    prev2 = np.full_like(X0, np.nan)
+    strand_of = pd.factorize(points.get_level_values(0))[0]
+    for f in tqdm(range(start, n_frames), desc="track", unit="frame", disable=not progress, leave=False):
+        if f == start:
+            Xp = X0
+        else:
+            vel = np.where(np.isfinite(prev2), prev - prev2, 0.0)
+            Xp = prev + vel
+        obs = np.full((C, M, 2), np.nan)
+        st = np.full((C, M), "lost", dtype=object)
+        match(Xp, f, gate, obs, st)
+        if f == start:  # the user's labels hold in their frame
+            lab = np.isfinite(seed_obs).all(axis=-1)
+            obs[lab] = seed_obs[lab]
+        Xf, used = triangulate_points(cameras, obs, threshold=threshold)
+        lost = ~np.isfinite(Xf).all(axis=1)
+        # a lost point moves with the measured neighbours on its own strand (chain structure)
+        moved = np.where(np.isfinite(Xf).all(axis=1)[:, None] & np.isfinite(prev), Xf - prev, np.nan)
+        follow = np.full((M, 3), np.nan)
+        for k in (-1, 1, -2, 2):
+            nb = np.clip(np.arange(M) + k, 0, M - 1)
+            same = (strand_of[nb] == strand_of) & (np.arange(M) + k >= 0) & (np.arange(M) + k < M)
+            cand = np.where(same[:, None], moved[nb], np.nan)
+            follow = np.where(np.isnan(follow), cand, follow)
+        base = np.where(np.isfinite(prev), prev, Xp)
+        Xf[lost] = np.where(np.isfinite(follow[lost]), base[lost] + follow[lost], base[lost])
+        # second pass around the reprojection: recovers views the first pass missed or got wrong
+        obs2 = np.full((C, M, 2), np.nan)
+        st2 = np.full((C, M), "lost", dtype=object)
+        match(Xf, f, refine_gate, obs2, st2)
+        if f == start:
+            obs2[lab] = seed_obs[lab]
+            st2[lab] = "labelled"
+        X3, _ = triangulate_points(cameras, obs2, threshold=threshold)
+        good = np.isfinite(X3).all(axis=1)
+        Xf[good] = X3[good]
+        xs[f], status[f], X[f] = obs2, st2, Xf
+        # a point measured this frame keeps its velocity; one still lost holds (no extrapolation)
+        prev2 = np.where(good[:, None], prev, Xf)
+        prev = Xf
+
+    frames = np.arange(start, n_frames)
+    fi, ci, mi = np.meshgrid(frames, np.arange(C), np.arange(M), indexing="ij")
+    out = pd.DataFrame({
+        "camera": np.asarray(names)[ci.ravel()], "frame": fi.ravel(),
+        "strand": points.get_level_values(0).to_numpy()[mi.ravel()],
+        "stripe": points.get_level_values(1).to_numpy()[mi.ravel()],
+        "x": xs[start:, :, :, 0].ravel(), "y": xs[start:, :, :, 1].ravel(), "status": status[start:].ravel(),
+    })
+    return conform(out.sort_values(["camera", "frame", "strand", "stripe"]), TRACKS2D)
+
+
 def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
           n_frames: int, method: str = "nearest", snap_tolerance: float = 12.0,
-          max_distance: float = 30.0) -> pd.DataFrame:
+          max_distance: float = 30.0, cameras=None, gate: float = 0.02, refine_gate: float = 0.008,
+          progress: bool = False) -> pd.DataFrame:
     """Name and track stripe points in every camera.
 
     Parameters
@@ -162,19 +302,31 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict
         Strand -> dye per stripe.
     n_frames : int
         Frames per video.
-    method : {"nearest"}
-        ``"nearest"``: the paper's nearest-neighbour tracker.
+    method : {"multiview", "nearest"}
+        ``"multiview"``: 3D prediction, one-to-one matching by dye in every camera
+        (:func:`track_multiview`, needs `cameras`); ``"nearest"``: the paper's tracker.
     snap_tolerance, max_distance : float
         Pixels; see :func:`snap_labels` and :func:`track_nearest`.
+    cameras : CameraGroup, optional
+        Calibration, for ``"multiview"``.
+    gate, refine_gate : float
+        Metres; see :func:`track_multiview`.
 
     Returns
     -------
     pandas.DataFrame
         :data:`~hairlab.tables.TRACKS2D`.
     """
-    if method != "nearest":
-        raise ValueError(f"method: unknown tracking method {method!r} (known: 'nearest')")
+    if method not in ("multiview", "nearest"):
+        raise ValueError(f"method: unknown tracking method {method!r} (known: 'multiview', 'nearest')")
     seeds = snap_labels(labels, detections, stripe_colors=stripe_colors, tolerance=snap_tolerance)
     # several labels of one point in one camera: tracking starts from the earliest
     seeds = seeds.sort_values("frame").drop_duplicates(["camera", "strand", "stripe"], keep="first")
-    return track_nearest(detections, seeds, n_frames=n_frames, max_distance=max_distance)
+    if method == "nearest":
+        return track_nearest(detections, seeds, n_frames=n_frames, max_distance=max_distance)
+    if cameras is None:
+        raise ValueError("cameras: method 'multiview' needs the calibrated cameras")
+    points = pd.MultiIndex.from_tuples(
+        [(s, j) for s in stripe_colors for j in range(len(stripe_colors[s]))], names=["strand", "stripe"])
+    return track_multiview(detections, seeds, cameras, points=points, stripe_colors=stripe_colors,
+                           n_frames=n_frames, gate=gate, refine_gate=refine_gate, progress=progress)

@@ -51,8 +51,43 @@ def test_tracking_synthetic_first_frames(ran_capture):
     truth = pd.read_parquet(ran_capture["truth"] / "points2d.parquet")
     m = t.merge(truth, on=["camera", "frame", "strand", "stripe"], suffixes=("", "_t"))
     m["err"] = np.hypot(m.x - m.x_t, m.y - m.y_t)
-    f0 = m[m.frame == 0]
-    assert (f0.status == "labelled").all()
+    f0 = m[(m.frame == 0) & (m.status == "labelled")]
+    assert len(f0) == len(s.labels())
     assert (f0.err < 3).mean() > 0.9  # the snapped labels sit on their stripes
     f1 = m[m.frame == 1]
-    assert (f1.err < 3).mean() > 0.6  # the paper's tracker holds most points for a frame or so
+    assert (f1.err < 3).mean() > 0.6  # most points hold through the next frame
+
+
+def _truth_errors(tracks, truth2d):
+    m = tracks.merge(truth2d, on=["camera", "frame", "strand", "stripe"], suffixes=("", "_t"))
+    m["err"] = np.hypot(m.x - m.x_t, m.y - m.y_t)
+    return m
+
+
+def test_multiview_beats_nearest_and_names_unlabelled_cameras(small_capture):
+    from hairlab.session import Session
+    from hairlab.detect import background_plate, detect_video
+
+    s = Session(small_capture["session"])
+    cfg = s.config
+    det = pd.concat([detect_video(s.video_path(c), camera=c, options=cfg.detect,
+                                  background=background_plate(s.path(cfg.capture.background[c])))
+                     for c in cfg.cameras], ignore_index=True)
+    truth = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    seen = truth[truth.in_frame & (truth.visible >= 0.5)]
+    labels = s.labels()
+    kw = dict(stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames)
+    mv = track(det, labels, method="multiview", cameras=s.calibration, **kw)
+    nn = track(det, labels, method="nearest", **kw)
+    share = {name: (_truth_errors(t, seen).err < 3).mean() for name, t in (("multiview", mv), ("nearest", nn))}
+    # at 640x360 a stripe is a few pixels: 3D matching still holds far more points than nearest
+    assert share["multiview"] > 0.72 and share["multiview"] > share["nearest"] + 0.12, share
+    # labels in two adjacent cameras only: every camera gets named points by reprojection
+    two = track(det, labels[labels.camera.isin(["cam0", "cam1"])], method="multiview", cameras=s.calibration, **kw)
+    assert set(two.camera) == set(cfg.cameras)
+    m = _truth_errors(two, seen)
+    # weak at 640x360 with two labelled views (issue 5 strengthens it); broken matching gives ~0
+    assert (m[~m.camera.isin(["cam0", "cam1"])].err < 3).mean() > 0.3
+    assert set(two.status) <= {"labelled", "tracked", "lost"}
+    with pytest.raises(ValueError, match="cameras"):
+        track(det, labels, method="multiview", **kw)

@@ -482,13 +482,17 @@ def render_frame(capture: SynthCapture, camera_index: int, frame: int) -> tuple[
             got = counts[seg_id[:, sel]].sum(axis=1)
             visible[:, j] = np.clip(got / np.maximum(full, 1e-9), 0, 1)
 
-    # exposure, white balance, a soft vignette, sensor noise
+    return _expose(base, capture, camera_index, frame), visible
+
+
+def _expose(base: np.ndarray, capture: SynthCapture, camera_index: int, noise_key: int) -> np.ndarray:
+    """The camera's response: exposure, white balance, a soft vignette and sensor noise -> uint8."""
+    H, W = base.shape[:2]
     gain = capture.appearance["exposure"][camera_index] * capture.appearance["white_balance"][camera_index]
-    vign = _vignette(W, H)
-    rng = np.random.default_rng([capture.appearance["noise_seed"], camera_index, frame])
-    img = base * (gain[None, None, :] * vign[..., None]).astype(np.float32)
-    img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(o.noise)
-    return np.clip(img + 0.5, 0, 255).astype(np.uint8), visible
+    rng = np.random.default_rng([capture.appearance["noise_seed"], camera_index, noise_key])
+    img = base * (gain[None, None, :] * _vignette(W, H)[..., None]).astype(np.float32)
+    img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(capture.options.noise)
+    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 
 _VIGNETTE_CACHE: dict = {}
@@ -504,16 +508,10 @@ def _vignette(W: int, H: int) -> np.ndarray:
 
 def render_background(capture: SynthCapture, camera_index: int, frame: int = 0) -> np.ndarray:
     """The empty backdrop as camera `camera_index` sees it (a background plate frame)."""
-    o = capture.options
-    cam = capture.cameras.cameras[camera_index]
-    W, H = cam.size
-    gain = capture.appearance["exposure"][camera_index] * capture.appearance["white_balance"][camera_index]
-    rng = np.random.default_rng([capture.appearance["noise_seed"], camera_index, 10**6 + frame])
-    img = np.empty((H, W, 3), np.float32)
-    img[:] = _BACKDROP_RGB
-    img *= (gain[None, None, :] * _vignette(W, H)[..., None]).astype(np.float32)
-    img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(o.noise)
-    return np.clip(img + 0.5, 0, 255).astype(np.uint8)
+    W, H = capture.cameras.cameras[camera_index].size
+    base = np.empty((H, W, 3), np.float32)
+    base[:] = _BACKDROP_RGB
+    return _expose(base, capture, camera_index, 10**6 + frame)  # noise independent of the capture's
 
 
 # ---------------------------------------------------------------------------

@@ -21,7 +21,7 @@ import numpy as np
 import pandas as pd
 
 from .camera import CameraGroup, dlt_blocks, dlt_solve
-from .tables import POINTS3D, TRACKS2D, conform, empty
+from .tables import POINTS3D, conform, empty
 
 __all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "fill_gaps"]
 

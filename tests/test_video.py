@@ -10,7 +10,6 @@ def test_ntsc_rate_is_exact():
 
 
 def test_write_read_and_seek(tmp_path):
-    rng = np.random.default_rng(0)
     frames = []
     for i in range(20):
         img = np.full((64, 96, 3), 15 * (i % 5), np.uint8)

@@ -41,7 +41,7 @@ import pandas as pd
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
-from .camera import Camera, CameraGroup
+from .camera import Camera, CameraGroup, distort_normalized
 from .errors import HairlabError
 
 __all__ = [
@@ -315,13 +315,8 @@ def _project(Xc: np.ndarray, intr: np.ndarray) -> np.ndarray:
 
     intr = fx, fy, cx, cy, k1, k2, p1, p2, k3 (OpenCV's model).
     """
-    x = Xc[:, 0] / Xc[:, 2]
-    y = Xc[:, 1] / Xc[:, 2]
-    fx, fy, cx, cy, k1, k2, p1, p2, k3 = intr.T
-    r2 = x * x + y * y
-    radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
-    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    fx, fy, cx, cy, *coeffs = intr.T
+    xd, yd = distort_normalized(Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2], *coeffs)
     return np.stack([fx * xd + cx, fy * yd + cy], axis=1)
 
 

@@ -151,12 +151,17 @@ def distort(x: np.ndarray, y: np.ndarray, matrix: np.ndarray, dist: np.ndarray) 
 
     Same result as ``cv2.projectPoints`` (tested), without its per-call overhead.
     """
-    k1, k2, p1, p2, k3 = dist[:5]
+    xd, yd = distort_normalized(x, y, *dist[:5])
+    return np.stack([matrix[0, 0] * xd + matrix[0, 1] * yd + matrix[0, 2], matrix[1, 1] * yd + matrix[1, 2]], axis=1)
+
+
+def distort_normalized(x, y, k1, k2, p1, p2, k3):
+    """OpenCV's lens model on normalised coordinates; coefficients may be scalars or per-point arrays."""
     r2 = x * x + y * y
     radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
-    return np.stack([matrix[0, 0] * xd + matrix[0, 1] * yd + matrix[0, 2], matrix[1, 1] * yd + matrix[1, 2]], axis=1)
+    return xd, yd
 
 
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)

@@ -210,14 +210,15 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
     by_key = {k: g[["x", "y"]].to_numpy() for k, g in det.groupby(["camera", "frame", "color"], sort=False)}
     xs = np.full((n_frames, C, M, 2), np.nan)
     status = np.full((n_frames, C, M), "lost", dtype=object)
-    X = np.full((n_frames, M, 3), np.nan)
     start = int(seeds.frame.min()) if len(seeds) else n_frames
 
     seed_obs = tracks_to_array(seeds[seeds.frame == start], names, points, 1)[:, :M]  # (C, M, 2)
     X0, _ = triangulate_points(cameras, seed_obs, threshold=threshold)
 
-    def match(Xp, f, g, out_xy, out_status):
-        """Match projections of Xp into every camera; fills out_xy (C, M, 2)."""
+    def match(Xp, f, g):
+        """Match projections of Xp into every camera: (C, M, 2) pixels and (C, M) status."""
+        out_xy = np.full((C, M, 2), np.nan)
+        out_status = np.full((C, M), "lost", dtype=object)
         for ci, cam in enumerate(cameras.cameras):
             pred = cam.project(Xp)
             depth = cam.world_to_camera(Xp)[:, 2]
@@ -232,6 +233,7 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
                 idx = sel[ok][r]
                 out_xy[ci, idx] = dets[c]
                 out_status[ci, idx] = "tracked"
+        return out_xy, out_status
 
     prev = X0
     prev2 = np.full_like(X0, np.nan)
@@ -242,13 +244,11 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
         else:
             vel = np.where(np.isfinite(prev2), prev - prev2, 0.0)
             Xp = prev + vel
-        obs = np.full((C, M, 2), np.nan)
-        st = np.full((C, M), "lost", dtype=object)
-        match(Xp, f, gate, obs, st)
+        obs, _ = match(Xp, f, gate)
         if f == start:  # the user's labels hold in their frame
             lab = np.isfinite(seed_obs).all(axis=-1)
             obs[lab] = seed_obs[lab]
-        Xf, used = triangulate_points(cameras, obs, threshold=threshold)
+        Xf, _ = triangulate_points(cameras, obs, threshold=threshold)
         lost = ~np.isfinite(Xf).all(axis=1)
         # a lost point moves with the measured neighbours on its own strand (chain structure)
         moved = np.where(np.isfinite(Xf).all(axis=1)[:, None] & np.isfinite(prev), Xf - prev, np.nan)
@@ -261,16 +261,14 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
         base = np.where(np.isfinite(prev), prev, Xp)
         Xf[lost] = np.where(np.isfinite(follow[lost]), base[lost] + follow[lost], base[lost])
         # second pass around the reprojection: recovers views the first pass missed or got wrong
-        obs2 = np.full((C, M, 2), np.nan)
-        st2 = np.full((C, M), "lost", dtype=object)
-        match(Xf, f, refine_gate, obs2, st2)
+        obs2, st2 = match(Xf, f, refine_gate)
         if f == start:
             obs2[lab] = seed_obs[lab]
             st2[lab] = "labelled"
         X3, _ = triangulate_points(cameras, obs2, threshold=threshold)
         good = np.isfinite(X3).all(axis=1)
         Xf[good] = X3[good]
-        xs[f], status[f], X[f] = obs2, st2, Xf
+        xs[f], status[f] = obs2, st2
         # a point measured this frame keeps its velocity; one still lost holds (no extrapolation)
         prev2 = np.where(good[:, None], prev, Xf)
         prev = Xf

@@ -68,11 +68,20 @@ def main() -> None:
     a = ap.parse_args()
     from hairlab.triangulate import triangulate_points
 
+    import numba
+
     group, truth, p = make_input(a.frames, a.points)
+    triangulate_points(group, p[:, :100])  # compile (or load the cached machine code) outside the timing
     rows = []
     t = time.perf_counter()
     X, _ = triangulate_points(group, p)
-    rows.append(summary("hairlab robust", X, truth, time.perf_counter() - t))
+    rows.append(summary(f"hairlab robust ({numba.get_num_threads()} threads)", X, truth, time.perf_counter() - t))
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    t = time.perf_counter()
+    X, _ = triangulate_points(group, p)
+    rows.append(summary("hairlab robust (1 thread)", X, truth, time.perf_counter() - t))
+    numba.set_num_threads(threads)
     t = time.perf_counter()
     X = group.triangulate(p)
     rows.append(summary("hairlab dlt", X, truth, time.perf_counter() - t))
@@ -91,12 +100,14 @@ def main() -> None:
             rows.append(summary("aniposelib", np.load(Path(tmp) / "out.npy"), truth, seconds))
     print(f"input: 8 cameras x {a.points} points x {a.frames} frames, 0.3 px noise, 30 % views missing, "
           f"3 % outlier views")
-    print(f"{'method':<16}{'seconds':>9}{'covered':>9}{'median mm':>11}{'RMSE mm':>9}{'p99 mm':>8}")
+    print(f"{'method':<30}{'seconds':>9}{'covered':>9}{'median mm':>11}{'RMSE mm':>9}{'p99 mm':>8}")
     for r in rows:
-        print(f"{r['method']:<16}{r['seconds']:>9.2f}{100 * r['covered']:>8.1f}%{r['median_mm']:>11.3f}"
+        print(f"{r['method']:<30}{r['seconds']:>9.2f}{100 * r['covered']:>8.1f}%{r['median_mm']:>11.3f}"
               f"{r['rmse_mm']:>9.3f}{r['p99_mm']:>8.3f}")
-    if len(rows) == 3:
-        print(f"speed ratio aniposelib / hairlab robust: {rows[2]['seconds'] / rows[0]['seconds']:.1f}x")
+    if rows[-1]["method"] == "aniposelib":
+        ani = rows[-1]["seconds"]
+        print(f"speed ratio aniposelib / hairlab robust: {ani / rows[0]['seconds']:.1f}x "
+              f"({ani / rows[1]['seconds']:.1f}x on one thread)")
     else:
         print("(aniposelib not run: pass --aniposelib-python, or `make bench-triangulate`)")
 

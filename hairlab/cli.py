@@ -137,8 +137,40 @@ def triangulate(session, progress):
 @main.command(context_settings=CONTEXT)
 @SESSION
 @_command
+def strands(session, progress):
+    """Clean and densify strands, build hair cards -> output/strands.parquet, roots.parquet, cards.parquet."""
+    from .io import read_parquet
+    from .pipeline import run_strands
+    from .tables import STRANDS
+
+    out = run_strands(session, progress=progress)
+    st = read_parquet(out["strands"], list(STRANDS))
+    kinds = st.drop_duplicates("strand").kind.value_counts()
+    click.echo(", ".join(f"{kinds.get(k, 0)} {k}" for k in ("captured", "densified", "interior"))
+               + f" strands x {st.node.max() + 1} nodes x {st.frame.nunique()} frames")
+    for p in out.values():
+        click.echo(p)
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@click.option("--format", "formats", multiple=True, type=click.Choice(["usd", "gltf", "csv"]),
+              help="usd (output/hair.usda), gltf (output/hair.glb) or csv (output/strands.csv); "
+                   "repeat for several. Default: [export] formats.")
+@_command
+def export(session, formats, progress):
+    """Export strands and hair cards for Maya, Blender, Houdini (USD) and game engines (glTF)."""
+    from .pipeline import run_export
+
+    for p in run_export(session, formats or None, progress=progress).values():
+        click.echo(p)
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@_command
 def run(session, progress):
-    """Run every stage in order (detect, track, triangulate)."""
+    """Run every stage in order (detect, track, triangulate, strands, export)."""
     from .pipeline import run as run_all
 
     report = run_all(session, progress=progress)

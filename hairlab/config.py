@@ -30,7 +30,7 @@ from .tables import DYES
 
 __all__ = [
     "Config", "CaptureConfig", "HairConfig", "LabelsConfig", "DetectConfig",
-    "TrackConfig", "TriangulateConfig", "load_config", "config_from_dict", "config_to_dict",
+    "TrackConfig", "TriangulateConfig", "StrandsConfig", "ExportConfig", "EXPORT_FORMATS", "load_config", "config_from_dict", "config_to_dict",
     "save_config",
 ]
 
@@ -99,9 +99,44 @@ class TriangulateConfig:
     outlier_threshold: float = 3.0
     #: the two cameras of method = "parallel" (default: the first two of [capture.videos])
     stereo_pair: list[str] = field(default_factory=list)
-    fill: str = "paper"
-    #: gaps of at most this many frames are interpolated linearly, longer ones hold (§4.4: "under 5")
+    #: "spline" (short gaps cubic, long gaps follow the neighbours) or "paper" (linear, then hold)
+    fill: str = "spline"
+    #: gaps of at most this many frames are interpolated in time, longer ones are filled
+    #: from the neighbours ("spline") or hold ("paper"); §4.4: "under 5"
     max_interpolated_gap: int = 4
+
+
+@dataclass(frozen=True)
+class StrandsConfig:
+    #: "default" (rejected points refilled, the root follows the head) or "paper"
+    #: (rejected points take the previous frame, the root stays still)
+    method: str = "default"
+    #: nodes per strand after spline resampling (node 0 = root)
+    nodes: int = 16
+    #: a stripe where the strand bends more than this (degrees, eq. 4) is rejected
+    angle_threshold: float = 60.0
+    #: root to stripe 0 (metres); 0 = one stripe spacing
+    root_offset: float = 0.0
+    #: temporal smoothing, Gaussian sigma in frames (0 = off); never moves a measured
+    #: point further than its measurement error
+    smoothing: float = 0.0
+    #: d: new strands between each pair of neighbouring strands (eq. 6)
+    densify: int = 1
+    #: m: interior layers under each surface strand, motion decaying toward the scalp (eq. 7)
+    layers: int = 0
+    #: surface-to-scalp depth of the interior layers (metres)
+    layer_depth: float = 0.01
+    #: hair-card width at the root (metres) and at the tip (fraction of the root width)
+    card_width: float = 0.02
+    card_taper: float = 0.5
+
+
+@dataclass(frozen=True)
+class ExportConfig:
+    #: what ``hairlab run`` exports: any of "usd", "gltf", "csv"
+    formats: list[str] = field(default_factory=lambda: ["usd"])
+    #: "usda" (text) or "usdc" (binary)
+    usd_format: str = "usda"
 
 
 @dataclass(frozen=True)
@@ -112,6 +147,8 @@ class Config:
     detect: DetectConfig = field(default_factory=DetectConfig)
     track: TrackConfig = field(default_factory=TrackConfig)
     triangulate: TriangulateConfig = field(default_factory=TriangulateConfig)
+    strands: StrandsConfig = field(default_factory=StrandsConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
 
     @property
     def cameras(self) -> list[str]:
@@ -126,8 +163,12 @@ _CHOICES = {
     ("detect", "method"): ("paper",),
     ("track", "method"): ("multiview", "nearest"),
     ("triangulate", "method"): ("robust", "dlt", "parallel"),
-    ("triangulate", "fill"): ("paper",),
+    ("triangulate", "fill"): ("spline", "paper"),
+    ("strands", "method"): ("default", "paper"),
+    ("export", "usd_format"): ("usda", "usdc"),
 }
+
+EXPORT_FORMATS = ("usd", "gltf", "csv")
 
 
 def _check_type(value, tp, where: str, path) -> object:
@@ -244,6 +285,22 @@ def _check_semantics(cfg: Config, path) -> None:
         raise HairlabError(path, "triangulate.method = 'parallel' needs two cameras")
     if cfg.triangulate.max_interpolated_gap < 0:
         raise HairlabError(path, "triangulate.max_interpolated_gap must be >= 0")
+    st = cfg.strands
+    if st.nodes < 2:
+        raise HairlabError(path, "strands.nodes must be at least 2")
+    if not 0 < st.angle_threshold <= 180:
+        raise HairlabError(path, "strands.angle_threshold must be in (0, 180] degrees")
+    for key in ("root_offset", "smoothing", "layer_depth"):
+        if getattr(st, key) < 0:
+            raise HairlabError(path, f"strands.{key} must be >= 0")
+    for key in ("densify", "layers"):
+        if getattr(st, key) < 0:
+            raise HairlabError(path, f"strands.{key} must be >= 0")
+    if st.card_width <= 0 or not 0 < st.card_taper <= 1:
+        raise HairlabError(path, "strands.card_width must be positive and strands.card_taper in (0, 1]")
+    for f in cfg.export.formats:
+        if f not in EXPORT_FORMATS:
+            raise HairlabError(path, f"export.formats: unknown format '{f}' (use {', '.join(EXPORT_FORMATS)})")
 
 
 def load_config(path: str | os.PathLike) -> Config:

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["compare_points3d", "point_errors"]
+__all__ = ["compare_points3d", "point_errors", "oracle_tracks"]
 
 KEY = ["frame", "strand", "stripe"]
 
@@ -55,3 +55,60 @@ def compare_points3d(points3d: pd.DataFrame, truth3d: pd.DataFrame, *, within_mm
         "median_mm": med, "rmse_mm": rmse, "measured": float(meas.mean()) if len(m) else float("nan"),
         "measured_median_mm": mmed, "measured_rmse_mm": mrmse,
     }
+
+
+def oracle_tracks(detections: pd.DataFrame, truth2d: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
+                  tolerance: float = 3.0, min_visible: float = 0.0) -> pd.DataFrame:
+    """Tracks with every identity right: each detection named after the true stripe it belongs to.
+
+    For judging the stages after tracking on their own (triangulation, filling,
+    strands). Per camera and frame, detections and visible projected truth points of
+    the same dye are matched one-to-one (Hungarian, on pixel distance) within
+    `tolerance` pixels; the detection's own centroid is kept, so the detector's
+    error stays in.
+
+    Parameters
+    ----------
+    detections : pandas.DataFrame
+        :data:`~hairlab.tables.DETECTIONS`.
+    truth2d : pandas.DataFrame
+        :data:`~hairlab.tables.TRUTH2D`.
+    stripe_colors : dict
+        Strand -> dye per stripe.
+    tolerance : float
+        Pixels.
+    min_visible : float
+        Truth points less visible than this are not matched.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`~hairlab.tables.TRACKS2D` with status ``"tracked"``.
+    """
+    from scipy.optimize import linear_sum_assignment
+    from scipy.spatial import cKDTree
+
+    from .tables import TRACKS2D, conform, empty
+
+    t = truth2d[truth2d.in_frame & (truth2d.visible > min_visible)].copy()
+    t["color"] = [stripe_colors[s][j] for s, j in zip(t.strand, t.stripe)]
+    rows = []
+    det_groups = dict(tuple(detections.groupby(["camera", "frame", "color"])))
+    for key, tg in t.groupby(["camera", "frame", "color"]):
+        dg = det_groups.get(key)
+        if dg is None:
+            continue
+        tp, dp = tg[["x", "y"]].to_numpy(), dg[["x", "y"]].to_numpy()
+        # sparse cost: pairs within the tolerance only
+        pairs = cKDTree(tp).query_ball_point(dp, tolerance)
+        cost = np.full((len(dp), len(tp)), 1e6)
+        for i, js in enumerate(pairs):
+            for j in js:
+                cost[i, j] = np.hypot(*(dp[i] - tp[j]))
+        r, c = linear_sum_assignment(cost)
+        ok = cost[r, c] <= tolerance
+        for i, j in zip(r[ok], c[ok]):
+            rows.append((key[0], key[1], tg.strand.iat[j], int(tg.stripe.iat[j]), dp[i, 0], dp[i, 1], "tracked"))
+    if not rows:
+        return empty(TRACKS2D)
+    return conform(pd.DataFrame(rows, columns=list(TRACKS2D)), TRACKS2D)

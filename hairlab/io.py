@@ -20,15 +20,19 @@ __all__ = ["atomic_path", "write_parquet", "write_csv", "write_text", "read_parq
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike):
+def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp"):
     """Yield a temporary path next to `path`; rename it onto `path` on success.
 
     On any exception the temporary file is removed and `path` is untouched.
+    `suffix` ends the temporary name (for writers that pick a format by extension).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; outputs get the usual permissions
     try:
         yield Path(tmp)
         os.replace(tmp, path)

@@ -1,9 +1,10 @@
 """The stages run on a session: each reads its inputs, writes one table atomically.
 
-``video -> detections -> tracks2d -> points3d``. The CLI, the napari plugin
-and notebooks call these; each stage is a thin wrapper over the pure
-functions of its module (:mod:`hairlab.detect`, :mod:`hairlab.track`,
-:mod:`hairlab.triangulate`).
+``video -> detections -> tracks2d -> points3d -> strands (+ roots, cards) -> exports``.
+The CLI, the napari plugin and notebooks call these; each stage is a thin
+wrapper over the pure functions of its module (:mod:`hairlab.detect`,
+:mod:`hairlab.track`, :mod:`hairlab.triangulate`, :mod:`hairlab.strands`,
+:mod:`hairlab.export`).
 """
 
 from __future__ import annotations
@@ -19,11 +20,12 @@ from tqdm.auto import tqdm
 from .detect import background_plate, detect_video
 from .io import read_parquet, write_parquet
 from .session import Session
-from .tables import DETECTIONS, POINTS3D, TRACKS2D, conform
+from .tables import CARDS, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform
 from .track import track
 from .triangulate import fill_gaps, triangulate_tracks
 
-__all__ = ["run_detect", "run_track", "run_triangulate", "run", "RunReport"]
+__all__ = ["run_detect", "run_track", "run_triangulate", "run_strands", "run_export", "run", "RunReport",
+           "pixel_size"]
 
 
 def _session(session) -> Session:
@@ -66,8 +68,74 @@ def run_triangulate(session, *, progress: bool = False) -> Path:
                              stripes_per_strand=cfg.hair.stripes_per_strand, n_frames=s.n_frames,
                              method=cfg.triangulate.method, stereo_pair=cfg.triangulate.stereo_pair or None,
                              threshold=cfg.triangulate.outlier_threshold)
-    pts = fill_gaps(pts, method=cfg.triangulate.fill, max_interpolated_gap=cfg.triangulate.max_interpolated_gap)
+    pts = fill_gaps(pts, method=cfg.triangulate.fill, max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
+                    spacing=cfg.hair.stripe_spacing)
     return write_parquet(pts, s.output("points3d"))
+
+
+def pixel_size(cameras, points: np.ndarray) -> float:
+    """Metres per pixel at the capture: median over cameras of distance / focal length."""
+    c = np.nanmean(points.reshape(-1, 3), axis=0)
+    sizes = [np.linalg.norm(cam.rotation_matrix @ c + cam.tvec) / (0.5 * (cam.matrix[0, 0] + cam.matrix[1, 1]))
+             for cam in cameras.cameras]
+    return float(np.median(sizes))
+
+
+def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
+    """Clean, resample and densify the strands, build the cards.
+
+    Writes ``output/strands.parquet`` (:data:`~hairlab.tables.STRANDS`),
+    ``output/roots.parquet`` and ``output/cards.parquet``.
+    """
+    from .strands import build_cards, build_strands, head_center
+
+    s = _session(session)
+    cfg, st = s.config, s.config.strands
+    pts = read_parquet(s.output("points3d"), list(POINTS3D))
+    px = pixel_size(s.calibration, pts[["x", "y", "z"]].to_numpy()) if st.smoothing > 0 else None
+    with tqdm(total=2, desc="strands", unit="step", disable=not progress) as bar:
+        strands, _, roots = build_strands(
+            pts, spacing=cfg.hair.stripe_spacing, method=st.method, nodes=st.nodes,
+            angle_threshold=st.angle_threshold, root_offset=st.root_offset or None, smoothing=st.smoothing,
+            pixel_size=px, densify_count=st.densify, layers=st.layers, layer_depth=st.layer_depth,
+            max_interpolated_gap=cfg.triangulate.max_interpolated_gap, return_parts=True)
+        bar.update()
+        cards = build_cards(strands, head_center(roots), width=st.card_width, taper=st.card_taper)
+        bar.update()
+    return {
+        "strands": write_parquet(strands, s.output("strands")),
+        "roots": write_parquet(roots, s.output("roots")),
+        "cards": write_parquet(cards, s.output("cards")),
+    }
+
+
+def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Path]:
+    """Export the strands and cards: ``usd`` -> ``output/hair.usda`` (or ``.usdc``),
+    ``gltf`` -> ``output/hair.glb``, ``csv`` -> ``output/strands.csv``."""
+    from .config import EXPORT_FORMATS
+    from .export import write_gltf, write_strands_csv, write_usd
+    from .strands import head_center
+
+    s = _session(session)
+    cfg = s.config
+    formats = list(formats or cfg.export.formats)
+    for f in formats:
+        if f not in EXPORT_FORMATS:
+            raise ValueError(f"formats: unknown export format {f!r} (known: {', '.join(EXPORT_FORMATS)})")
+    strands = read_parquet(s.output("strands"), list(STRANDS))
+    out = {}
+    for f in tqdm(formats, desc="export", unit="file", disable=not progress):
+        if f == "usd":
+            cards = read_parquet(s.output("cards"), list(CARDS))
+            out["usd"] = write_usd(s.root / "output" / f"hair.{cfg.export.usd_format}", strands, cards,
+                                   fps=cfg.capture.fps)
+        elif f == "gltf":
+            roots = read_parquet(s.output("roots"), list(ROOTS))
+            out["gltf"] = write_gltf(s.root / "output" / "hair.glb", strands, head_center(roots),
+                                     fps=cfg.capture.fps, width=cfg.strands.card_width, taper=cfg.strands.card_taper)
+        else:
+            out["csv"] = write_strands_csv(s.root / "output" / "strands.csv", strands)
+    return out
 
 
 @dataclass
@@ -96,7 +164,7 @@ class RunReport:
 
 
 def run(session, *, progress: bool = False) -> RunReport:
-    """Run every stage in order: detect, track, triangulate."""
+    """Run every stage in order: detect, track, triangulate, strands, export (``[export] formats``)."""
     t0 = time.perf_counter()
     s = _session(session)
     s.validate()
@@ -105,6 +173,8 @@ def run(session, *, progress: bool = False) -> RunReport:
         "tracks2d": run_track(s, progress=progress),
         "points3d": run_triangulate(s, progress=progress),
     }
+    outputs.update(run_strands(s, progress=progress))
+    outputs.update(run_export(s, progress=progress))
     pts = read_parquet(outputs["points3d"], list(POINTS3D))
     measured = pts.status == "measured"
     med = float(np.nanmedian(pts.reprojection_error[measured])) if measured.any() else float("nan")

@@ -35,6 +35,9 @@ OUTPUTS = {
     "detections": "detections.parquet",
     "tracks2d": "tracks2d.parquet",
     "points3d": "points3d.parquet",
+    "strands": "strands.parquet",
+    "roots": "roots.parquet",
+    "cards": "cards.parquet",
 }
 
 
@@ -70,7 +73,7 @@ class Session:
         return self.root / "output"
 
     def output(self, name: str) -> Path:
-        """Path of an output table: ``detections``, ``tracks2d`` or ``points3d``."""
+        """Path of an output table: ``detections``, ``tracks2d``, ``points3d``, ``strands``, ``roots``, ``cards``."""
         return self.output_dir / OUTPUTS[name]
 
     def video_path(self, camera: str) -> Path:

@@ -11,6 +11,7 @@ session::
     OUT/truth/points3d.parquet       frame, strand, stripe, x, y, z (stripe centres, metres)
     OUT/truth/points2d.parquet       camera, frame, strand, stripe, x, y, visible, in_frame
     OUT/truth/head.parquet           frame, x, y, z, yaw (head centre and rotation)
+    OUT/truth/roots.parquet          frame, strand, x, y, z (the scalp end of each strand)
 
 Rendering is geometrically exact: each strand is a ribbon of constant width
 whose projected centreline passes through the projected simulation nodes;
@@ -38,7 +39,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .camera import Camera, CameraGroup, look_at
-from .config import CaptureConfig, Config, HairConfig, LabelsConfig, save_config
+from .config import CaptureConfig, Config, HairConfig, LabelsConfig, StrandsConfig, save_config
 from .io import write_csv, write_parquet
 from .tables import DYES, LABELS, TRUTH2D, TRUTH3D, conform
 from .video import write_video
@@ -595,6 +596,11 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
     write_parquet(truth2d, truth / "points2d.parquet")
     write_parquet(pd.DataFrame(capture.head, columns=["x", "y", "z", "yaw"]).rename_axis("frame").reset_index(),
                   truth / "head.parquet")
+    F, S = capture.nodes.shape[:2]
+    r = capture.nodes[:, :, 0]
+    write_parquet(pd.DataFrame({"frame": np.repeat(np.arange(F), S), "strand": np.tile(capture.strand_names, F),
+                                "x": r[..., 0].ravel(), "y": r[..., 1].ravel(), "z": r[..., 2].ravel()}),
+                  truth / "roots.parquet")
 
     # the user's first-frame clicks: every stripe at least half visible, a pixel or so off
     label_cams = list(o.label_cameras) if o.label_cameras is not None else cams.names
@@ -618,6 +624,9 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
         hair=HairConfig(strands=capture.strand_names, stripe_colors=capture.stripe_colors,
                         stripes_per_strand=o.stripes, stripe_spacing=o.spacing),
         labels=LabelsConfig(),
+        # what the user would measure with a ruler: scalp to the first stripe centre
+        strands=StrandsConfig(root_offset=round(float(np.mean(np.linalg.norm(
+            capture.stripe_points[:, :, 0] - capture.nodes[:, :, 0], axis=-1))), 4)),
     )
     save_config(cfg, session / "hairlab.toml")
     meta = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(o).items()}

@@ -2,7 +2,7 @@
 
 Each stage owns one table with fixed columns::
 
-    video -> DETECTIONS -> TRACKS2D (+ LABELS) -> POINTS3D
+    video -> DETECTIONS -> TRACKS2D (+ LABELS) -> POINTS3D -> STRANDS (+ ROOTS) -> CARDS
 
 Column order and dtypes live here; every stage builds its output with
 :func:`empty` / :func:`conform` so an empty result is still correctly typed.
@@ -14,7 +14,8 @@ import numpy as np
 import pandas as pd
 
 __all__ = [
-    "DETECTIONS", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D",
+    "DETECTIONS", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS",
+    "STRAND_KINDS",
     "DYES", "TRACK_STATUS", "POINT_STATUS", "empty", "conform",
 ]
 
@@ -45,6 +46,24 @@ POINTS3D = {
     "x": "float64", "y": "float64", "z": "float64",
     "reprojection_error": "float64", "n_cameras": "int64", "status": "str",
     "cameras": "str",  # the cameras a point was triangulated from, comma-separated
+}
+#: Kind of a strand: captured (from stripes), densified (between neighbours, eq. 6), interior (eq. 7).
+STRAND_KINDS = ("captured", "densified", "interior")
+
+STRANDS = {
+    "frame": "int64", "strand": "str", "node": "int64",
+    "x": "float64", "y": "float64", "z": "float64", "kind": "str",
+}
+#: strand roots per frame, with the head motion (head frame -> world: p = R q + t) of that frame
+ROOTS = {
+    "frame": "int64", "strand": "str", "x": "float64", "y": "float64", "z": "float64",
+    **{f"r{i}{j}": "float64" for i in range(3) for j in range(3)},
+    "tx": "float64", "ty": "float64", "tz": "float64",
+}
+#: hair-card vertices: two per strand node (left, right edge), driven by joint = node
+CARDS = {
+    "frame": "int64", "strand": "str", "vertex": "int64", "joint": "int64",
+    "x": "float64", "y": "float64", "z": "float64", "u": "float64", "v": "float64", "kind": "str",
 }
 TRUTH3D = {
     "frame": "int64", "strand": "str", "stripe": "int64",

@@ -17,10 +17,12 @@ Example
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import pandas as pd
 
-from .camera import CameraGroup, dlt_blocks, dlt_solve
+from .camera import CameraGroup
 from .tables import POINTS3D, conform, empty
 
 __all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "fill_gaps"]
@@ -55,64 +57,16 @@ def tracks_to_array(tracks2d: pd.DataFrame, cameras: list[str], points: pd.Multi
     return out
 
 
-def _view_errors(X: np.ndarray, und: np.ndarray, E: np.ndarray, f: np.ndarray) -> np.ndarray:
-    """(C, N) distances in normalised coordinates scaled by each camera's focal length (about pixels)."""
-    err = np.empty(und.shape[:2])
-    for c in range(len(E)):
-        Xc = X @ E[c, :, :3].T + E[c, :, 3]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            d = Xc[:, :2] / Xc[:, 2:3] - und[c]
-            err[c] = np.sqrt(np.sum(d * d, axis=1)) * f[c]
-        err[c, ~(Xc[:, 2] > 0)] = np.inf  # behind the camera: certainly wrong
-    return err
-
-
-def _gauss_newton(X, und, E, f, use, iterations=3):
-    """Refine points to minimise the focal-scaled reprojection error over the used views.
-
-    With Xc = R X + t, x = Xc1/Xc3, y = Xc2/Xc3, the Jacobian rows are (R1 - x R3)/z and
-    (R2 - y R3)/z, so the normal matrix and gradient are weighted sums of constant
-    per-camera blocks, formed (like the DLT) as matrix products over all points at once.
-    """
-    C = len(E)
-    R = E[:, :, :3]
-    HQ = np.stack([np.stack([np.outer(r[0], r[0]) + np.outer(r[1], r[1]),
-                             -(np.outer(r[0], r[2]) + np.outer(r[2], r[0])),
-                             -(np.outer(r[1], r[2]) + np.outer(r[2], r[1])),
-                             np.outer(r[2], r[2])]) for r in R]).reshape(4 * C, 9)
-    GQ = R.reshape(3 * C, 3)  # rows R1, R2, R3 of each camera
-    X = X.copy()
-    ok = np.isfinite(X).all(axis=1) & (use.sum(axis=0) >= 2)
-    un = np.nan_to_num(und)
-    N = len(X)
-    for _ in range(iterations):
-        WH = np.empty((N, C, 4))
-        WG = np.empty((N, C, 3))
-        for c in range(C):
-            Xc = X @ R[c].T + E[c, :, 3]
-            z = np.where(np.abs(Xc[:, 2]) > 1e-12, Xc[:, 2], 1e-12)
-            x, y = Xc[:, 0] / z, Xc[:, 1] / z
-            w = np.where(use[c] & ok, f[c] ** 2, 0.0)
-            rx, ry = x - un[c, :, 0], y - un[c, :, 1]
-            wz2, wz = w / (z * z), w / z
-            WH[:, c] = np.stack([wz2, wz2 * x, wz2 * y, wz2 * (x * x + y * y)], axis=1)
-            WG[:, c] = np.stack([wz * rx, wz * ry, -wz * (x * rx + y * ry)], axis=1)
-        H = (WH.reshape(N, 4 * C) @ HQ).reshape(N, 3, 3)
-        g = WG.reshape(N, 3 * C) @ GQ
-        H[~ok] = np.eye(3)
-        g[~ok] = 0.0
-        X -= np.linalg.solve(H, g[..., None])[..., 0]
-    return X
-
-
 def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bool = True, threshold: float = 3.0,
-                       refine: bool = True, chunk: int = 200_000) -> tuple[np.ndarray, np.ndarray]:
+                       refine: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """N-view triangulation, robust to wrong views, vectorised over all points.
 
-    DLT over every view; then, while a point's worst view reprojects farther than
-    `threshold` pixels and more than two views remain, that view is rejected and
-    the point re-triangulated; finally Gauss-Newton refinement of the reprojection
-    error over the views kept.
+    Per point: undistortion, DLT over every view; then, while the worst view
+    reprojects farther than `threshold` pixels and more than two views remain,
+    that view is rejected and the point re-triangulated; then Gauss-Newton
+    refinement of the reprojection error over the views kept; finally a point
+    whose kept views still disagree by more than `threshold` on average is
+    rejected. Runs as one compiled pass over the points (Numba, on all cores).
 
     Parameters
     ----------
@@ -125,8 +79,6 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
         Pixels.
     refine : bool
         Non-linear refinement after the linear solution.
-    chunk : int
-        Points per block (bounds memory).
 
     Returns
     -------
@@ -134,43 +86,34 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
         NaN where fewer than two views remain.
     used : (C, N) bool array
         The views each point was triangulated from.
+
+    Examples
+    --------
+    >>> from hairlab.synth import make_cameras
+    >>> group = make_cameras(4, (640, 360), np.random.default_rng(0))
+    >>> truth = np.array([[0.0, 0.0, 1.5], [0.05, -0.02, 1.45]])
+    >>> obs = group.project(truth)
+    >>> obs[0, 1] += 50.0                       # a wrong view
+    >>> X, used = triangulate_points(group, obs)
+    >>> bool(np.abs(X - truth).max() < 1e-6), used[:, 1].tolist()
+    (True, [False, True, True, True])
     """
+    from ._triangulate_engine import triangulate_kernel
+
     p = np.asarray(points2d, dtype=np.float64)
     if p.ndim != 3 or p.shape[0] != len(cameras) or p.shape[2] != 2:
         raise ValueError(f"points2d: expected shape ({len(cameras)}, N, 2), got {p.shape}")
+    if threshold <= 0:
+        raise ValueError(f"threshold: expected a positive number of pixels, got {threshold}")
     C, N, _ = p.shape
-    E = np.stack([c.extrinsics for c in cameras.cameras])
-    Q = dlt_blocks(E)
-    f = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cameras.cameras])
-    X = np.full((N, 3), np.nan)
-    used = np.zeros((C, N), bool)
-    for s in range(0, N, chunk):
-        sl = slice(s, min(N, s + chunk))
-        und = cameras.undistort_points(p[:, sl])
-        use = np.isfinite(und).all(axis=-1)
-        Xs = dlt_solve(und, Q, use)
-        if robust:
-            active = np.flatnonzero(use.sum(axis=0) > 2)  # only these have a view to spare
-            for _ in range(max(C - 2, 0)):
-                if not len(active):
-                    break
-                err = np.where(use[:, active], _view_errors(Xs[active], und[:, active], E, f), -np.inf)
-                worst = np.argmax(err, axis=0)
-                bad = (err[worst, np.arange(len(active))] > threshold) & (use[:, active].sum(axis=0) > 2)
-                idx = active[bad]
-                use[worst[bad], idx] = False
-                Xs[idx] = dlt_solve(und[:, idx], Q, use[:, idx])
-                active = idx[use[:, idx].sum(axis=0) > 2]
-        if refine:
-            Xs = _gauss_newton(Xs, und, E, f, use)
-        if robust:
-            # views that still disagree beyond the threshold (two-view points have no view to
-            # spare): a wrong measurement is worse than a gap the filler can bridge
-            err = np.where(use, _view_errors(Xs, und, E, f), 0.0)
-            mean = err.sum(axis=0) / np.maximum(use.sum(axis=0), 1)
-            use[:, mean > threshold] = False
-        Xs[use.sum(axis=0) < 2] = np.nan
-        X[sl], used[:, sl] = Xs, use
+    cams = cameras.cameras
+    K = np.ascontiguousarray(np.stack([c.matrix for c in cams]) if cams else np.zeros((0, 3, 3)))
+    dist = np.ascontiguousarray(np.stack([c.dist for c in cams]) if cams else np.zeros((0, 5)))
+    P = np.ascontiguousarray(np.stack([c.extrinsics for c in cams]) if cams else np.zeros((0, 3, 4)))
+    f = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cams], dtype=np.float64)
+    X = np.empty((N, 3))
+    used = np.empty((C, N), dtype=bool)
+    triangulate_kernel(np.ascontiguousarray(p), K, dist, P, f, robust, float(threshold), refine, 20, X, used)
     return X, used
 
 
@@ -258,29 +201,41 @@ def _camera_lists(used: np.ndarray, names: list[str]) -> np.ndarray:
     return labels[inv]
 
 
-def fill_gaps(points3d: pd.DataFrame, *, method: str = "paper", max_interpolated_gap: int = 4) -> pd.DataFrame:
-    """Fill frames in which a point was not measured.
+def fill_gaps(points3d: pd.DataFrame, *, method: str = "spline", max_interpolated_gap: int = 4,
+              spacing: float | None = None) -> pd.DataFrame:
+    """Fill frames in which a point was not measured, flagging how each was filled.
 
     Parameters
     ----------
     points3d : pandas.DataFrame
         :data:`~hairlab.tables.POINTS3D`, one row per frame x strand x stripe.
-    method : {"paper"}
+    method : {"spline", "paper"}
         ``"paper"`` (§4.4): a gap of at most `max_interpolated_gap` frames between two
         measurements is interpolated linearly (status ``"interpolated"``); a longer gap,
-        or one at the end, holds the last measured value (``"held"``); frames before the
-        first measurement hold the first one (``"held"``). A point never measured stays
-        ``"missing"``.
+        or one at either end, holds the nearest measured value (``"held"``).
+        ``"spline"`` (default): a short gap is bridged by a cubic (Hermite) curve that
+        matches the position and velocity of the measurements on either side
+        (``"interpolated"``); a long or end gap follows the motion of the point's
+        neighbours, the adjacent stripes of its strand and the same stripe of the two
+        nearest strands (``"pattern"``): from each side of the gap the point moves as
+        its known neighbours moved since that side, and the two estimates are blended
+        across the gap; where no neighbour is known, the nearest value is held
+        (``"held"``). A point never measured stays ``"missing"``.
     max_interpolated_gap : int
-        The paper's "under 5 frames".
+        The longest gap (frames) interpolated in time; the paper's "under 5 frames".
+    spacing : float, optional
+        Stripe spacing (metres). With ``"spline"``, a pattern-filled stripe is put back
+        at this distance from its root-side neighbour, as the strand holds it.
 
     Returns
     -------
     pandas.DataFrame
         The same rows, filled; measured rows are unchanged.
     """
-    if method != "paper":
-        raise ValueError(f"method: unknown fill method {method!r} (known: 'paper')")
+    if method not in ("spline", "paper"):
+        raise ValueError(f"method: unknown fill method {method!r} (known: 'spline', 'paper')")
+    if max_interpolated_gap < 0:
+        raise ValueError(f"max_interpolated_gap: expected >= 0, got {max_interpolated_gap}")
     if not len(points3d):
         return conform(points3d, POINTS3D) if set(POINTS3D) <= set(points3d.columns) else empty(POINTS3D)
     df = points3d.sort_values(["frame", "strand", "stripe"]).reset_index(drop=True)
@@ -294,26 +249,135 @@ def fill_gaps(points3d: pd.DataFrame, *, method: str = "paper", max_interpolated
     xyz = df[["x", "y", "z"]].to_numpy(dtype=np.float64).reshape(F, M, 3)
     status = df.status.to_numpy(dtype=object).reshape(F, M).copy()
     valid = np.isfinite(xyz).all(axis=-1) & (status == "measured")
-    idx = np.arange(F)[:, None].repeat(M, axis=1)
-    prev = np.maximum.accumulate(np.where(valid, idx, -1), axis=0)
-    nxt = np.minimum.accumulate(np.where(valid, idx, F)[::-1], axis=0)[::-1]
-    has_prev, has_next = prev >= 0, nxt < F
-    gap = nxt - prev - 1
-    cols = np.arange(M)[None].repeat(F, axis=0)
-    pv = xyz[np.clip(prev, 0, F - 1), cols]
-    nv = xyz[np.clip(nxt, 0, F - 1), cols]
-    missing = ~valid
-    interp = missing & has_prev & has_next & (gap <= max_interpolated_gap)
-    t = ((idx - prev) / np.maximum(nxt - prev, 1))[..., None]
     out = xyz.copy()
-    out[interp] = (pv + (nv - pv) * t)[interp]
-    hold_prev = missing & has_prev & ~interp
+    out[~valid] = np.nan
+    prev, nxt = _gap_bounds(valid)
+    gap = nxt - prev - 1
+    short = ~valid & (prev >= 0) & (nxt < F) & (gap <= max_interpolated_gap)
+    cols = np.broadcast_to(np.arange(M), (F, M))
+    pv, nv = xyz[np.clip(prev, 0, F - 1), cols], xyz[np.clip(nxt, 0, F - 1), cols]
+    t = ((np.arange(F)[:, None] - prev) / np.maximum(nxt - prev, 1))[..., None]
+    if method == "paper":
+        out[short] = (pv + (nv - pv) * t)[short]
+    else:
+        out[short] = _hermite(xyz, valid, prev, nxt, t)[short]
+    status[short] = "interpolated"
+    todo = ~valid & ~short & ((prev >= 0) | (nxt < F))
+    if method == "spline" and todo.any():
+        strands = df.strand.to_numpy()[:M]
+        stripes = df.stripe.to_numpy()[:M]
+        filled = _pattern_fill(out, todo, strands, stripes, spacing)
+        status[filled] = "pattern"
+        todo &= ~filled
+    hold_prev = todo & (prev >= 0)
+    hold_next = todo & (prev < 0)
     out[hold_prev] = pv[hold_prev]
-    hold_next = missing & ~has_prev & has_next
     out[hold_next] = nv[hold_next]
-    status[interp] = "interpolated"
     status[hold_prev | hold_next] = "held"
-    status[missing & ~has_prev & ~has_next] = "missing"
+    status[~valid & (prev < 0) & (nxt >= F)] = "missing"
     df[["x", "y", "z"]] = out.reshape(-1, 3)
     df["status"] = status.ravel()
     return conform(df, POINTS3D)
+
+
+def _gap_bounds(valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, M) bool -> index of the previous and next valid frame (-1 / F where none)."""
+    F = len(valid)
+    idx = np.broadcast_to(np.arange(F)[:, None], valid.shape)
+    prev = np.maximum.accumulate(np.where(valid, idx, -1), axis=0)
+    nxt = np.minimum.accumulate(np.where(valid, idx, F)[::-1], axis=0)[::-1]
+    return prev, nxt
+
+
+def _hermite(xyz, valid, prev, nxt, t):
+    """Cubic Hermite between the measurements bounding each gap, velocities by finite differences.
+
+    The velocity at a bound comes from the measurement beyond it when that one is
+    valid, else from the chord across the gap (which makes the curve linear).
+    """
+    F, M = valid.shape
+    cols = np.broadcast_to(np.arange(M), (F, M))
+    a, b = np.clip(prev, 0, F - 1), np.clip(nxt, 0, F - 1)
+    pa, pb = xyz[a, cols], xyz[b, cols]
+    span = np.maximum(b - a, 1)[..., None].astype(np.float64)
+    chord = (pb - pa) / span  # per frame
+    a1, b1 = np.clip(a - 1, 0, F - 1), np.clip(b + 1, 0, F - 1)
+    va = np.where((valid[a1, cols] & (a >= 1))[..., None], pa - xyz[a1, cols], chord)
+    vb = np.where((valid[b1, cols] & (b <= F - 2))[..., None], xyz[b1, cols] - pb, chord)
+    ma, mb = va * span, vb * span  # tangents in units of the gap's parameter t in [0, 1]
+    t2, t3 = t * t, t * t * t
+    return ((2 * t3 - 3 * t2 + 1) * pa + (t3 - 2 * t2 + t) * ma + (-2 * t3 + 3 * t2) * pb + (t3 - t2) * mb)
+
+
+def _nearest_strands(xyz: np.ndarray, strands: np.ndarray, stripes: np.ndarray, k: int = 2) -> dict:
+    """Each strand's `k` nearest strands by the mean distance between their stripes over time."""
+    names = list(dict.fromkeys(strands))
+    if len(names) < 2:
+        return {n: [] for n in names}
+    J = int(stripes.max()) + 1
+    mean = np.full((len(names), J, 3), np.nan)
+    pos = {n: i for i, n in enumerate(names)}
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a stripe never measured: all-NaN mean
+        mean[[pos[s] for s in strands], stripes] = np.nanmean(xyz, axis=0)
+    d = np.nanmean(np.linalg.norm(mean[:, None] - mean[None], axis=-1), axis=-1)
+    np.fill_diagonal(d, np.inf)
+    d = np.where(np.isfinite(d), d, np.inf)
+    return {n: [names[j] for j in np.argsort(d[i])[:k] if np.isfinite(d[i, j])] for i, n in enumerate(names)}
+
+
+def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2):
+    """Fill `todo` points of `out` (F, M, 3) in place from their neighbours' motion; returns what was filled."""
+    F, M = todo.shape
+    col = {(s, j): m for m, (s, j) in enumerate(zip(strands, stripes))}
+    near = _nearest_strands(out, strands, stripes)
+    # neighbour columns: stripes j-1, j+1 of the strand, then stripe j of the nearest strands
+    nb = np.full((M, 4), -1)
+    for m, (s, j) in enumerate(zip(strands, stripes)):
+        cand = [col.get((s, j - 1), -1), col.get((s, j + 1), -1)] + [col.get((n, j), -1) for n in near[s]]
+        nb[m, :len(cand)] = cand[:4]
+    filled = np.zeros_like(todo)
+    fr = np.arange(F)[:, None]
+    for _ in range(passes):
+        known = np.isfinite(out).all(axis=-1)
+        target = todo & ~filled
+        if not target.any():
+            break
+        prev, nxt = _gap_bounds(known)
+        est, wsum = np.zeros((F, M, 3)), np.zeros((F, M))
+        for side, bound in ((0, prev), (1, nxt)):
+            ok_b = (bound >= 0) & (bound < F)
+            b = np.clip(bound, 0, F - 1)
+            disp, cnt = np.zeros((F, M, 3)), np.zeros((F, M))
+            for k in range(nb.shape[1]):
+                n = nb[:, k]
+                has = (n >= 0)[None] & ok_b
+                nn = np.where(n >= 0, n, 0)
+                q_now = out[:, nn]  # (F, M, 3)
+                q_then = out[b, nn[None].repeat(F, 0)]
+                d = q_now - q_then
+                good = has & np.isfinite(d).all(axis=-1)
+                disp += np.where(good[..., None], d, 0.0)
+                cnt += good
+            base = out[b, np.broadcast_to(np.arange(M), (F, M))]
+            e = base + disp / np.maximum(cnt, 1)[..., None]
+            usable = (cnt > 0) & ok_b & np.isfinite(base).all(axis=-1)
+            # weight each side by the other side's distance: the nearer bound counts more
+            w = np.where(usable, np.where(side == 0, nxt - fr, fr - prev).astype(np.float64), 0.0)
+            w = np.where(usable & (w <= 0), 1.0, w)
+            est += np.where(usable[..., None], e * w[..., None], 0.0)
+            wsum += w
+        new = target & (wsum > 0)
+        out[new] = (est / np.maximum(wsum, 1e-12)[..., None])[new]
+        filled |= new
+    if spacing is not None and filled.any():
+        # held to the stripe spacing from the root side outwards
+        inner = np.array([col.get((s, j - 1), -1) for s, j in zip(strands, stripes)])
+        for j in np.unique(stripes):  # stripe by stripe: the inner one is final before the next
+            cols_j = np.flatnonzero((stripes == j) & (inner >= 0))
+            v = out[:, cols_j] - out[:, inner[cols_j]]
+            L = np.linalg.norm(v, axis=-1, keepdims=True)
+            fix = filled[:, cols_j] & np.isfinite(L[..., 0]) & (L[..., 0] > 1e-9)
+            held = out[:, inner[cols_j]] + spacing * v / np.where(L > 1e-9, L, 1.0)
+            out[:, cols_j] = np.where(fix[..., None], held, out[:, cols_j])
+    return filled

@@ -46,3 +46,28 @@ def test_synth_refuses_to_overwrite(tmp_path):
     assert hairlab(*args, "--force").returncode == 0
     r = hairlab("synth", tmp_path / "x", "--size", "big")
     assert r.returncode == 2 and "WIDTHxHEIGHT" in r.stderr
+
+
+def test_strands_and_export_commands(ran_capture, tmp_path):
+    import shutil
+
+    session = tmp_path / "s"
+    shutil.copytree(ran_capture["session"], session)
+    out = session / "output"
+    # `run` made the strands, the cards and the USD file
+    assert (out / "strands.parquet").exists() and (out / "hair.usda").exists()
+    r = hairlab("strands", session, "-q")
+    assert r.returncode == 0, r.stderr
+    assert "13 captured, 12 densified, 0 interior strands x 16 nodes x 12 frames" in r.stdout
+    st = pd.read_parquet(out / "strands.parquet")
+    assert list(st.columns) == ["frame", "strand", "node", "x", "y", "z", "kind"]
+    assert st[["x", "y", "z"]].notna().all().all()  # every frame filled
+    r = hairlab("export", session, "--format", "gltf", "--format", "csv", "-q")
+    assert r.returncode == 0, r.stderr
+    assert (out / "hair.glb").stat().st_size > 10_000 and len(pd.read_csv(out / "strands.csv")) == len(st)
+    # bad input: one line naming the file, exit 2, nothing lost
+    before = (out / "hair.usda").read_bytes()
+    (out / "strands.parquet").write_text("not parquet")
+    r = hairlab("export", session, "--format", "usd", "-q")
+    assert r.returncode == 2 and "strands.parquet" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert (out / "hair.usda").read_bytes() == before

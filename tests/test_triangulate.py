@@ -20,7 +20,7 @@ def test_paper_fill_rules():
     nan = np.nan
     # gap of 4 (interpolated), gap of 5 (held), a leading gap and a trailing gap (held)
     xs = np.array([nan, 0.0, nan, nan, nan, nan, 5.0, nan, nan, nan, nan, nan, 6.0, nan])
-    out = fill_gaps(_series(xs), max_interpolated_gap=4)
+    out = fill_gaps(_series(xs), method="paper", max_interpolated_gap=4)
     assert out.status.tolist() == (["held", "measured"] + ["interpolated"] * 4 + ["measured"]
                                    + ["held"] * 5 + ["measured", "held"])
     np.testing.assert_allclose(out.x, [0, 0, 1, 2, 3, 4, 5, 5, 5, 5, 5, 5, 6, 6])
@@ -61,7 +61,7 @@ def test_pipeline_covers_every_point(ran_capture):
     s = Session(ran_capture["session"])
     pts = pd.read_parquet(s.output("points3d"))
     assert len(pts) == 12 * 13 * 6
-    assert set(pts.status) <= {"measured", "interpolated", "held", "missing"}
+    assert set(pts.status) <= {"measured", "interpolated", "pattern", "held", "missing"}
     assert (pts.status == "measured").mean() > 0.9
     truth = pd.read_parquet(ran_capture["truth"] / "points3d.parquet")
     r = compare_points3d(pts, truth)
@@ -106,3 +106,121 @@ def test_robust_rejects_wrong_views_and_refines():
     assert not (used & far).any()
     dlt = np.linalg.norm(group.triangulate(p) - X, axis=1) * 1000
     assert np.sqrt(np.nanmean(dlt**2)) > 5 * np.sqrt(np.mean(e[ok] ** 2))  # plain DLT is poisoned
+
+
+def _truth_points3d(frames=60, seed=5):
+    from hairlab.synth import SynthOptions, simulate
+
+    cap = simulate(SynthOptions(frames=frames, size=(320, 180), cameras=2, seed=seed))
+    P = cap.stripe_points  # (F, S, J, 3)
+    F, S, J, _ = P.shape
+    df = pd.DataFrame({
+        "frame": np.repeat(np.arange(F), S * J),
+        "strand": np.tile(np.repeat(cap.strand_names, J), F),
+        "stripe": np.tile(np.arange(J), F * S),
+        "x": P[..., 0].ravel(), "y": P[..., 1].ravel(), "z": P[..., 2].ravel(),
+        "reprojection_error": 0.2, "n_cameras": 4, "status": "measured", "cameras": "cam0,cam1",
+    })
+    return df, P, cap.options.spacing
+
+
+def _knock_out(df, strand, stripes, frames):
+    sel = (df.strand == strand) & df.stripe.isin(stripes) & df.frame.isin(frames)
+    out = df.copy()
+    out.loc[sel, ["x", "y", "z"]] = np.nan
+    out.loc[sel, "status"] = "missing"
+    out.loc[sel, "n_cameras"] = 0
+    return out, sel
+
+
+def _error_mm(filled, truth, sel):
+    return 1000 * np.linalg.norm(filled.loc[sel, ["x", "y", "z"]].to_numpy() - truth.loc[sel, ["x", "y", "z"]].to_numpy(),
+                                 axis=1)
+
+
+def test_spline_fill_beats_linear_on_short_gaps():
+    truth, _, spacing = _truth_points3d()
+    errs = {}
+    for method in ("paper", "spline"):
+        e = []
+        for strand, start in (("s02", 10), ("s05", 25), ("s09", 40)):
+            holed, sel = _knock_out(truth, strand, [3, 4, 5], range(start, start + 4))
+            out = fill_gaps(holed, method=method, spacing=spacing)
+            assert (out.loc[sel, "status"] == "interpolated").all()
+            assert (out.loc[~sel, "status"] == "measured").all()
+            np.testing.assert_array_equal(out.loc[~sel, "x"], truth.loc[~sel, "x"])  # measured rows untouched
+            e.append(_error_mm(out, truth, sel))
+        errs[method] = np.concatenate(e)
+    assert np.mean(errs["spline"]) < 0.6 * np.mean(errs["paper"]), {k: v.mean() for k, v in errs.items()}
+
+
+def test_pattern_fill_follows_neighbours_and_holds_spacing():
+    truth, P, spacing = _truth_points3d()
+    # a whole strand tip lost for 25 frames, and one stripe lost to the end of the capture
+    holed, sel1 = _knock_out(truth, "s04", [3, 4, 5], range(15, 40))
+    holed, sel2 = _knock_out(holed, "s08", [2], range(35, 60))
+    sel = sel1 | sel2
+    paper = fill_gaps(holed, method="paper")
+    ours = fill_gaps(holed, method="spline", spacing=spacing)
+    assert set(ours.loc[sel, "status"]) == {"pattern"}
+    assert set(paper.loc[sel, "status"]) == {"held"}
+    e_ours, e_paper = _error_mm(ours, truth, sel), _error_mm(paper, truth, sel)
+    assert np.median(e_ours) < 0.5 * np.median(e_paper), (np.median(e_ours), np.median(e_paper))
+    # pattern-filled stripes sit one spacing from their root-side neighbour
+    o = ours.set_index(["frame", "strand", "stripe"])[["x", "y", "z"]]
+    for (f, s, j) in ours.loc[sel, ["frame", "strand", "stripe"]].itertuples(index=False):
+        if j > 0:
+            assert abs(np.linalg.norm(o.loc[(f, s, j)] - o.loc[(f, s, j - 1)]) - spacing) < 1e-9
+
+
+def test_robust_triangulation_rejects_wrong_views():
+    from hairlab.triangulate import triangulate_points
+
+    group = make_cameras(8, (1920, 1080), np.random.default_rng(0))
+    rng = np.random.default_rng(4)
+    N = 5000
+    X = rng.uniform(-0.15, 0.15, (N, 3)) + [0.0, 0.0, 1.47]
+    p = group.project(X) + rng.normal(0, 0.3, (8, N, 2))
+    p[rng.random((8, N)) < 0.3] = np.nan
+    wrong = rng.random((8, N)) < 0.05
+    p[wrong] += rng.normal(0, 40, (int(wrong.sum()), 2))
+    Xr, used = triangulate_points(group, p)
+    Xd = group.triangulate(p)
+    er = np.linalg.norm(Xr - X, axis=1) * 1000
+    ed = np.linalg.norm(Xd - X, axis=1) * 1000
+    ok = np.isfinite(er)
+    assert ok.mean() > 0.99
+    assert np.median(er[ok]) < 0.2 and np.percentile(er[ok], 99) < 1.0
+    assert np.percentile(ed[np.isfinite(ed)], 99) > 5  # plain DLT is pulled away by the wrong views
+    seen = np.isfinite(p).all(-1)
+    big = np.linalg.norm(p - group.project(X), axis=-1) > 10
+    # wrong views with at least 3 good ones left are dropped
+    assert not (used & big & (seen & ~big).sum(0)[None] >= 3).any()
+
+
+def test_identities_right_accuracy_small_capture(small_capture, tmp_path):
+    """Detector + oracle identities + robust triangulation: the error budget of the 3D stage at 640x360."""
+    from hairlab.evaluate import oracle_tracks, point_errors
+    from hairlab.io import read_parquet
+    from hairlab.pipeline import run_detect
+    from hairlab.tables import DETECTIONS, TRUTH2D, TRUTH3D
+
+    import shutil
+
+    s = Session(shutil.copytree(small_capture["session"], tmp_path / "s"))
+    run_detect(s)
+    det = read_parquet(s.output("detections"), list(DETECTIONS))
+    truth2d = read_parquet(small_capture["truth"] / "points2d.parquet", list(TRUTH2D))
+    truth3d = read_parquet(small_capture["truth"] / "points3d.parquet", list(TRUTH3D))
+    cfg = s.config
+    tracks = oracle_tracks(det, truth2d, stripe_colors=cfg.hair.stripe_colors)
+    pts = triangulate_tracks(tracks, s.calibration, strands=cfg.hair.strands,
+                             stripes_per_strand=cfg.hair.stripes_per_strand, n_frames=s.n_frames, method="robust")
+    m = point_errors(fill_gaps(pts, spacing=cfg.hair.stripe_spacing), truth3d)
+    meas = m.status == "measured"
+    e = m.error_mm[meas]
+    assert meas.mean() > 0.85
+    assert m.error_mm.notna().all()  # 100 % coverage after filling
+    # 1080p: 0.11 / 0.36 mm measured against targets of 0.5 / 1 mm (benchmarks/accuracy3d.py);
+    # pixels are 3x larger here (measured 0.66 / 1.7 mm)
+    assert np.median(e) < 1.0 and np.sqrt(np.mean(e ** 2)) < 3.0, (np.median(e), np.sqrt(np.mean(e ** 2)))

@@ -177,6 +177,42 @@ def run(session, progress):
     click.echo("\n".join(report.lines()))
 
 
+@main.command(context_settings=CONTEXT)
+@SESSION
+@click.option("--frame", type=int, default=None, help="Frame to show (default: the first).")
+@click.option("--screenshot", type=click.Path(dir_okay=False, path_type=Path), help="Render FRAME to this PNG, off-screen.")
+@click.option("--movie", type=click.Path(dir_okay=False, path_type=Path), help="Render every frame to this MP4, off-screen.")
+@click.option("--color-by", type=click.Choice(["dye", "status", "error"]), default="dye", show_default=True,
+              help="Stripe point colours.")
+@click.option("--size", "window", default="1600x900", show_default=True, help="Window or image size, WIDTHxHEIGHT.")
+@click.option("--no-cards", is_flag=True, help="Hide the hair cards.")
+@click.option("--no-cameras", is_flag=True, help="Hide the camera rig view.")
+@_command
+def view(session, frame, screenshot, movie, color_by, window, no_cards, no_cameras, progress):
+    """Look at the 3D result: skeletons, stripes, densified strands, cards, head and cameras."""
+    import os
+
+    from .view import HairView
+
+    size = _size(window)
+    off = bool(screenshot or movie)
+    if not off and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        raise HairlabError(session, "no display for an interactive window; use --screenshot PNG or --movie MP4")
+    v = HairView(session, off_screen=off, color_by=color_by, window_size=size, cards=not no_cards,
+                 cameras=not no_cameras)
+    try:
+        if frame is not None:
+            v.set_frame(frame)
+    except ValueError as exc:
+        raise click.BadParameter(str(exc), param_hint="--frame") from None
+    if screenshot:
+        click.echo(v.screenshot(screenshot))
+    if movie:
+        click.echo(v.movie(movie, progress=progress))
+    if not off:
+        v.show()
+
+
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".mts")
 
 

@@ -24,7 +24,7 @@ from .tables import CARDS, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, confo
 from .track import track
 from .triangulate import fill_gaps, triangulate_tracks
 
-__all__ = ["run_detect", "run_track", "run_triangulate", "run_strands", "run_export", "run", "RunReport",
+__all__ = ["run_detect", "run_track", "run_triangulate", "run_review", "run_strands", "run_export", "run", "RunReport",
            "pixel_size"]
 
 
@@ -71,6 +71,21 @@ def run_triangulate(session, *, progress: bool = False) -> Path:
     pts = fill_gaps(pts, method=cfg.triangulate.fill, max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
                     spacing=cfg.hair.stripe_spacing)
     return write_parquet(pts, s.output("points3d"))
+
+
+def run_review(session, *, progress: bool = False) -> Path:
+    """Rank the 2D points most likely wrong; writes ``output/review.csv`` (:func:`hairlab.review.review_list`)."""
+    from .io import write_csv
+    from .review import review_list
+
+    s = _session(session)
+    tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
+    pts = read_parquet(s.output("points3d"), list(POINTS3D))
+    det = read_parquet(s.output("detections"), list(DETECTIONS))
+    rev = review_list(tracks, pts, s.calibration, spacing=s.config.hair.stripe_spacing,
+                      reprojection_px=s.config.triangulate.outlier_threshold, detections=det,
+                      stripe_colors=s.config.hair.stripe_colors)
+    return write_csv(rev, s.output_dir / "review.csv")
 
 
 def pixel_size(cameras, points: np.ndarray) -> float:
@@ -173,6 +188,7 @@ def run(session, *, progress: bool = False) -> RunReport:
         "tracks2d": run_track(s, progress=progress),
         "points3d": run_triangulate(s, progress=progress),
     }
+    outputs["review"] = run_review(s, progress=progress)
     outputs.update(run_strands(s, progress=progress))
     outputs.update(run_export(s, progress=progress))
     pts = read_parquet(outputs["points3d"], list(POINTS3D))

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = [
-    "DETECTIONS", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS",
+    "DETECTIONS", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS", "REVIEW",
     "STRAND_KINDS",
     "DYES", "TRACK_STATUS", "POINT_STATUS", "empty", "conform",
 ]
@@ -64,6 +64,12 @@ ROOTS = {
 CARDS = {
     "frame": "int64", "strand": "str", "vertex": "int64", "joint": "int64",
     "x": "float64", "y": "float64", "z": "float64", "u": "float64", "v": "float64", "kind": "str",
+}
+#: the ranked list of 2D points most likely wrong (hairlab.review)
+REVIEW = {
+    "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64", "x": "float64", "y": "float64",
+    "score": "float64", "reason": "str", "reprojection_error": "float64", "jump": "float64",
+    "spacing_error": "float64",
 }
 TRUTH3D = {
     "frame": "int64", "strand": "str", "stripe": "int64",

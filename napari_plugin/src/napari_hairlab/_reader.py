@@ -40,5 +40,6 @@ def read_session(path):
         layers.append((data, {
             "name": f"{cam} points", "features": features, "face_color": face_colors(features, s.config.hair.stripe_colors),
             "text": {"string": "{strand}:{stripe}", "size": 8}, "size": 6,
+            "metadata": {"hairlab_session": str(s.root), "camera": cam},
         }, "points"))
     return layers

@@ -82,7 +82,7 @@ class DetectConfig:
 class TrackConfig:
     #: "multiview" (3D prediction, one-to-one matching by dye in every camera) or
     #: "nearest" (the paper's 2D nearest neighbour)
-    method: str = "nearest"
+    method: str = "multiview"
     #: "nearest": a point whose nearest detection is farther than this (pixels) is lost
     max_distance: float = 30.0
     #: "multiview": matching gate around the 3D prediction, and around the refined point (metres)

@@ -55,7 +55,7 @@ def run_track(session, *, progress: bool = False) -> Path:
     tracks = track(det, s.labels(), stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames,
                    method=cfg.track.method, snap_tolerance=cfg.labels.snap_tolerance,
                    max_distance=cfg.track.max_distance, cameras=s.calibration, gate=cfg.track.gate,
-                   refine_gate=cfg.track.refine_gate, progress=progress)
+                   refine_gate=cfg.track.refine_gate, spacing=cfg.hair.stripe_spacing, progress=progress)
     return write_parquet(tracks, s.output("tracks2d"))
 
 

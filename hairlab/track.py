@@ -147,24 +147,209 @@ def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: in
     return conform(out, TRACKS2D)
 
 
-def _assign(pred: np.ndarray, scale: np.ndarray, dets: np.ndarray, gate: float) -> tuple[np.ndarray, np.ndarray]:
+def _assign(pred: np.ndarray, scale: np.ndarray, dets: np.ndarray, gate) -> tuple[np.ndarray, np.ndarray]:
     """One-to-one matching of predicted pixels to detections, cost in metres (px / (f / depth)).
 
-    Returns (point index, detection index) pairs within `gate`.
+    `gate` is a number or one per prediction. Returns (point index, detection index)
+    pairs within it.
     """
     if not len(pred) or not len(dets):
         return np.empty(0, int), np.empty(0, int)
     cost = np.hypot(pred[:, None, 0] - dets[None, :, 0], pred[:, None, 1] - dets[None, :, 1]) / scale[:, None]
     cost = np.where(np.isfinite(cost), cost, np.inf)
+    g = np.broadcast_to(np.asarray(gate, dtype=np.float64), (len(pred),))[:, None]
     big = 1e6
-    r, c = linear_sum_assignment(np.where(cost <= gate, cost, big))
-    ok = cost[r, c] <= gate
+    r, c = linear_sum_assignment(np.where(cost <= g, cost, big))
+    ok = cost[r, c] <= g[r, 0]
     return r[ok], c[ok]
+
+
+def _chain_motion(moved: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray) -> np.ndarray:
+    """(M, 3) motion of each point predicted from its chain neighbours' motion `moved` (NaN if unknown).
+
+    Inside the chain the mean of the two neighbours'; at an end (or next to a gap) the
+    nearer neighbour's, extrapolated linearly from the one beyond it when that is known
+    (a tip swings further than the stripe above it).
+    """
+    def at(idx):
+        return np.where((idx >= 0)[:, None], moved[np.where(idx >= 0, idx, 0)], np.nan)
+
+    prev1, next1 = at(chain_prev), at(chain_next)
+    prev2 = at(np.where(chain_prev >= 0, chain_prev[np.where(chain_prev >= 0, chain_prev, 0)], -1))
+    next2 = at(np.where(chain_next >= 0, chain_next[np.where(chain_next >= 0, chain_next, 0)], -1))
+    both = np.isfinite(prev1).all(1) & np.isfinite(next1).all(1)
+    out = np.where(both[:, None], 0.5 * (prev1 + next1), np.nan)
+    for near, far in ((prev1, prev2), (next1, next2)):
+        ext = np.where(np.isfinite(far).all(1)[:, None], 2 * near - far, near)
+        out = np.where(np.isnan(out) & np.isfinite(near).all(1)[:, None], ext, out)
+    return out
+
+
+def _chain_guess(X: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray, spacing: float,
+                 passes: int = 6) -> np.ndarray:
+    """Where the strand puts each point whose position is unknown (NaN rows of `X`).
+
+    Between two known neighbours: their midpoint. After two known stripes: one spacing
+    further along their direction. Next to a single known stripe: one spacing below it
+    (root side known) or above it (tip side known): hair hangs. Repeated so that guesses
+    extend along the chain.
+    """
+    X = X.copy()
+    for _ in range(passes):
+        unknown = ~np.isfinite(X).all(axis=1)
+        if not unknown.any():
+            break
+
+        def at(idx):
+            return np.where((idx >= 0)[:, None], X[np.where(idx >= 0, idx, 0)], np.nan)
+
+        p1, n1 = at(chain_prev), at(chain_next)
+        p2 = at(np.where(chain_prev >= 0, chain_prev[np.where(chain_prev >= 0, chain_prev, 0)], -1))
+        n2 = at(np.where(chain_next >= 0, chain_next[np.where(chain_next >= 0, chain_next, 0)], -1))
+
+        def ahead(a, b):  # one spacing beyond a, away from b
+            d = a - b
+            return a + spacing * d / np.linalg.norm(d, axis=1, keepdims=True)
+
+        fin = lambda v: np.isfinite(v).all(axis=1)  # noqa: E731
+        g = np.where((fin(p1) & fin(n1))[:, None], 0.5 * (p1 + n1), np.nan)
+        for cand, ok in ((ahead(p1, p2), fin(p1) & fin(p2)), (ahead(n1, n2), fin(n1) & fin(n2)),
+                         (p1 - [0.0, 0.0, spacing], fin(p1)), (n1 + [0.0, 0.0, spacing], fin(n1))):
+            g = np.where((~fin(g) & ok)[:, None], cand, g)
+        new = unknown & fin(g)
+        if not new.any():
+            break
+        X[new] = g[new]
+    return X
+
+
+def _onto_label_rays(X: np.ndarray, seed_obs: np.ndarray, cameras) -> np.ndarray:
+    """Move each point labelled in exactly one camera to the nearest point of that label's ray."""
+    X = X.copy()
+    has = np.isfinite(seed_obs).all(axis=-1)  # (C, M)
+    one = has.sum(axis=0) == 1
+    for ci, cam in enumerate(cameras.cameras):
+        sel = one & has[ci] & np.isfinite(X).all(axis=1)
+        if not sel.any():
+            continue
+        ray = np.c_[cam.undistort_points(seed_obs[ci, sel]), np.ones(sel.sum())] @ cam.rotation_matrix  # world dirs
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        c = cam.center
+        t = np.maximum(((X[sel] - c) * ray).sum(axis=1), 0.0)
+        X[sel] = c + t[:, None] * ray
+    return X
+
+
+def _broken_chain(X, chain_prev, chain_next, spacing, tolerance):
+    """True where every known segment from a point to its chain neighbours is off the spacing by more
+    than `tolerance` (a fraction of it)."""
+    bad = np.ones(len(X), bool)
+    seen = np.zeros(len(X), bool)
+    for nb in (chain_prev, chain_next):
+        ok = nb >= 0
+        L = np.linalg.norm(X - X[np.where(ok, nb, 0)], axis=1)
+        known = ok & np.isfinite(L)
+        bad &= ~known | (np.abs(L - spacing) > tolerance * spacing)
+        seen |= known
+    return bad & seen
+
+
+_BEND_SCALE = 1.0 - np.cos(np.radians(20.0))  # hair bends gently between stripes
+
+
+def _config_cost(X, pts, Xp, chain_prev, chain_next, spacing):
+    """How badly the points `pts` sit in their strands: segment lengths off the spacing, bends at
+    them and their chain neighbours (zigzags between two strands), and distance from `Xp`."""
+    pts = np.asarray(pts)
+    nb = np.concatenate([chain_prev[pts], chain_next[pts]])
+    around = np.unique(np.concatenate([pts, nb[nb >= 0]]))
+    cost = 0.0
+    # segments touching pts, each once
+    segs = {(int(min(p, q)), int(max(p, q))) for p in pts for q in (chain_prev[p], chain_next[p]) if q >= 0}
+    if segs:
+        a, b = np.array(sorted(segs)).T
+        L = np.linalg.norm(X[a] - X[b], axis=1)
+        cost += np.nansum(((L - spacing) / spacing) ** 2)
+    # bends at pts and their neighbours
+    a, b = chain_prev[around], chain_next[around]
+    ok = (a >= 0) & (b >= 0)
+    if ok.any():
+        u = X[around[ok]] - X[a[ok]]
+        v = X[b[ok]] - X[around[ok]]
+        cos = (u * v).sum(1) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
+        cost += np.nansum((1.0 - cos) / _BEND_SCALE)
+    motion = (np.linalg.norm(X[pts] - Xp[pts], axis=1) / spacing) ** 2
+    return cost + np.nansum(motion)
+
+
+def _chain_swaps(X, Xp, good, dye, chain_prev, chain_next, spacing, radius_factor=0.75, far_factor=2.0,
+                 gain=0.6):
+    """Runs of same-dye point pairs to swap between two strands: close together, and better swapped.
+
+    Candidate pairs are measured points of one dye within `radius_factor` spacings of
+    each other, or within `far_factor` spacings if either's chain is broken. Pairs whose chain successors also form a pair make a run (two strands
+    lying against each other over several stripes). For every contiguous part of a
+    run, the cost of swapping all its pairs at once (chain segment lengths off the
+    spacing, bends, distance from the chain's prediction `Xp`) is compared with keeping them;
+    the best part is swapped if it cuts the cost to below `gain` of it.
+
+    Returns
+    -------
+    list of (i, k)
+        Point pairs to swap, each point at most once.
+    """
+    from scipy.spatial import cKDTree
+
+    idx = np.flatnonzero(good & np.isfinite(X).all(axis=1))
+    if len(idx) < 2:
+        return []
+    # close pairs; and, where a chain is already broken, pairs further apart (a swap made while
+    # two strands touched shows only once they part)
+    broken = _broken_chain(X, chain_prev, chain_next, spacing, 0.25)
+    raw = np.array(sorted(cKDTree(X[idx]).query_pairs(far_factor * spacing)), dtype=int).reshape(-1, 2)
+    a, b = idx[raw[:, 0]], idx[raw[:, 1]]
+    d = np.linalg.norm(X[a] - X[b], axis=1)
+    keep = (dye[a] == dye[b]) & ((d <= radius_factor * spacing) | broken[a] | broken[b])
+    pairs = {(int(min(i, k)), int(max(i, k))) for i, k in zip(a[keep], b[keep])}
+    if not pairs:
+        return []
+
+    def succ(p):
+        a, b = chain_next[p[0]], chain_next[p[1]]
+        q = (int(min(a, b)), int(max(a, b)))
+        return q if a >= 0 and b >= 0 and q in pairs else None
+
+    has_pred = {q for p in pairs if (q := succ(p)) is not None}
+    runs = []
+    for p in sorted(pairs - has_pred):
+        run = [p]
+        while (q := succ(run[-1])) is not None and len(run) < len(pairs):
+            run.append(q)
+        runs.append(run)
+    out, used = [], set()
+    for run in runs:
+        pts = np.array(sorted({i for p in run for i in p}))
+        now = _config_cost(X, pts, Xp, chain_prev, chain_next, spacing)
+        best, best_cost = None, gain * now
+        for a in range(len(run)):
+            for b in range(a + 1, len(run) + 1):
+                Y = X.copy()
+                for i, k in run[a:b]:
+                    Y[[i, k]] = X[[k, i]]
+                c = _config_cost(Y, pts, Xp, chain_prev, chain_next, spacing)
+                if c < best_cost:
+                    best, best_cost = run[a:b], c
+        if best and not any(i in used or k in used for i, k in best):
+            out += best
+            used.update(i for p in best for i in p)
+    return out
 
 
 def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, points: pd.MultiIndex,
                     stripe_colors: dict[str, list[str]], n_frames: int, gate: float = 0.02,
-                    refine_gate: float = 0.008, threshold: float = 3.0, progress: bool = False) -> pd.DataFrame:
+                    refine_gate: float = 0.008, threshold: float = 3.0, spacing: float | None = None,
+                    chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1,
+                    progress: bool = False) -> pd.DataFrame:
     """Track every point in 3D and name it in every camera.
 
     The labelled points are triangulated in their first frame; each later frame
@@ -174,6 +359,13 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
     triangulates robustly (wrong views rejected), and matches again around the
     reprojection of the result within `refine_gate`. Cameras without labels are
     named by that reprojection, so labels in two cameras suffice.
+
+    The chain structure of a strand runs through it (with `spacing`): a lost point
+    moves like its chain neighbours (:func:`_chain_motion`); a point whose segments to
+    both neighbours are off the spacing and which strays from where its neighbours'
+    motion puts it is searched for again there, with the wide gate; and runs of
+    same-dye stripes of two strands lying against each other are swapped back when
+    the swap straightens both chains (:func:`_chain_swaps`).
 
     Parameters
     ----------
@@ -191,6 +383,12 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
         Matching gates in metres.
     threshold : float
         Outlier-view threshold of the triangulation (pixels).
+    spacing : float, optional
+        Stripe spacing (metres). With it, two points of one dye that came close are
+        swapped (with their 2D points in every camera) when that makes both strands'
+        chains and motions more consistent (:func:`_chain_swaps`): where a stripe of one
+        strand touches a stripe of the same dye on the next, position alone cannot
+        tell them apart, the chain can.
 
     Returns
     -------
@@ -229,7 +427,7 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
                 if dets is None:
                     continue
                 ok = np.isfinite(pred[sel]).all(axis=1) & np.isfinite(scale[sel])
-                r, c = _assign(pred[sel][ok], scale[sel][ok], dets, g)
+                r, c = _assign(pred[sel][ok], scale[sel][ok], dets, np.broadcast_to(g, (M,))[sel][ok])
                 idx = sel[ok][r]
                 out_xy[ci, idx] = dets[c]
                 out_status[ci, idx] = "tracked"
@@ -237,14 +435,27 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
 
     prev = X0
     prev2 = np.full_like(X0, np.nan)
-    strand_of = pd.factorize(points.get_level_values(0))[0]
+    pos = {p: i for i, p in enumerate(points)}
+    chain_prev = np.array([pos.get((s, j - 1), -1) for s, j in points])
+    chain_next = np.array([pos.get((s, j + 1), -1) for s, j in points])
+    lost_for = np.zeros(M, int)  # frames each point has been lost in a row
     for f in tqdm(range(start, n_frames), desc="track", unit="frame", disable=not progress, leave=False):
         if f == start:
-            Xp = X0
+            Xp = X0.copy()
         else:
             vel = np.where(np.isfinite(prev2), prev - prev2, 0.0)
             Xp = prev + vel
-        obs, _ = match(Xp, f, gate)
+        # points never found yet (labelled in fewer than two cameras): where their strand puts them,
+        # on the ray of their one label if they have one, searched for with a wider gate
+        unknown = ~np.isfinite(Xp).all(axis=1)
+        g1 = np.full(M, gate)
+        if spacing is not None and unknown.any():
+            guess = _chain_guess(Xp, chain_prev, chain_next, spacing)
+            if f == start:
+                guess = _onto_label_rays(guess, seed_obs, cameras)
+            Xp[unknown] = guess[unknown]
+            g1[unknown] = search_factor * spacing
+        obs, _ = match(Xp, f, g1)
         if f == start:  # the user's labels hold in their frame
             lab = np.isfinite(seed_obs).all(axis=-1)
             obs[lab] = seed_obs[lab]
@@ -252,23 +463,45 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
         lost = ~np.isfinite(Xf).all(axis=1)
         # a lost point moves with the measured neighbours on its own strand (chain structure)
         moved = np.where(np.isfinite(Xf).all(axis=1)[:, None] & np.isfinite(prev), Xf - prev, np.nan)
-        follow = np.full((M, 3), np.nan)
-        for k in (-1, 1, -2, 2):
-            nb = np.clip(np.arange(M) + k, 0, M - 1)
-            same = (strand_of[nb] == strand_of) & (np.arange(M) + k >= 0) & (np.arange(M) + k < M)
-            cand = np.where(same[:, None], moved[nb], np.nan)
-            follow = np.where(np.isnan(follow), cand, follow)
+        follow = _chain_motion(moved, chain_prev, chain_next)
         base = np.where(np.isfinite(prev), prev, Xp)
         Xf[lost] = np.where(np.isfinite(follow[lost]), base[lost] + follow[lost], base[lost])
-        # second pass around the reprojection: recovers views the first pass missed or got wrong
-        obs2, st2 = match(Xf, f, refine_gate)
+        if spacing is not None and lost.any():
+            # better still: where this frame's measured neighbours put it (a point lost for a while
+            # has a stale last position; its strand has moved on)
+            guess = _chain_guess(np.where(lost[:, None], np.nan, Xf), chain_prev, chain_next, spacing)
+            stale = ~np.isfinite(follow).all(axis=1) | (lost_for >= stale_after)
+            ok = lost & stale & np.isfinite(guess).all(axis=1)
+            Xf[ok] = guess[ok]
+        target = Xf
+        if spacing is not None and f > start:
+            # the chain's word: a point moves like its neighbours on the strand. Where a point's
+            # own estimate strays from that (it took a same-dye stripe of the next strand), the
+            # second pass looks where the chain says
+            Xc = np.where(np.isfinite(follow) & np.isfinite(prev), prev + follow, Xp)
+            stray = (np.linalg.norm(Xf - Xc, axis=1) > chain_tolerance * spacing) & _broken_chain(
+                Xf, chain_prev, chain_next, spacing, chain_tolerance)
+            target = np.where(stray[:, None] & np.isfinite(Xc), Xc, Xf)
+        else:
+            stray = np.zeros(M, bool)
+        # second pass around the reprojection: recovers views the first pass missed or got wrong;
+        # a point lost, or straying from its chain, is searched for with the wide gate (re-identified)
+        wide = gate if spacing is None else max(gate, search_factor * spacing)
+        obs2, st2 = match(target, f, np.where(lost | stray, wide, refine_gate))
         if f == start:
             obs2[lab] = seed_obs[lab]
             st2[lab] = "labelled"
         X3, _ = triangulate_points(cameras, obs2, threshold=threshold)
         good = np.isfinite(X3).all(axis=1)
-        Xf[good] = X3[good]
+        Xf = np.where(good[:, None], X3, target)
+        if spacing is not None and f > start:
+            for i, k in _chain_swaps(Xf, Xc, good, dye, chain_prev, chain_next, spacing):
+                Xf[[i, k]] = Xf[[k, i]]
+                obs2[:, [i, k]] = obs2[:, [k, i]]
+                st2[:, [i, k]] = st2[:, [k, i]]
+                good[[i, k]] = good[[k, i]]
         xs[f], status[f] = obs2, st2
+        lost_for = np.where(good, 0, lost_for + 1)
         # a point measured this frame keeps its velocity; one still lost holds (no extrapolation)
         prev2 = np.where(good[:, None], prev, Xf)
         prev = Xf
@@ -287,7 +520,7 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
 def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
           n_frames: int, method: str = "nearest", snap_tolerance: float = 12.0,
           max_distance: float = 30.0, cameras=None, gate: float = 0.02, refine_gate: float = 0.008,
-          progress: bool = False) -> pd.DataFrame:
+          spacing: float | None = None, progress: bool = False) -> pd.DataFrame:
     """Name and track stripe points in every camera.
 
     Parameters
@@ -309,6 +542,8 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict
         Calibration, for ``"multiview"``.
     gate, refine_gate : float
         Metres; see :func:`track_multiview`.
+    spacing : float, optional
+        Stripe spacing (metres), for the chain checks of ``"multiview"``.
 
     Returns
     -------
@@ -327,4 +562,4 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict
     points = pd.MultiIndex.from_tuples(
         [(s, j) for s in stripe_colors for j in range(len(stripe_colors[s]))], names=["strand", "stripe"])
     return track_multiview(detections, seeds, cameras, points=points, stripe_colors=stripe_colors,
-                           n_frames=n_frames, gate=gate, refine_gate=refine_gate, progress=progress)
+                           n_frames=n_frames, gate=gate, refine_gate=refine_gate, spacing=spacing, progress=progress)

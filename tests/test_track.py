@@ -54,8 +54,8 @@ def test_tracking_synthetic_first_frames(ran_capture):
     f0 = m[(m.frame == 0) & (m.status == "labelled")]
     assert len(f0) == len(s.labels())
     assert (f0.err < 3).mean() > 0.9  # the snapped labels sit on their stripes
-    f1 = m[m.frame == 1]
-    assert (f1.err < 3).mean() > 0.6  # most points hold through the next frame
+    f1 = m[(m.frame == 1) & m.in_frame & (m.visible >= 0.5)]
+    assert (f1.err < 3).mean() > 0.8  # most visible points hold through the next frame
 
 
 def _truth_errors(tracks, truth2d):
@@ -77,17 +77,47 @@ def test_multiview_beats_nearest_and_names_unlabelled_cameras(small_capture):
     seen = truth[truth.in_frame & (truth.visible >= 0.5)]
     labels = s.labels()
     kw = dict(stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames)
-    mv = track(det, labels, method="multiview", cameras=s.calibration, **kw)
+    mv = track(det, labels, method="multiview", cameras=s.calibration, spacing=cfg.hair.stripe_spacing, **kw)
     nn = track(det, labels, method="nearest", **kw)
     share = {name: (_truth_errors(t, seen).err < 3).mean() for name, t in (("multiview", mv), ("nearest", nn))}
     # at 640x360 a stripe is a few pixels: 3D matching still holds far more points than nearest
-    assert share["multiview"] > 0.72 and share["multiview"] > share["nearest"] + 0.12, share
+    assert share["multiview"] > 0.76 and share["multiview"] > share["nearest"] + 0.18, share  # measured 0.79 vs 0.56
     # labels in two adjacent cameras only: every camera gets named points by reprojection
-    two = track(det, labels[labels.camera.isin(["cam0", "cam1"])], method="multiview", cameras=s.calibration, **kw)
+    two = track(det, labels[labels.camera.isin(["cam0", "cam1"])], method="multiview", cameras=s.calibration,
+                spacing=cfg.hair.stripe_spacing, **kw)
     assert set(two.camera) == set(cfg.cameras)
     m = _truth_errors(two, seen)
-    # weak at 640x360 with two labelled views (issue 5 strengthens it); broken matching gives ~0
-    assert (m[~m.camera.isin(["cam0", "cam1"])].err < 3).mean() > 0.3
+    # points labelled in one camera or none are found from their strand's chain
+    assert (m[~m.camera.isin(["cam0", "cam1"])].err < 3).mean() > 0.5  # measured 0.59
     assert set(two.status) <= {"labelled", "tracked", "lost"}
     with pytest.raises(ValueError, match="cameras"):
         track(det, labels, method="multiview", **kw)
+
+
+@pytest.fixture(scope="module")
+def windy_capture(tmp_path_factory):
+    """A harder capture: strong wind and a moving head, 640x360, 24 frames."""
+    from hairlab.synth import SynthOptions, synthesize
+
+    return synthesize(tmp_path_factory.mktemp("windy"),
+                      SynthOptions(frames=24, size=(640, 360), wind=2.0, head_motion=1.0, seed=5), progress=False)
+
+
+def test_identity_in_3d_on_a_windy_capture_with_a_moving_head(windy_capture):
+    from hairlab.evaluate import compare_points3d
+    from hairlab.pipeline import run_detect
+    from hairlab.triangulate import fill_gaps, triangulate_tracks
+
+    s = Session(windy_capture["session"])
+    cfg = s.config
+    run_detect(s)
+    det = pd.read_parquet(s.output("detections"))
+    truth = pd.read_parquet(windy_capture["truth"] / "points3d.parquet")
+    within = {}
+    for method in ("multiview", "nearest"):
+        t = track(det, s.labels(), stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames, method=method,
+                  cameras=s.calibration, spacing=cfg.hair.stripe_spacing)
+        pts = fill_gaps(triangulate_tracks(t, s.calibration, strands=cfg.hair.strands, stripes_per_strand=6,
+                                           n_frames=s.n_frames, method="robust"), spacing=cfg.hair.stripe_spacing)
+        within[method] = compare_points3d(pts, truth)["within"]
+    assert within["multiview"] > 0.85 and within["multiview"] > within["nearest"] + 0.3, within  # measured 0.88 vs 0.32

@@ -103,3 +103,15 @@ def test_cli_screenshot_and_errors(ran_capture, tmp_path):
     assert (tmp_path / "s.png").stat().st_size > 20_000
     r = run(ran_capture["session"], "--frame", "500", "--screenshot", tmp_path / "t.png")
     assert r.returncode == 2 and "frame" in r.stderr and not (tmp_path / "t.png").exists()
+
+
+def test_controls_slider_and_play_button(ran_capture):
+    v = HairView(ran_capture["session"], off_screen=True, window_size=(640, 360))
+    v.add_controls()
+    assert v._slider is not None and v.playing is False
+    v._on_slider(6.4)
+    assert v.frame == 6
+    v._on_play(True)
+    v.step()
+    assert v.frame == 7 and int(round(v._slider.GetRepresentation().GetValue())) == 7
+    v.close()

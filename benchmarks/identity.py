@@ -1,0 +1,81 @@
+"""Identity: share of frame x strand x stripe points within 20 mm of the truth, per tracker.
+
+For each capture (made by ``hairlab synth``; or synthesised here), runs the
+default pipeline with ``[track] method = "multiview"`` and ``"nearest"`` on the same
+detections and prints the share within 20 mm, the median and RMSE, and the
+tracking time.
+
+    .venv/bin/python benchmarks/identity.py CAPTURE [CAPTURE ...]
+    .venv/bin/python benchmarks/identity.py --synth   # 960x540: all cameras labelled, two labelled, a harder one
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+from hairlab.config import load_config, save_config
+from hairlab.evaluate import compare_points3d
+from hairlab.io import read_parquet
+from hairlab.pipeline import run_detect, run_track, run_triangulate
+from hairlab.synth import SynthOptions, synthesize
+from hairlab.tables import POINTS3D, TRUTH3D
+
+SYNTH = {
+    "960x540, all cameras labelled": SynthOptions(frames=60, size=(960, 540)),
+    "960x540, labels in cam0+cam1 only": SynthOptions(frames=60, size=(960, 540), label_cameras=("cam0", "cam1")),
+    "960x540, wind 2, moving head": SynthOptions(frames=60, size=(960, 540), wind=2.0, head_motion=1.0, seed=5),
+}
+
+
+def evaluate(capture: Path, work: Path) -> list[str]:
+    lines = []
+    det_done = None
+    for method in ("multiview", "nearest"):
+        s = work / f"{capture.name}-{method}"
+        shutil.copytree(capture / "session", s, dirs_exist_ok=True)
+        cfg = load_config(s / "hairlab.toml")
+        save_config(dataclasses.replace(cfg, track=dataclasses.replace(cfg.track, method=method)), s / "hairlab.toml")
+        if det_done is None:
+            if not (s / "output" / "detections.parquet").exists():
+                run_detect(s)
+            det_done = s / "output" / "detections.parquet"
+        else:
+            (s / "output").mkdir(exist_ok=True)
+            shutil.copy(det_done, s / "output" / "detections.parquet")
+        t = time.perf_counter()
+        run_track(s)
+        dt = time.perf_counter() - t
+        run_triangulate(s)
+        r = compare_points3d(read_parquet(s / "output" / "points3d.parquet", list(POINTS3D)),
+                             read_parquet(capture / "truth" / "points3d.parquet", list(TRUTH3D)))
+        lines.append(f"  {method:<10} within 20 mm {100 * r['within']:6.2f} %   median {r['median_mm']:6.2f} mm   "
+                     f"RMSE {r['rmse_mm']:6.1f} mm   tracking {dt:5.1f} s")
+    return lines
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("captures", nargs="*", type=Path)
+    ap.add_argument("--synth", action="store_true", help="Synthesise the three standard captures first.")
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        caps = [(str(c), c) for c in a.captures]
+        if a.synth:
+            for name, opt in SYNTH.items():
+                out = tmp / f"cap{len(caps)}"
+                synthesize(out, opt, progress=False)
+                caps.append((name, out))
+        for name, cap in caps:
+            print(name)
+            for line in evaluate(cap, tmp):
+                print(line, flush=True)
+
+
+if __name__ == "__main__":
+    main()

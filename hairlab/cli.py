@@ -106,12 +106,22 @@ def check(session, progress):
 
 @main.command(context_settings=CONTEXT)
 @SESSION
+@click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Worker processes on this machine (tasks: cameras x frame chunks).")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Run the tasks on an existing dask.distributed cluster instead.")
+@click.option("--chunk", "chunk_frames", default=100, show_default=True, type=click.IntRange(min=1),
+              help="Frames per task.")
 @_command
-def detect(session, progress):
-    """Detect stripe regions in every video -> output/detections.parquet."""
+def detect(session, workers, scheduler, chunk_frames, progress):
+    """Detect stripe regions in every video -> output/detections.parquet.
+
+    Finished tasks are kept until the table is written, so an interrupted run resumes.
+    """
     from .pipeline import run_detect
 
-    click.echo(run_detect(session, progress=progress))
+    click.echo(run_detect(session, workers=workers, scheduler=scheduler, chunk_frames=chunk_frames,
+                          progress=progress))
 
 
 @main.command(context_settings=CONTEXT)

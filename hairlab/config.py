@@ -57,6 +57,8 @@ class HairConfig:
 @dataclass(frozen=True)
 class LabelsConfig:
     first_frame: str = "labels/first_frame.csv"
+    #: the user's fixes of tracking failures (optional file): camera,frame,strand,stripe,x,y,lost
+    corrections: str = "labels/corrections.csv"
     #: a click snaps to the nearest detection of the stripe's dye within this many pixels
     snap_tolerance: float = 12.0
 

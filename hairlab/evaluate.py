@@ -108,7 +108,7 @@ def oracle_tracks(detections: pd.DataFrame, truth2d: pd.DataFrame, *, stripe_col
         r, c = linear_sum_assignment(cost)
         ok = cost[r, c] <= tolerance
         for i, j in zip(r[ok], c[ok]):
-            rows.append((key[0], key[1], tg.strand.iat[j], int(tg.stripe.iat[j]), dp[i, 0], dp[i, 1], "tracked"))
+            rows.append((key[0], key[1], tg.strand.iat[j], int(tg.stripe.iat[j]), dp[i, 0], dp[i, 1], "tracked", 1.0))
     if not rows:
         return empty(TRACKS2D)
     return conform(pd.DataFrame(rows, columns=list(TRACKS2D)), TRACKS2D)

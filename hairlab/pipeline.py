@@ -9,6 +9,9 @@ wrapper over the pure functions of its module (:mod:`hairlab.detect`,
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,7 +23,7 @@ from tqdm.auto import tqdm
 from .detect import background_plate, detect_video
 from .io import read_parquet, write_parquet
 from .session import Session
-from .tables import CARDS, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform
+from .tables import CARDS, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
 from .track import track
 from .triangulate import fill_gaps, triangulate_tracks
 
@@ -32,30 +35,132 @@ def _session(session) -> Session:
     return session if isinstance(session, Session) else Session(session)
 
 
-def run_detect(session, *, progress: bool = False) -> Path:
-    """Detect stripes in every camera's video; writes ``output/detections.parquet``."""
+def _detect_chunk(video: str, camera: str, background: str | None, options: dict, start: int,
+                  stop: int) -> pd.DataFrame:
+    """One task: frames [start, stop) of one camera. Opens its own decoder, returns a table (never frames)."""
+    from .config import DetectConfig
+
+    plate = _plate(background) if background else None
+    return detect_video(video, camera=camera, background=plate, options=DetectConfig(**options), start=start,
+                        stop=stop)
+
+
+@functools.lru_cache(maxsize=16)
+def _plate(path: str) -> np.ndarray:
+    # each worker computes a camera's background plate once, not once per chunk
+    return background_plate(path)
+
+
+def _chunks(s: Session, chunk_frames: int) -> list[tuple]:
+    cfg = s.config
+    out = []
+    for cam in cfg.cameras:
+        bg = cfg.capture.background.get(cam)
+        for a in range(0, s.n_frames, chunk_frames):
+            out.append((str(s.video_path(cam)), cam, str(s.path(bg)) if bg else None,
+                        dataclasses.asdict(cfg.detect), a, min(a + chunk_frames, s.n_frames)))
+    return out
+
+
+def _parts_dir(s: Session, tasks: list[tuple]) -> Path:
+    """The folder of finished chunks, emptied if they came from other inputs or options."""
+    import hashlib
+    import json
+    import shutil
+
+    parts = s.output_dir / ".detections-parts"
+    videos = sorted({(t[0], t[2]) for t in tasks}, key=str)
+    stamp = json.dumps({"options": tasks[0][3] if tasks else {}, "chunks": [t[1:2] + t[4:] for t in tasks],
+                        "videos": [(v, os.path.getsize(v), os.path.getmtime(v)) for pair in videos for v in pair
+                                   if v]}, default=str, sort_keys=True)
+    key = hashlib.sha256(stamp.encode()).hexdigest()
+    manifest = parts / "manifest.txt"
+    if parts.exists() and (not manifest.exists() or manifest.read_text() != key):
+        shutil.rmtree(parts)
+    parts.mkdir(parents=True, exist_ok=True)
+    if not manifest.exists():
+        manifest.write_text(key)
+    return parts
+
+
+def _part_path(parts: Path, task: tuple) -> Path:
+    return parts / f"{task[1]}-{task[4]:07d}-{task[5]:07d}.parquet"
+
+
+def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk_frames: int = 100,
+               progress: bool = False) -> Path:
+    """Detect stripes in every camera's video; writes ``output/detections.parquet``.
+
+    The work is split into tasks of `chunk_frames` frames of one camera. Each
+    finished task is kept in ``output/.detections-parts/``, so a run interrupted
+    half-way resumes without redoing them (the folder is emptied when the videos or
+    the ``[detect]`` options changed, and removed once the table is written).
+
+    Parameters
+    ----------
+    session : path-like or Session
+    workers : int
+        Local worker processes (1: in this process).
+    scheduler : str, optional
+        Address of a running dask.distributed scheduler (``tcp://HOST:PORT``); the same
+        tasks run there, each opening its own decoder and returning a table. The
+        workers must see the session's files at the same paths.
+    chunk_frames : int
+        Frames per task.
+
+    The result is the same whichever way it ran.
+    """
     s = _session(session)
     s.validate()
-    cfg = s.config
-    parts = []
-    for cam in tqdm(cfg.cameras, desc="detect", unit="camera", disable=not progress):
-        bg = cfg.capture.background.get(cam)
-        plate = background_plate(s.path(bg)) if bg else None
-        parts.append(detect_video(s.video_path(cam), camera=cam, background=plate, options=cfg.detect,
-                                  progress=progress))
-    det = conform(pd.concat(parts, ignore_index=True), DETECTIONS)
-    return write_parquet(det, s.output("detections"))
+    if workers < 1 or chunk_frames < 1:
+        raise ValueError(f"workers, chunk_frames: expected >= 1, got {workers}, {chunk_frames}")
+    tasks = _chunks(s, chunk_frames)
+    parts = _parts_dir(s, tasks)
+    todo = [t for t in tasks if not _part_path(parts, t).exists()]
+    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="detect", unit="chunk", disable=not progress)
+
+    def done(task, table):
+        write_parquet(table, _part_path(parts, task))
+        bar.update()
+
+    if scheduler:
+        from distributed import Client, as_completed
+
+        with Client(scheduler) as client:
+            futures = {client.submit(_detect_chunk, *t, pure=False): t for t in todo}
+            for fut in as_completed(futures):
+                done(futures[fut], fut.result())
+    elif workers > 1 and len(todo) > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            futures = {pool.submit(_detect_chunk, *t): t for t in todo}
+            for fut in as_completed(futures):
+                done(futures[fut], fut.result())
+    else:
+        for t in todo:
+            done(t, _detect_chunk(*t))
+    bar.close()
+    tables = [read_parquet(_part_path(parts, t), list(DETECTIONS)) for t in tasks]
+    det = conform(pd.concat(tables, ignore_index=True), DETECTIONS) if tables else empty(DETECTIONS)
+    out = write_parquet(det, s.output("detections"))
+    import shutil
+
+    shutil.rmtree(parts, ignore_errors=True)
+    return out
 
 
 def run_track(session, *, progress: bool = False) -> Path:
-    """Snap labels and track; writes ``output/tracks2d.parquet``."""
+    """Snap labels, track, apply ``labels/corrections.csv``; writes ``output/tracks2d.parquet``."""
     s = _session(session)
     cfg = s.config
     det = read_parquet(s.output("detections"), list(DETECTIONS))
     tracks = track(det, s.labels(), stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames,
                    method=cfg.track.method, snap_tolerance=cfg.labels.snap_tolerance,
                    max_distance=cfg.track.max_distance, cameras=s.calibration, gate=cfg.track.gate,
-                   refine_gate=cfg.track.refine_gate, spacing=cfg.hair.stripe_spacing, progress=progress)
+                   refine_gate=cfg.track.refine_gate, spacing=cfg.hair.stripe_spacing,
+                   corrections=s.corrections(), progress=progress)
     return write_parquet(tracks, s.output("tracks2d"))
 
 

@@ -115,7 +115,8 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
         np.nan_to_num(spacing_err / spacing_tolerance) * (0.5 + 0.5 * np.clip(np.nan_to_num(reproj) / reprojection_px, 0, 1)),
         lost.astype(np.float64),
     ], axis=1)
-    scores[(m.status == "lost").to_numpy(), :3] = 0.0  # a lost point has no position to judge
+    # a lost point has no position to judge, a predicted one only the 3D point's own
+    scores[m.status.isin(["lost", "predicted"]).to_numpy(), :3] = 0.0
     reasons = np.array(["reprojection", "jump", "spacing", "lost"])
     best = np.argmax(scores, axis=1)
     out = pd.DataFrame({
@@ -132,11 +133,13 @@ def _missed(m, proj, tracks2d, detections, stripe_colors, radius) -> np.ndarray:
     from scipy.spatial import cKDTree
 
     out = np.zeros(len(m))
-    lost = ((m.status == "lost") & (m.status3d == "measured")).to_numpy() & np.isfinite(proj).all(axis=1)
+    lost = (m.status.isin(["lost", "predicted"]) & (m.status3d == "measured")).to_numpy()
+    lost = lost & np.isfinite(proj).all(axis=1)
     if detections is None or stripe_colors is None or not lost.any() or not len(detections):
         return out
     # detections no track took: tracks sit exactly on the centroids they took
-    took = tracks2d[tracks2d.x.notna()][["camera", "frame", "x", "y"]].assign(taken=True)
+    took = tracks2d[tracks2d.x.notna() & (tracks2d.get("status", "") != "predicted")]
+    took = took[["camera", "frame", "x", "y"]].assign(taken=True)
     d = detections.merge(took, on=["camera", "frame", "x", "y"], how="left")
     d = d[d.taken.isna()]
     if not len(d):

@@ -118,6 +118,32 @@ class Session:
 
         return conform(df[list(LABELS)], LABELS)
 
+    @property
+    def corrections_path(self) -> Path:
+        return self.path(self.config.labels.corrections)
+
+    def corrections(self) -> pd.DataFrame:
+        """The user's corrections, validated (:data:`~hairlab.tables.CORRECTIONS`); empty without the file.
+
+        ``lost`` may be left out (false) or empty; a row that is not lost needs x and y.
+        """
+        from .tables import CORRECTIONS, conform, empty
+
+        path = self.corrections_path
+        if not path.exists():
+            return empty(CORRECTIONS)
+        df = read_csv(path, ["camera", "frame", "strand", "stripe", "x", "y"])
+        if not len(df):
+            return empty(CORRECTIONS)
+        lost = df["lost"] if "lost" in df.columns else pd.Series(False, index=df.index)
+        lost = lost.map(lambda v: str(v).strip().lower() in ("1", "true", "yes", "lost"))
+        df = df.assign(lost=lost)
+        checked = df.assign(x=df.x.where(~lost, 0.0), y=df.y.where(~lost, 0.0))
+        problems = _label_problems(checked, self.config, path, self.n_frames)
+        if problems:
+            raise HairlabError(path, problems[0])
+        return conform(df[list(CORRECTIONS)], CORRECTIONS)
+
     # -- validation -------------------------------------------------------
     def problems(self) -> list[str]:
         """Every problem found, each one line naming its file."""

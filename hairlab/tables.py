@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = [
-    "DETECTIONS", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS", "REVIEW",
+    "DETECTIONS", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS", "REVIEW", "CORRECTIONS",
     "STRAND_KINDS",
     "DYES", "TRACK_STATUS", "POINT_STATUS", "empty", "conform",
 ]
@@ -22,8 +22,9 @@ __all__ = [
 #: Dye names, in the order used for integer codes.
 DYES = ("red", "green", "blue")
 
-#: Status of a 2D track point.
-TRACK_STATUS = ("labelled", "tracked", "corrected", "lost")
+#: Status of a 2D track point: the user's (labelled, corrected), matched (tracked),
+#: the reprojection of a point measured in other cameras (predicted), or none (lost).
+TRACK_STATUS = ("labelled", "tracked", "corrected", "predicted", "lost")
 
 #: Status of a 3D point: measured by triangulation, filled (spline, pattern or held), or never seen.
 POINT_STATUS = ("measured", "interpolated", "pattern", "held", "missing")
@@ -39,7 +40,12 @@ LABELS = {
 }
 TRACKS2D = {
     "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",
-    "x": "float64", "y": "float64", "status": "str",
+    "x": "float64", "y": "float64", "status": "str", "confidence": "float64",
+}
+#: the user's fixes (labels/corrections.csv): a position, or lost = true
+CORRECTIONS = {
+    "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",
+    "x": "float64", "y": "float64", "lost": "bool",
 }
 POINTS3D = {
     "frame": "int64", "strand": "str", "stripe": "int64",

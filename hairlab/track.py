@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from .tables import DETECTIONS, LABELS, TRACKS2D, conform, empty
 
-__all__ = ["snap_labels", "track", "track_nearest"]
+__all__ = ["snap_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker", "make_tracker"]
 
 
 def snap_labels(labels: pd.DataFrame, detections: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
@@ -78,11 +78,12 @@ def snap_labels(labels: pd.DataFrame, detections: pd.DataFrame, *, stripe_colors
         warnings.warn(f"{unsnapped} label(s) had no detection of their dye within {tolerance} px; "
                       "kept where they were clicked", stacklevel=2)
     out["status"] = "labelled"
+    out["confidence"] = 1.0
     return conform(out, TRACKS2D)
 
 
 def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: int,
-                  max_distance: float = 30.0) -> pd.DataFrame:
+                  max_distance: float = 30.0, corrections: pd.DataFrame | None = None) -> pd.DataFrame:
     """The paper's tracker: each point takes the nearest detection of the next frame.
 
     A point with no detection within `max_distance` pixels of its last known
@@ -100,11 +101,15 @@ def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: in
         Frames in the videos; tracks run up to ``n_frames - 1``.
     max_distance : float
         Gate in pixels.
+    corrections : pandas.DataFrame, optional
+        :data:`~hairlab.tables.CORRECTIONS`: in its camera and frame a correction replaces
+        the match (status ``"corrected"``), and tracking goes on from it.
 
     Returns
     -------
     pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D`, one row per camera, frame from the seed on, and point.
+        :data:`~hairlab.tables.TRACKS2D`, one row per camera, frame from the seed on, and point;
+        confidence 1 for the user's points, ``1 - distance / max_distance`` for tracked ones.
     """
     if not len(seeds) or n_frames <= 0:
         return empty(TRACKS2D)
@@ -119,13 +124,22 @@ def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: in
         f0 = int(start.min())
         xs = np.full((n_frames - f0, len(s)), np.nan)
         ys = np.full_like(xs, np.nan)
+        conf = np.zeros_like(xs)
         status = np.full(xs.shape, "", dtype=object)
+        fix = {}
+        if corrections is not None and len(corrections):
+            key = {(a, int(b)): i for i, (a, b) in enumerate(zip(s.strand, s.stripe))}
+            for r in corrections[corrections.camera == cam].itertuples(index=False):
+                i = key.get((r.strand, int(r.stripe)))
+                if i is not None:
+                    fix.setdefault(int(r.frame), []).append((i, bool(r.lost), r.x, r.y))
         for f in range(f0, n_frames):
             i = f - f0
             seeded = start == f
             active = start < f
             xs[i, seeded], ys[i, seeded] = pos[seeded, 0], pos[seeded, 1]
             status[i, seeded] = "labelled"
+            conf[i, seeded] = 1.0
             pts = by_frame.get(f)
             if active.any():
                 status[i, active] = "lost"
@@ -136,32 +150,53 @@ def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: in
                     pos[rows] = pts[j[hit]]
                     xs[i, rows], ys[i, rows] = pos[rows, 0], pos[rows, 1]
                     status[i, rows] = "tracked"
+                    conf[i, rows] = 1.0 - dist[hit] / max_distance
+            for k, lost, x, y in fix.get(f, []):
+                if start[k] > f:
+                    continue
+                if lost:  # the user says it is not visible: searched for again from where it was
+                    xs[i, k] = ys[i, k] = np.nan
+                else:
+                    pos[k] = (x, y)
+                    xs[i, k], ys[i, k] = x, y
+                status[i, k], conf[i, k] = "corrected", 1.0
         frames = np.arange(f0, n_frames)
         keep = frames[:, None] >= start[None, :]
         fi, pi = np.nonzero(keep)
         parts.append(pd.DataFrame({
             "camera": cam, "frame": frames[fi], "strand": s.strand.to_numpy()[pi],
             "stripe": s.stripe.to_numpy()[pi], "x": xs[fi, pi], "y": ys[fi, pi], "status": status[fi, pi],
+            "confidence": conf[fi, pi],
         }))
     out = pd.concat(parts, ignore_index=True).sort_values(["camera", "frame", "strand", "stripe"])
     return conform(out, TRACKS2D)
 
 
-def _assign(pred: np.ndarray, scale: np.ndarray, dets: np.ndarray, gate) -> tuple[np.ndarray, np.ndarray]:
+def _assign(pred: np.ndarray, scale: np.ndarray, dets: np.ndarray, gate, *, with_confidence: bool = False):
     """One-to-one matching of predicted pixels to detections, cost in metres (px / (f / depth)).
 
     `gate` is a number or one per prediction. Returns (point index, detection index)
-    pairs within it.
+    pairs within it, and with `with_confidence` a confidence per pair: ``(1 - d1 / g) *
+    min(1, (d2 - d1) / g)`` with d1 the match's cost and d2 the next detection's.
     """
     if not len(pred) or not len(dets):
-        return np.empty(0, int), np.empty(0, int)
+        return (np.empty(0, int), np.empty(0, int)) + ((np.empty(0),) if with_confidence else ())
     cost = np.hypot(pred[:, None, 0] - dets[None, :, 0], pred[:, None, 1] - dets[None, :, 1]) / scale[:, None]
     cost = np.where(np.isfinite(cost), cost, np.inf)
     g = np.broadcast_to(np.asarray(gate, dtype=np.float64), (len(pred),))[:, None]
     big = 1e6
     r, c = linear_sum_assignment(np.where(cost <= g, cost, big))
     ok = cost[r, c] <= g[r, 0]
-    return r[ok], c[ok]
+    r, c = r[ok], c[ok]
+    if not with_confidence:
+        return r, c
+    d1 = cost[r, c]
+    rest = cost[r].copy()
+    rest[np.arange(len(r)), c] = np.inf
+    d2 = rest.min(axis=1) if rest.shape[1] > 1 else np.full(len(r), np.inf)
+    gr = g[r, 0]
+    conf = np.clip(1 - d1 / gr, 0, 1) * np.clip((d2 - d1) / gr, 0, 1)
+    return r, c, conf
 
 
 def _chain_motion(moved: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray) -> np.ndarray:
@@ -348,24 +383,8 @@ def _chain_swaps(X, Xp, good, dye, chain_prev, chain_next, spacing, radius_facto
 def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, points: pd.MultiIndex,
                     stripe_colors: dict[str, list[str]], n_frames: int, gate: float = 0.02,
                     refine_gate: float = 0.008, threshold: float = 3.0, spacing: float | None = None,
-                    chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1,
-                    progress: bool = False) -> pd.DataFrame:
-    """Track every point in 3D and name it in every camera.
-
-    The labelled points are triangulated in their first frame; each later frame
-    predicts every point with constant velocity, projects the prediction into
-    every camera, matches detections of the stripe's dye one-to-one
-    (``linear_sum_assignment``) within `gate` metres at the point's depth,
-    triangulates robustly (wrong views rejected), and matches again around the
-    reprojection of the result within `refine_gate`. Cameras without labels are
-    named by that reprojection, so labels in two cameras suffice.
-
-    The chain structure of a strand runs through it (with `spacing`): a lost point
-    moves like its chain neighbours (:func:`_chain_motion`); a point whose segments to
-    both neighbours are off the spacing and which strays from where its neighbours'
-    motion puts it is searched for again there, with the wide gate; and runs of
-    same-dye stripes of two strands lying against each other are swapped back when
-    the swap straightens both chains (:func:`_chain_swaps`).
+                    corrections: pd.DataFrame | None = None, progress: bool = False) -> pd.DataFrame:
+    """Track every point in 3D and name it in every camera (:class:`MultiviewTracker`).
 
     Parameters
     ----------
@@ -384,64 +403,161 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
     threshold : float
         Outlier-view threshold of the triangulation (pixels).
     spacing : float, optional
-        Stripe spacing (metres). With it, two points of one dye that came close are
-        swapped (with their 2D points in every camera) when that makes both strands'
-        chains and motions more consistent (:func:`_chain_swaps`): where a stripe of one
-        strand touches a stripe of the same dye on the next, position alone cannot
-        tell them apart, the chain can.
+        Stripe spacing (metres), for the chain checks.
+    corrections : pandas.DataFrame, optional
+        :data:`~hairlab.tables.CORRECTIONS`: the user's fixes, held at their frames.
 
     Returns
     -------
     pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D` for every camera, frame and point; status
-        ``labelled`` (a snapped label), ``tracked`` (matched) or ``lost``.
+        :data:`~hairlab.tables.TRACKS2D` for every camera, frame and point.
     """
-    from tqdm.auto import tqdm
+    trk = MultiviewTracker(detections, seeds, cameras, points=points, stripe_colors=stripe_colors, n_frames=n_frames,
+                           gate=gate, refine_gate=refine_gate, threshold=threshold, spacing=spacing,
+                           corrections=corrections)
+    trk.run(progress=progress)
+    return trk.tracks()
 
-    from .triangulate import tracks_to_array, triangulate_points
 
-    C, M = len(cameras), len(points)
-    names = cameras.names
-    dye = np.array([stripe_colors[s][j] for s, j in points])
-    f_px = np.array([c.matrix[0, 0] for c in cameras.cameras])
-    det = detections[detections.camera.isin(names)]
-    by_key = {k: g[["x", "y"]].to_numpy() for k, g in det.groupby(["camera", "frame", "color"], sort=False)}
-    xs = np.full((n_frames, C, M, 2), np.nan)
-    status = np.full((n_frames, C, M), "lost", dtype=object)
-    start = int(seeds.frame.min()) if len(seeds) else n_frames
+class MultiviewTracker:
+    """Track every point in 3D and name it in every camera; corrections rerun only what they change.
 
-    seed_obs = tracks_to_array(seeds[seeds.frame == start], names, points, 1)[:, :M]  # (C, M, 2)
-    X0, _ = triangulate_points(cameras, seed_obs, threshold=threshold)
+    The labelled points are triangulated in their first frame; each later frame
+    predicts every point with constant velocity, projects the prediction into
+    every camera, matches detections of the stripe's dye one-to-one
+    (``linear_sum_assignment``) within `gate` metres at the point's depth,
+    triangulates robustly (wrong views rejected), and matches again around the
+    reprojection of the result within `refine_gate`. Cameras without labels are
+    named by that reprojection, so labels in two cameras suffice.
 
-    def match(Xp, f, g):
-        """Match projections of Xp into every camera: (C, M, 2) pixels and (C, M) status."""
+    The chain structure of a strand runs through it (with `spacing`): a lost point
+    moves like its chain neighbours (:func:`_chain_motion`), or sits where they put it
+    once it has been lost for `stale_after` frames; a point whose segments to both
+    neighbours are off the spacing and which strays from where its neighbours' motion
+    puts it is searched for again there, with the wide gate; runs of same-dye stripes
+    of two strands lying against each other are swapped back when the swap straightens
+    both chains (:func:`_chain_swaps`); points labelled in fewer than two cameras are
+    placed by the chain (on their one label's ray) and searched for.
+
+    Status of a 2D point: ``labelled`` (the user's first-frame click), ``corrected``
+    (the user's correction; x, y NaN if they marked it lost), ``tracked`` (a matched
+    detection), ``predicted`` (no detection, but the point is measured from other
+    cameras: x, y is its reprojection, not used for triangulation) or ``lost``.
+    ``confidence`` is 1 for the user's points; for a tracked one it falls with the
+    match distance and with how close the next detection of its dye is; 0 otherwise.
+
+    Examples
+    --------
+    Run once, then correct one point; only the frames the correction changes are
+    redone (until the 3D state is the same as before)::
+
+        trk = MultiviewTracker(det, seeds, cameras, points=points, stripe_colors=colors, n_frames=60,
+                               spacing=0.04)
+        trk.run()
+        changed = trk.correct(pd.DataFrame([{"camera": "cam3", "frame": 20, "strand": "s04",
+                                             "stripe": 2, "x": 512.0, "y": 300.5, "lost": False}]))
+    """
+
+    def __init__(self, detections, seeds, cameras, *, points: pd.MultiIndex, stripe_colors, n_frames: int,
+                 gate: float = 0.02, refine_gate: float = 0.008, threshold: float = 3.0,
+                 spacing: float | None = None, corrections: pd.DataFrame | None = None,
+                 chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1):
+        from .triangulate import tracks_to_array, triangulate_points
+
+        self._triangulate = triangulate_points
+        self.cameras, self.points, self.n_frames = cameras, points, n_frames
+        self.gate, self.refine_gate, self.threshold, self.spacing = gate, refine_gate, threshold, spacing
+        self.chain_tolerance, self.search_factor, self.stale_after = chain_tolerance, search_factor, stale_after
+        C, M = len(cameras), len(points)
+        self.C, self.M = C, M
+        self.names = cameras.names
+        self.dye = np.array([stripe_colors[s][j] for s, j in points])
+        self.f_px = np.array([c.matrix[0, 0] for c in cameras.cameras])
+        self.by_key = _group_detections(detections[detections.camera.isin(self.names)])
+        self.start = int(seeds.frame.min()) if len(seeds) else n_frames
+        self.seed_obs = tracks_to_array(seeds[seeds.frame == self.start], self.names, points, 1)[:, :M]
+        pos = {p: i for i, p in enumerate(points)}
+        self._pos = pos
+        self.chain_prev = np.array([pos.get((s, j - 1), -1) for s, j in points])
+        self.chain_next = np.array([pos.get((s, j + 1), -1) for s, j in points])
+        F = n_frames
+        self.xs = np.full((F, C, M, 2), np.nan)
+        self.status = np.full((F, C, M), "lost", dtype=object)
+        self.conf = np.zeros((F, C, M))
+        self.X = np.full((F, M, 3), np.nan)        # 3D state after each frame
+        self.P2 = np.full((F, M, 3), np.nan)       # the "previous" position carried into the next frame
+        self.lost_for = np.zeros((F, M), int)
+        self.corr: dict[int, list[tuple[int, int, np.ndarray]]] = {}
+        if corrections is not None and len(corrections):
+            self._add_corrections(corrections)
+
+    # -- corrections ------------------------------------------------------------------------
+    def _add_corrections(self, corrections: pd.DataFrame) -> list[int]:
+        frames = []
+        cam_idx = {n: i for i, n in enumerate(self.names)}
+        for r in corrections.itertuples(index=False):
+            ci, m = cam_idx.get(r.camera), self._pos.get((r.strand, int(r.stripe)))
+            if ci is None or m is None or not 0 <= int(r.frame) < self.n_frames:
+                continue  # validated upstream (Session.corrections); a stray row changes nothing
+            xy = np.array([np.nan, np.nan]) if bool(getattr(r, "lost", False)) else np.array([r.x, r.y], float)
+            lst = [c for c in self.corr.get(int(r.frame), []) if not (c[0] == ci and c[1] == m)]
+            self.corr[int(r.frame)] = lst + [(ci, m, xy)]
+            frames.append(int(r.frame))
+        return frames
+
+    def _hold(self, obs, st, conf, f):
+        """The user's points hold in their frame: labels at the start, corrections anywhere."""
+        if f == self.start:
+            lab = np.isfinite(self.seed_obs).all(axis=-1)
+            obs[lab], st[lab], conf[lab] = self.seed_obs[lab], "labelled", 1.0
+        for ci, m, xy in self.corr.get(f, []):
+            if np.isfinite(xy).all():
+                # whoever had that detection in this camera lets go of it
+                taken = np.flatnonzero(np.hypot(*(obs[ci] - xy).T) < 0.5)
+                for k in taken:
+                    if k != m:
+                        obs[ci, k], st[ci, k], conf[ci, k] = np.nan, "lost", 0.0
+            obs[ci, m], st[ci, m], conf[ci, m] = xy, "corrected", 1.0
+
+    def _corrected(self, f) -> np.ndarray:
+        """(M,) True where a point has a correction in frame `f` (swaps leave it alone)."""
+        out = np.zeros(self.M, bool)
+        for _, m, _ in self.corr.get(f, []):
+            out[m] = True
+        return out
+
+    # -- one frame ----------------------------------------------------------------------------
+    def _match(self, Xp, f, g):
+        """Match projections of Xp into every camera: pixels (C, M, 2), status and confidence (C, M)."""
+        C, M = self.C, self.M
         out_xy = np.full((C, M, 2), np.nan)
         out_status = np.full((C, M), "lost", dtype=object)
-        for ci, cam in enumerate(cameras.cameras):
+        out_conf = np.zeros((C, M))
+        g = np.broadcast_to(np.asarray(g, dtype=np.float64), (M,))
+        for ci, cam in enumerate(self.cameras.cameras):
             pred = cam.project(Xp)
             depth = cam.world_to_camera(Xp)[:, 2]
-            scale = f_px[ci] / np.where(depth > 0, depth, np.nan)
-            for d in np.unique(dye):
-                sel = np.flatnonzero(dye == d)
-                dets = by_key.get((names[ci], f, d))
+            scale = self.f_px[ci] / np.where(depth > 0, depth, np.nan)
+            for d in np.unique(self.dye):
+                sel = np.flatnonzero(self.dye == d)
+                dets = self.by_key.get((self.names[ci], f, d))
                 if dets is None:
                     continue
                 ok = np.isfinite(pred[sel]).all(axis=1) & np.isfinite(scale[sel])
-                r, c = _assign(pred[sel][ok], scale[sel][ok], dets, np.broadcast_to(g, (M,))[sel][ok])
+                r, c, conf = _assign(pred[sel][ok], scale[sel][ok], dets, g[sel][ok], with_confidence=True)
                 idx = sel[ok][r]
                 out_xy[ci, idx] = dets[c]
                 out_status[ci, idx] = "tracked"
-        return out_xy, out_status
+                out_conf[ci, idx] = conf
+        return out_xy, out_status, out_conf
 
-    prev = X0
-    prev2 = np.full_like(X0, np.nan)
-    pos = {p: i for i, p in enumerate(points)}
-    chain_prev = np.array([pos.get((s, j - 1), -1) for s, j in points])
-    chain_next = np.array([pos.get((s, j + 1), -1) for s, j in points])
-    lost_for = np.zeros(M, int)  # frames each point has been lost in a row
-    for f in tqdm(range(start, n_frames), desc="track", unit="frame", disable=not progress, leave=False):
-        if f == start:
-            Xp = X0.copy()
+    def _step(self, f, prev, prev2, lost_for):
+        """Track frame `f` from the state after f - 1; stores and returns the new state."""
+        M, spacing, gate = self.M, self.spacing, self.gate
+        cp, cn = self.chain_prev, self.chain_next
+        tri = lambda obs: self._triangulate(self.cameras, obs, threshold=self.threshold)[0]  # noqa: E731
+        if f == self.start:
+            Xp = tri(self.seed_obs)
         else:
             vel = np.where(np.isfinite(prev2), prev - prev2, 0.0)
             Xp = prev + vel
@@ -450,77 +566,190 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
         unknown = ~np.isfinite(Xp).all(axis=1)
         g1 = np.full(M, gate)
         if spacing is not None and unknown.any():
-            guess = _chain_guess(Xp, chain_prev, chain_next, spacing)
-            if f == start:
-                guess = _onto_label_rays(guess, seed_obs, cameras)
+            guess = _chain_guess(Xp, cp, cn, spacing)
+            if f == self.start:
+                guess = _onto_label_rays(guess, self.seed_obs, self.cameras)
             Xp[unknown] = guess[unknown]
-            g1[unknown] = search_factor * spacing
-        obs, _ = match(Xp, f, g1)
-        if f == start:  # the user's labels hold in their frame
-            lab = np.isfinite(seed_obs).all(axis=-1)
-            obs[lab] = seed_obs[lab]
-        Xf, _ = triangulate_points(cameras, obs, threshold=threshold)
+            g1[unknown] = self.search_factor * spacing
+        obs, st, conf = self._match(Xp, f, g1)
+        self._hold(obs, st, conf, f)
+        Xf = tri(obs)
         lost = ~np.isfinite(Xf).all(axis=1)
-        # a lost point moves with the measured neighbours on its own strand (chain structure)
-        moved = np.where(np.isfinite(Xf).all(axis=1)[:, None] & np.isfinite(prev), Xf - prev, np.nan)
-        follow = _chain_motion(moved, chain_prev, chain_next)
-        base = np.where(np.isfinite(prev), prev, Xp)
+        base = np.where(np.isfinite(prev), prev, Xp) if prev is not None else Xp
+        prev_ = prev if prev is not None else np.full_like(Xp, np.nan)
+        moved = np.where(np.isfinite(Xf).all(axis=1)[:, None] & np.isfinite(prev_), Xf - prev_, np.nan)
+        follow = _chain_motion(moved, cp, cn)
         Xf[lost] = np.where(np.isfinite(follow[lost]), base[lost] + follow[lost], base[lost])
         if spacing is not None and lost.any():
             # better still: where this frame's measured neighbours put it (a point lost for a while
             # has a stale last position; its strand has moved on)
-            guess = _chain_guess(np.where(lost[:, None], np.nan, Xf), chain_prev, chain_next, spacing)
-            stale = ~np.isfinite(follow).all(axis=1) | (lost_for >= stale_after)
+            guess = _chain_guess(np.where(lost[:, None], np.nan, Xf), cp, cn, spacing)
+            stale = ~np.isfinite(follow).all(axis=1) | (lost_for >= self.stale_after)
             ok = lost & stale & np.isfinite(guess).all(axis=1)
             Xf[ok] = guess[ok]
-        target = Xf
-        if spacing is not None and f > start:
+        target, stray, Xc = Xf, np.zeros(M, bool), Xp
+        if spacing is not None and f > self.start:
             # the chain's word: a point moves like its neighbours on the strand. Where a point's
             # own estimate strays from that (it took a same-dye stripe of the next strand), the
             # second pass looks where the chain says
-            Xc = np.where(np.isfinite(follow) & np.isfinite(prev), prev + follow, Xp)
-            stray = (np.linalg.norm(Xf - Xc, axis=1) > chain_tolerance * spacing) & _broken_chain(
-                Xf, chain_prev, chain_next, spacing, chain_tolerance)
+            Xc = np.where(np.isfinite(follow) & np.isfinite(prev_), prev_ + follow, Xp)
+            stray = (np.linalg.norm(Xf - Xc, axis=1) > self.chain_tolerance * spacing) & _broken_chain(
+                Xf, cp, cn, spacing, self.chain_tolerance)
             target = np.where(stray[:, None] & np.isfinite(Xc), Xc, Xf)
-        else:
-            stray = np.zeros(M, bool)
         # second pass around the reprojection: recovers views the first pass missed or got wrong;
         # a point lost, or straying from its chain, is searched for with the wide gate (re-identified)
-        wide = gate if spacing is None else max(gate, search_factor * spacing)
-        obs2, st2 = match(target, f, np.where(lost | stray, wide, refine_gate))
-        if f == start:
-            obs2[lab] = seed_obs[lab]
-            st2[lab] = "labelled"
-        X3, _ = triangulate_points(cameras, obs2, threshold=threshold)
+        wide = gate if spacing is None else max(gate, self.search_factor * spacing)
+        obs2, st2, conf2 = self._match(target, f, np.where(lost | stray, wide, self.refine_gate))
+        self._hold(obs2, st2, conf2, f)
+        X3 = tri(obs2)
         good = np.isfinite(X3).all(axis=1)
         Xf = np.where(good[:, None], X3, target)
-        if spacing is not None and f > start:
-            for i, k in _chain_swaps(Xf, Xc, good, dye, chain_prev, chain_next, spacing):
+        if spacing is not None and f > self.start:
+            fixed = self._corrected(f)
+            for i, k in _chain_swaps(Xf, Xc, good & ~fixed, self.dye, cp, cn, spacing):
                 Xf[[i, k]] = Xf[[k, i]]
-                obs2[:, [i, k]] = obs2[:, [k, i]]
-                st2[:, [i, k]] = st2[:, [k, i]]
+                for arr in (obs2, st2, conf2):
+                    arr[:, [i, k]] = arr[:, [k, i]]
                 good[[i, k]] = good[[k, i]]
-        xs[f], status[f] = obs2, st2
+        self._predict(obs2, st2, conf2, Xf, good)
         lost_for = np.where(good, 0, lost_for + 1)
         # a point measured this frame keeps its velocity; one still lost holds (no extrapolation)
-        prev2 = np.where(good[:, None], prev, Xf)
-        prev = Xf
+        prev2_new = np.where(good[:, None], prev_, Xf)
+        self.xs[f], self.status[f], self.conf[f] = obs2, st2, conf2
+        self.X[f], self.P2[f], self.lost_for[f] = Xf, prev2_new, lost_for
+        return Xf, prev2_new, lost_for
 
-    frames = np.arange(start, n_frames)
-    fi, ci, mi = np.meshgrid(frames, np.arange(C), np.arange(M), indexing="ij")
-    out = pd.DataFrame({
-        "camera": np.asarray(names)[ci.ravel()], "frame": fi.ravel(),
-        "strand": points.get_level_values(0).to_numpy()[mi.ravel()],
-        "stripe": points.get_level_values(1).to_numpy()[mi.ravel()],
-        "x": xs[start:, :, :, 0].ravel(), "y": xs[start:, :, :, 1].ravel(), "status": status[start:].ravel(),
-    })
-    return conform(out.sort_values(["camera", "frame", "strand", "stripe"]), TRACKS2D)
+    def _predict(self, obs, st, conf, X, good):
+        """Where a measured point has no detection in a camera, show its reprojection as ``predicted``."""
+        for ci, cam in enumerate(self.cameras.cameras):
+            miss = (st[ci] == "lost") & good
+            if not miss.any():
+                continue
+            uv = cam.project(X[miss])
+            w, h = cam.size
+            inside = (cam.world_to_camera(X[miss])[:, 2] > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < w - 0.5) \
+                & (uv[:, 1] >= -0.5) & (uv[:, 1] < h - 0.5)
+            idx = np.flatnonzero(miss)[inside]
+            obs[ci, idx], st[ci, idx], conf[ci, idx] = uv[inside], "predicted", 0.0
+
+    # -- runs ---------------------------------------------------------------------------------
+    def run(self, *, progress: bool = False) -> None:
+        """Track every frame from the first labelled one."""
+        self._run_from(self.start, progress=progress)
+
+    def _state_before(self, f):
+        if f <= self.start:
+            return None, None, np.zeros(self.M, int)
+        return self.X[f - 1].copy(), self.P2[f - 1].copy(), self.lost_for[f - 1].copy()
+
+    def _run_from(self, f0, *, until_same_after: int | None = None, progress: bool = False) -> int:
+        """Track frames f0 ... end; with `until_same_after`, stop once a frame past it comes out as before.
+
+        Returns the last frame tracked.
+        """
+        from tqdm.auto import tqdm
+
+        prev, prev2, lost_for = self._state_before(f0)
+        last = f0 - 1
+        for f in tqdm(range(max(f0, self.start), self.n_frames), desc="track", unit="frame", disable=not progress,
+                      leave=False):
+            old = None
+            if until_same_after is not None and f > until_same_after:
+                old = (self.X[f].copy(), self.lost_for[f].copy(), self.status[f].copy(), self.xs[f].copy())
+            prev, prev2, lost_for = self._step(f, prev, prev2, lost_for)
+            last = f
+            if old is not None and _same_state(old, (self.X[f], self.lost_for[f], self.status[f], self.xs[f])):
+                break  # the state is as before, so every later frame is too
+        return last
+
+    def correct(self, corrections: pd.DataFrame) -> pd.DataFrame:
+        """Add corrections and retrack only what they change.
+
+        Frames before the earliest correction are kept as they are; tracking reruns
+        from it, in every camera (a corrected view moves the 3D point, which every
+        camera's matching uses), until a frame after the last correction comes out as
+        it was before.
+
+        Parameters
+        ----------
+        corrections : pandas.DataFrame
+            :data:`~hairlab.tables.CORRECTIONS` rows.
+
+        Returns
+        -------
+        pandas.DataFrame
+            :data:`~hairlab.tables.TRACKS2D` rows of the frames that were retracked.
+        """
+        frames = self._add_corrections(corrections)
+        if not frames:
+            return empty(TRACKS2D)
+        f0, f1 = min(frames), max(frames)
+        last = self._run_from(f0, until_same_after=f1)
+        return self.tracks(frames=range(f0, last + 1))
+
+    def tracks(self, frames=None) -> pd.DataFrame:
+        """:data:`~hairlab.tables.TRACKS2D` of `frames` (default: every tracked frame)."""
+        frames = np.arange(self.start, self.n_frames) if frames is None else np.asarray(list(frames), dtype=int)
+        frames = frames[(frames >= self.start) & (frames < self.n_frames)]
+        C, M = self.C, self.M
+        fi, ci, mi = np.meshgrid(frames, np.arange(C), np.arange(M), indexing="ij")
+        out = pd.DataFrame({
+            "camera": np.asarray(self.names)[ci.ravel()], "frame": fi.ravel(),
+            "strand": self.points.get_level_values(0).to_numpy()[mi.ravel()],
+            "stripe": self.points.get_level_values(1).to_numpy()[mi.ravel()],
+            "x": self.xs[frames][..., 0].ravel(), "y": self.xs[frames][..., 1].ravel(),
+            "status": self.status[frames].ravel(), "confidence": self.conf[frames].ravel(),
+        })
+        return conform(out.sort_values(["camera", "frame", "strand", "stripe"]), TRACKS2D)
+
+
+def _same_state(a, b) -> bool:
+    Xa, la, sa, xa = a
+    Xb, lb, sb, xb = b
+    return (np.array_equal(la, lb) and np.array_equal(sa, sb)
+            and np.allclose(Xa, Xb, atol=1e-9, equal_nan=True) and np.allclose(xa, xb, atol=1e-9, equal_nan=True))
+
+
+def _group_detections(det: pd.DataFrame) -> dict:
+    """(camera, frame, color) -> (K, 2) detection pixels, by one sort instead of a groupby per key."""
+    if not len(det):
+        return {}
+    d = det.sort_values(["camera", "frame", "color"], kind="stable")
+    keys = list(zip(d.camera.to_numpy(), d.frame.to_numpy(), d.color.to_numpy()))
+    xy = d[["x", "y"]].to_numpy(dtype=np.float64)
+    cut = np.flatnonzero([keys[i] != keys[i - 1] for i in range(1, len(keys))]) + 1
+    starts = np.r_[0, cut]
+    ends = np.r_[cut, len(keys)]
+    return {(str(keys[a][0]), int(keys[a][1]), str(keys[a][2])): xy[a:b] for a, b in zip(starts, ends)}
+
+
+def _seeds(labels, detections, stripe_colors, snap_tolerance):
+    seeds = snap_labels(labels, detections, stripe_colors=stripe_colors, tolerance=snap_tolerance)
+    # several labels of one point in one camera: tracking starts from the earliest
+    return seeds.sort_values("frame").drop_duplicates(["camera", "strand", "stripe"], keep="first")
+
+
+def make_tracker(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
+                 n_frames: int, cameras, snap_tolerance: float = 12.0, gate: float = 0.02,
+                 refine_gate: float = 0.008, spacing: float | None = None,
+                 corrections: pd.DataFrame | None = None) -> "MultiviewTracker":
+    """A :class:`MultiviewTracker` for these inputs (labels snapped), not yet run.
+
+    The napari plugin keeps one, runs it once, and applies each correction with
+    :meth:`MultiviewTracker.correct`, which retracks only the frames it changes.
+    """
+    points = pd.MultiIndex.from_tuples(
+        [(s, j) for s in stripe_colors for j in range(len(stripe_colors[s]))], names=["strand", "stripe"])
+    return MultiviewTracker(detections, _seeds(labels, detections, stripe_colors, snap_tolerance), cameras,
+                            points=points, stripe_colors=stripe_colors, n_frames=n_frames, gate=gate,
+                            refine_gate=refine_gate, spacing=spacing, corrections=corrections)
 
 
 def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
           n_frames: int, method: str = "nearest", snap_tolerance: float = 12.0,
           max_distance: float = 30.0, cameras=None, gate: float = 0.02, refine_gate: float = 0.008,
-          spacing: float | None = None, progress: bool = False) -> pd.DataFrame:
+          spacing: float | None = None, corrections: pd.DataFrame | None = None,
+          progress: bool = False) -> pd.DataFrame:
     """Name and track stripe points in every camera.
 
     Parameters
@@ -535,15 +764,18 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict
         Frames per video.
     method : {"multiview", "nearest"}
         ``"multiview"``: 3D prediction, one-to-one matching by dye in every camera
-        (:func:`track_multiview`, needs `cameras`); ``"nearest"``: the paper's tracker.
+        (:class:`MultiviewTracker`, needs `cameras`); ``"nearest"``: the paper's tracker.
     snap_tolerance, max_distance : float
         Pixels; see :func:`snap_labels` and :func:`track_nearest`.
     cameras : CameraGroup, optional
         Calibration, for ``"multiview"``.
     gate, refine_gate : float
-        Metres; see :func:`track_multiview`.
+        Metres; see :class:`MultiviewTracker`.
     spacing : float, optional
         Stripe spacing (metres), for the chain checks of ``"multiview"``.
+    corrections : pandas.DataFrame, optional
+        :data:`~hairlab.tables.CORRECTIONS`; each holds at its frame (status
+        ``"corrected"``) and tracking continues from it.
 
     Returns
     -------
@@ -552,14 +784,14 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict
     """
     if method not in ("multiview", "nearest"):
         raise ValueError(f"method: unknown tracking method {method!r} (known: 'multiview', 'nearest')")
-    seeds = snap_labels(labels, detections, stripe_colors=stripe_colors, tolerance=snap_tolerance)
-    # several labels of one point in one camera: tracking starts from the earliest
-    seeds = seeds.sort_values("frame").drop_duplicates(["camera", "strand", "stripe"], keep="first")
     if method == "nearest":
-        return track_nearest(detections, seeds, n_frames=n_frames, max_distance=max_distance)
+        seeds = _seeds(labels, detections, stripe_colors, snap_tolerance)
+        return track_nearest(detections, seeds, n_frames=n_frames, max_distance=max_distance,
+                             corrections=corrections)
     if cameras is None:
         raise ValueError("cameras: method 'multiview' needs the calibrated cameras")
-    points = pd.MultiIndex.from_tuples(
-        [(s, j) for s in stripe_colors for j in range(len(stripe_colors[s]))], names=["strand", "stripe"])
-    return track_multiview(detections, seeds, cameras, points=points, stripe_colors=stripe_colors,
-                           n_frames=n_frames, gate=gate, refine_gate=refine_gate, spacing=spacing, progress=progress)
+    trk = make_tracker(detections, labels, stripe_colors=stripe_colors, n_frames=n_frames, cameras=cameras,
+                       snap_tolerance=snap_tolerance, gate=gate, refine_gate=refine_gate, spacing=spacing,
+                       corrections=corrections)
+    trk.run(progress=progress)
+    return trk.tracks()

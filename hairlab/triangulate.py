@@ -47,6 +47,8 @@ def tracks_to_array(tracks2d: pd.DataFrame, cameras: list[str], points: pd.Multi
     """
     C, M = len(cameras), len(points)
     out = np.full((C, n_frames * M, 2), np.nan)
+    if "status" in tracks2d.columns:  # a predicted point is a reprojection, not a measurement
+        tracks2d = tracks2d[tracks2d.status != "predicted"]
     if not len(tracks2d):
         return out
     cam_idx = pd.Index(cameras).get_indexer(tracks2d.camera)
@@ -125,7 +127,7 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, strands:
     Parameters
     ----------
     tracks2d : pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D`; rows with NaN x, y (lost) are ignored.
+        :data:`~hairlab.tables.TRACKS2D`; rows with NaN x, y (lost) and ``predicted`` rows are ignored.
     cameras : CameraGroup
         Calibrated cameras; rows of cameras it lacks are ignored.
     strands : list of str

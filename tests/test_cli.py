@@ -71,3 +71,23 @@ def test_strands_and_export_commands(ran_capture, tmp_path):
     r = hairlab("export", session, "--format", "usd", "-q")
     assert r.returncode == 2 and "strands.parquet" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert (out / "hair.usda").read_bytes() == before
+
+
+def test_corrections_file_is_input_and_never_rewritten(session_copy):
+    corr = session_copy / "labels" / "corrections.csv"
+    corr.write_text("camera,frame,strand,stripe,x,y,lost\ncam1,6,s03,2,200.5,100.25,\ncam4,7,s08,0,,,true\n")
+    before = corr.read_bytes()
+    r = hairlab("run", session_copy, "-q")
+    assert r.returncode == 0, r.stderr
+    assert corr.read_bytes() == before
+    t = pd.read_parquet(session_copy / "output" / "tracks2d.parquet").set_index(["camera", "frame", "strand", "stripe"])
+    a, b = t.loc[("cam1", 6, "s03", 2)], t.loc[("cam4", 7, "s08", 0)]
+    assert a.status == "corrected" and (a.x, a.y) == (200.5, 100.25)
+    assert b.status == "corrected" and pd.isna(b.x)
+    # a bad correction: one line naming the file, exit 2, outputs kept
+    out = (session_copy / "output" / "tracks2d.parquet").read_bytes()
+    corr.write_text("camera,frame,strand,stripe,x,y,lost\ncam9,6,s03,2,200.5,100.25,\n")
+    r = hairlab("track", session_copy, "-q")
+    assert r.returncode == 2 and "corrections.csv" in r.stderr and "cam9" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert (session_copy / "output" / "tracks2d.parquet").read_bytes() == out

@@ -62,3 +62,43 @@ def test_paper_detector_on_synthetic_video(small_capture):
     det_w = detect_video(s.video_path(cam), camera=cam, stop=3, options=DetectConfig())
     det_p = det[det.frame < 3]
     assert abs(len(det_w) - len(det_p)) <= 0.05 * len(det_p) + 2
+
+
+def test_parallel_chunked_and_resumed_runs_equal_the_serial_one(session_copy, monkeypatch):
+    import hairlab.pipeline as pl
+
+    serial = pd.read_parquet(pl.run_detect(session_copy, chunk_frames=1000))
+    # two local workers, small chunks
+    par = pd.read_parquet(pl.run_detect(session_copy, workers=2, chunk_frames=5))
+    pd.testing.assert_frame_equal(serial, par)
+    # interrupted half-way: the finished chunks are kept and not redone
+    calls = []
+    real = pl._detect_chunk
+
+    def flaky(*task):
+        calls.append(task)
+        if len(calls) == 7:
+            raise KeyboardInterrupt
+        return real(*task)
+
+    monkeypatch.setattr(pl, "_detect_chunk", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        pl.run_detect(session_copy, chunk_frames=4)
+    parts = session_copy / "output" / ".detections-parts"
+    assert len(list(parts.glob("*.parquet"))) == 6
+    calls.clear()
+    monkeypatch.setattr(pl, "_detect_chunk", lambda *t: (calls.append(t), real(*t))[1])
+    again = pd.read_parquet(pl.run_detect(session_copy, chunk_frames=4))
+    assert len(calls) == 8 * 3 - 6  # 8 cameras x 3 chunks of the 12 frames, minus the 6 done
+    pd.testing.assert_frame_equal(serial, again)
+    assert not parts.exists()
+
+
+def test_dask_cluster_gives_the_serial_result(session_copy):
+    distributed = pytest.importorskip("distributed")
+    from hairlab.pipeline import run_detect
+
+    serial = pd.read_parquet(run_detect(session_copy))
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        out = pd.read_parquet(run_detect(session_copy, scheduler=c.scheduler_address, chunk_frames=6))
+    pd.testing.assert_frame_equal(serial, out)

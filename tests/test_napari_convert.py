@@ -11,7 +11,7 @@ from napari_hairlab.convert import points_to_tracks, tracks_to_points
 def test_round_trip_swaps_axes_only_here():
     t = pd.DataFrame({"camera": ["a", "a", "b", "a"], "frame": [0, 1, 0, 2], "strand": ["s0", "s0", "s0", "s1"],
                       "stripe": [0, 0, 0, 3], "x": [10.5, 11.0, 3.0, np.nan], "y": [20.25, 21.0, 4.0, np.nan],
-                      "status": ["labelled", "tracked", "labelled", "lost"]})
+                      "status": ["labelled", "tracked", "labelled", "lost"], "confidence": [1.0, 0.8, 1.0, 0.0]})
     data, feats = tracks_to_points(t, "a")
     assert data.tolist() == [[0, 20.25, 10.5], [1, 21.0, 11.0]]  # (frame, y, x); the lost point is not drawn
     back = points_to_tracks(data, feats, "a")

@@ -89,7 +89,7 @@ def test_multiview_beats_nearest_and_names_unlabelled_cameras(small_capture):
     m = _truth_errors(two, seen)
     # points labelled in one camera or none are found from their strand's chain
     assert (m[~m.camera.isin(["cam0", "cam1"])].err < 3).mean() > 0.5  # measured 0.59
-    assert set(two.status) <= {"labelled", "tracked", "lost"}
+    assert set(two.status) <= {"labelled", "tracked", "predicted", "lost"}
     with pytest.raises(ValueError, match="cameras"):
         track(det, labels, method="multiview", **kw)
 
@@ -121,3 +121,87 @@ def test_identity_in_3d_on_a_windy_capture_with_a_moving_head(windy_capture):
                                            n_frames=s.n_frames, method="robust"), spacing=cfg.hair.stripe_spacing)
         within[method] = compare_points3d(pts, truth)["within"]
     assert within["multiview"] > 0.85 and within["multiview"] > within["nearest"] + 0.3, within  # measured 0.88 vs 0.32
+
+
+@pytest.fixture(scope="module")
+def tracked_small(small_capture):
+    """The small capture's detections and a finished multi-view tracker."""
+    from hairlab.pipeline import run_detect
+    import shutil
+    import tempfile
+
+    tmp = tempfile.mkdtemp()
+    s = Session(shutil.copytree(small_capture["session"], f"{tmp}/s"))
+    run_detect(s)
+    det = pd.read_parquet(s.output("detections"))
+    cfg = s.config
+    kw = dict(stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames, cameras=s.calibration,
+              spacing=cfg.hair.stripe_spacing)
+    return s, det, kw
+
+
+def _a_wrong_point(tracks, truth2d, frame_min=4):
+    m = _truth_errors(tracks[tracks.status == "tracked"], truth2d[truth2d.visible >= 0.5])
+    bad = m[(m.err > 6) & (m.frame >= frame_min)].sort_values("frame")
+    return bad.iloc[0]
+
+
+def test_a_correction_holds_and_is_retracked_like_a_full_run(tracked_small, small_capture):
+    from hairlab.track import make_tracker
+
+    s, det, kw = tracked_small
+    labels = s.labels()
+    trk = make_tracker(det, labels, **kw)
+    trk.run()
+    before = trk.tracks()
+    truth = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    bad = _a_wrong_point(before, truth)
+    t = truth.set_index(["camera", "frame", "strand", "stripe"]).loc[(bad.camera, bad.frame, bad.strand, bad.stripe)]
+    # the user drags the point onto its stripe (the plugin snaps the drag to the detection there)
+    d = det[(det.camera == bad.camera) & (det.frame == bad.frame)]
+    near = d.iloc[int(np.argmin(np.hypot(d.x - t.x, d.y - t.y)))]
+    corr = pd.DataFrame([{"camera": bad.camera, "frame": int(bad.frame), "strand": bad.strand,
+                          "stripe": int(bad.stripe), "x": near.x, "y": near.y, "lost": False}])
+    changed = trk.correct(corr)
+    after = trk.tracks()
+    # it holds at its frame
+    row = after.set_index(["camera", "frame", "strand", "stripe"]).loc[(bad.camera, bad.frame, bad.strand, bad.stripe)]
+    assert row.status == "corrected" and (row.x, row.y) == (near.x, near.y) and row.confidence == 1.0
+    # frames before it are not redone; the retracked ones are what was returned
+    assert changed.frame.min() == bad.frame
+    pd.testing.assert_frame_equal(before[before.frame < bad.frame].reset_index(drop=True),
+                                  after[after.frame < bad.frame].reset_index(drop=True))
+    # and the result is the one a full run with the correction gives
+    full = track(det, labels, method="multiview", corrections=corr, **kw)
+    pd.testing.assert_frame_equal(full.reset_index(drop=True), after.reset_index(drop=True))
+
+
+def test_a_lost_correction_and_the_nearest_tracker(tracked_small):
+    s, det, kw = tracked_small
+    labels = s.labels()
+    cam, strand = "cam2", "s05"
+    corr = pd.DataFrame([{"camera": cam, "frame": 5, "strand": strand, "stripe": 1, "x": np.nan, "y": np.nan,
+                          "lost": True}])
+    mv = track(det, labels, method="multiview", corrections=corr, **kw).set_index(
+        ["camera", "frame", "strand", "stripe"])
+    r = mv.loc[(cam, 5, strand, 1)]
+    assert r.status == "corrected" and np.isnan(r.x)
+    nn = track(det, labels, method="nearest", corrections=corr.assign(lost=False, x=100.0, y=50.0),
+               stripe_colors=kw["stripe_colors"], n_frames=kw["n_frames"]).set_index(
+        ["camera", "frame", "strand", "stripe"])
+    assert nn.loc[(cam, 5, strand, 1)].status == "corrected" and nn.loc[(cam, 5, strand, 1)].x == 100.0
+    # tracking continues from the correction: the next frame starts from (100, 50)
+    assert nn.loc[(cam, 6, strand, 1)].status in ("tracked", "lost")
+
+
+def test_statuses_and_confidence(tracked_small):
+    from hairlab.tables import TRACK_STATUS
+
+    s, det, kw = tracked_small
+    t = track(det, s.labels(), method="multiview", **kw)
+    assert set(t.status) <= set(TRACK_STATUS)
+    assert {"labelled", "tracked", "predicted"} <= set(t.status)
+    assert (t.loc[t.status == "labelled", "confidence"] == 1).all()
+    assert t.loc[t.status == "tracked", "confidence"].between(0, 1).all()
+    assert (t.loc[t.status.isin(["lost", "predicted"]), "confidence"] == 0).all()
+    assert t.loc[t.status == "predicted", "x"].notna().all() and t.loc[t.status == "lost", "x"].isna().all()

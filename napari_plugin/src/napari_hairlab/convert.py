@@ -15,7 +15,7 @@ __all__ = ["tracks_to_points", "points_to_tracks", "DYE_COLORS"]
 
 #: face colour per dye (RGBA), and for lost points
 DYE_COLORS = {"red": (0.95, 0.15, 0.15, 1.0), "green": (0.1, 0.85, 0.25, 1.0), "blue": (0.2, 0.4, 1.0, 1.0)}
-_FEATURES = ["strand", "stripe", "status"]
+_FEATURES = ["strand", "stripe", "status", "confidence"]
 
 
 def tracks_to_points(tracks2d: pd.DataFrame, camera: str) -> tuple[np.ndarray, pd.DataFrame]:
@@ -26,7 +26,7 @@ def tracks_to_points(tracks2d: pd.DataFrame, camera: str) -> tuple[np.ndarray, p
     data : (N, 3) array
         (frame, y, x) per point; lost points (NaN x, y) are left out.
     features : pandas.DataFrame
-        strand, stripe, status per point.
+        strand, stripe, status, confidence per point.
     """
     t = tracks2d[(tracks2d.camera == camera) & tracks2d.x.notna() & tracks2d.y.notna()]
     data = np.column_stack([t.frame.to_numpy(float), t.y.to_numpy(float), t.x.to_numpy(float)]) \
@@ -41,7 +41,8 @@ def points_to_tracks(data: np.ndarray, features: pd.DataFrame, camera: str) -> p
         return empty(TRACKS2D)
     df = pd.DataFrame({"camera": camera, "frame": np.rint(data[:, 0]).astype(np.int64),
                        "strand": features.strand.to_numpy(), "stripe": features.stripe.to_numpy(),
-                       "x": data[:, 2], "y": data[:, 1], "status": features.status.to_numpy()})
+                       "x": data[:, 2], "y": data[:, 1], "status": features.status.to_numpy(),
+                       "confidence": features.confidence.to_numpy() if "confidence" in features else 1.0})
     return conform(df, TRACKS2D)
 
 

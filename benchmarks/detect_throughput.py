@@ -1,0 +1,91 @@
+"""Detection throughput against the decoder, in one run on one 1920x1080 H.264 video.
+
+Times (a) decode only with PyAV (frames to RGB, the form the detector takes),
+(b) decode + hairlab's paper detector, and (c) decode + a plain scikit-image
+version of the same §4.2 steps, all with one worker on the same video, and
+prints frame rates and the ratio b / a (the goal is 0.5 and more: detection should
+cost no more than decoding does).
+
+    .venv/bin/python benchmarks/detect_throughput.py [--video cam0.mp4] [--frames 60]
+
+Without ``--video`` it renders a 1920x1080 capture of two cameras first (about a minute).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def skimage_detect(rgb: np.ndarray, *, ratio: float = 0.5, min_brightness: int = 120, threshold: int = 40,
+                   min_area: int = 12):
+    """The paper's §4.2 steps written plainly with scikit-image (white-backdrop model)."""
+    from skimage import measure, morphology
+    from skimage.filters import median
+
+    f = rgb.astype(np.float64)
+    total = f.sum(axis=2)
+    mx, mn = f.max(axis=2), f.min(axis=2)
+    fg = ((mx < 255 - 2 * threshold) | (mx - mn >= threshold)) & (total >= min_brightness)
+    out = []
+    for ch in range(3):
+        mask = (f[..., ch] / np.maximum(total, 1) > ratio) & fg
+        mask = morphology.opening(mask, morphology.footprint_rectangle((3, 3)))
+        mask = median(mask.astype(np.uint8), morphology.footprint_rectangle((3, 3))) > 0
+        for r in measure.regionprops(measure.label(mask, connectivity=2)):
+            if r.area >= min_area:
+                out.append((r.centroid[1], r.centroid[0], ch))
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--video", type=Path, help="A 1920x1080 H.264 video (default: render one).")
+    ap.add_argument("--frames", type=int, default=60)
+    ap.add_argument("--skimage-frames", type=int, default=10, help="Frames for the (slow) scikit-image version.")
+    a = ap.parse_args()
+    tmp = None
+    if a.video is None:
+        from hairlab.synth import SynthOptions, synthesize
+
+        tmp = tempfile.TemporaryDirectory()
+        paths = synthesize(tmp.name, SynthOptions(frames=a.frames, size=(1920, 1080), cameras=2), progress=False)
+        a.video = paths["session"] / "videos" / "cam0.mp4"
+    from hairlab.config import DetectConfig
+    from hairlab.detect import detect_frame
+    from hairlab.video import VideoReader
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import cv2
+
+    cv2.setNumThreads(1)  # one worker: no OpenCV thread pool either
+    with VideoReader(a.video) as v:
+        n = min(a.frames, v.frame_count)
+        size = v.size
+
+    def rate(fn, frames):
+        with VideoReader(a.video) as v:
+            t = time.perf_counter()
+            for i, img in v.frames(0, frames):
+                fn(i, img)
+            return frames / (time.perf_counter() - t)
+
+    decode = rate(lambda i, img: None, n)
+    opts = DetectConfig()
+    paper = rate(lambda i, img: detect_frame(img, options=opts, frame=i), n)
+    sk = rate(lambda i, img: skimage_detect(img), min(n, a.skimage_frames))
+    print(f"video: {a.video.name}, {size[0]}x{size[1]}, {n} frames, one worker")
+    print(f"{'(a) decode only (PyAV, to RGB)':<44}{decode:8.1f} frames/s")
+    print(f"{'(b) decode + hairlab paper detector':<44}{paper:8.1f} frames/s   ratio b/a {paper / decode:.2f}")
+    print(f"{'(c) decode + plain scikit-image equivalent':<44}{sk:8.1f} frames/s   ratio c/a {sk / decode:.2f}")
+    if tmp:
+        tmp.cleanup()
+
+
+if __name__ == "__main__":
+    main()

@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["compare_points3d", "point_errors", "oracle_tracks"]
+__all__ = ["compare_points3d", "point_errors", "oracle_tracks", "compare_detections"]
 
 KEY = ["frame", "strand", "stripe"]
 
@@ -112,3 +112,34 @@ def oracle_tracks(detections: pd.DataFrame, truth2d: pd.DataFrame, *, stripe_col
     if not rows:
         return empty(TRACKS2D)
     return conform(pd.DataFrame(rows, columns=list(TRACKS2D)), TRACKS2D)
+
+
+def compare_detections(detections: pd.DataFrame, truth2d: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
+                       tolerance: float = 3.0, min_visible: float = 0.5) -> dict:
+    """How well a detector finds the stripes of a synthetic capture.
+
+    Detections and projected true stripe centres are matched one-to-one per camera,
+    frame and dye within `tolerance` pixels (:func:`oracle_tracks`).
+
+    Returns
+    -------
+    dict
+        ``recall``: share of in-frame stripes at least `min_visible` visible that got a
+        detection; ``false``: share of detections matched to no stripe (any visibility);
+        ``median_px`` / ``mean_px``: centroid error of the matched, fully visible stripes
+        (visible >= 0.99); ``stripes``, ``detections``: the counts.
+    """
+    tracks = oracle_tracks(detections, truth2d, stripe_colors=stripe_colors, tolerance=tolerance)
+    key = ["camera", "frame", "strand", "stripe"]
+    t = truth2d[truth2d.in_frame].merge(tracks[key + ["x", "y"]], on=key, how="left", suffixes=("_t", ""))
+    seen = t.visible >= min_visible
+    found = t.x.notna()
+    full = (t.visible >= 0.99) & found
+    err = np.hypot(t.x - t.x_t, t.y - t.y_t)[full]
+    return {
+        "stripes": int(seen.sum()), "detections": int(len(detections)),
+        "recall": float((found & seen).sum() / max(seen.sum(), 1)),
+        "false": float(1 - found.sum() / max(len(detections), 1)),
+        "median_px": float(np.median(err)) if len(err) else float("nan"),
+        "mean_px": float(np.mean(err)) if len(err) else float("nan"),
+    }

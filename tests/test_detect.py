@@ -102,3 +102,20 @@ def test_dask_cluster_gives_the_serial_result(session_copy):
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
         out = pd.read_parquet(run_detect(session_copy, scheduler=c.scheduler_address, chunk_frames=6))
     pd.testing.assert_frame_equal(serial, out)
+
+
+def test_compare_detections_scores_recall_false_and_error(small_capture):
+    from hairlab.evaluate import compare_detections
+
+    s = Session(small_capture["session"])
+    colors = s.config.hair.stripe_colors
+    truth = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    vis = truth[truth.in_frame & (truth.visible >= 0.5)]
+    det = pd.DataFrame({"camera": vis.camera, "frame": vis.frame, "x": vis.x + 0.2, "y": vis.y, "area": 50,
+                        "color": [colors[a][b] for a, b in zip(vis.strand, vis.stripe)]})
+    noise = det.iloc[:10].assign(x=5.0, y=5.0)  # ten detections far from any stripe
+    r = compare_detections(pd.concat([det, noise]), truth, stripe_colors=colors)
+    assert r["recall"] > 0.999 and abs(r["median_px"] - 0.2) < 1e-9  # two same-dye stripes can coincide
+    assert abs(r["false"] - 10 / (len(det) + 10)) < 1e-3
+    half = compare_detections(det.iloc[::2], truth, stripe_colors=colors)
+    assert abs(half["recall"] - 0.5) < 0.01 and half["false"] == 0.0

@@ -57,7 +57,7 @@ def main() -> None:
         paths = synthesize(tmp.name, SynthOptions(frames=a.frames, size=(1920, 1080), cameras=2), progress=False)
         a.video = paths["session"] / "videos" / "cam0.mp4"
     from hairlab.config import DetectConfig
-    from hairlab.detect import detect_frame
+    from hairlab.detect import detect_video
     from hairlab.video import VideoReader
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -77,11 +77,15 @@ def main() -> None:
 
     decode = rate(lambda i, img: None, n)
     opts = DetectConfig()
-    paper = rate(lambda i, img: detect_frame(img, options=opts, frame=i), n)
+    # (b) the pipeline's own path: detect_video streams the frames and builds one table
+    t = time.perf_counter()
+    det = detect_video(a.video, camera="cam", options=opts, stop=n)
+    paper = n / (time.perf_counter() - t)
     sk = rate(lambda i, img: skimage_detect(img), min(n, a.skimage_frames))
     print(f"video: {a.video.name}, {size[0]}x{size[1]}, {n} frames, one worker")
     print(f"{'(a) decode only (PyAV, to RGB)':<44}{decode:8.1f} frames/s")
-    print(f"{'(b) decode + hairlab paper detector':<44}{paper:8.1f} frames/s   ratio b/a {paper / decode:.2f}")
+    print(f"{'(b) decode + hairlab paper detector':<44}{paper:8.1f} frames/s   ratio b/a {paper / decode:.2f}"
+          f"   ({len(det) / n:.0f} regions per frame)")
     print(f"{'(c) decode + plain scikit-image equivalent':<44}{sk:8.1f} frames/s   ratio c/a {sk / decode:.2f}")
     if tmp:
         tmp.cleanup()

@@ -47,8 +47,38 @@ def _foreground(planes: list[np.ndarray], background: np.ndarray | None, thresho
     return (mx < 255 - threshold * 2) | (cv2.subtract(mx, mn) >= threshold)
 
 
+def _dye_mask(planes, background, o) -> np.ndarray:
+    """Pixels of any dye by the paper's ratio, brightness and background tests (bool)."""
+    total = planes[0].astype(np.int32) + planes[1] + planes[2]
+    fg = _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness)
+    scaled = int(round(o.ratio_threshold * 1000)) * total
+    return fg & ((planes[0].astype(np.int32) * 1000 > scaled) | (planes[1].astype(np.int32) * 1000 > scaled)
+                 | (planes[2].astype(np.int32) * 1000 > scaled))
+
+
+def _hair_box(rgb, background, o, *, factor: int = 4, margin: int = 24):
+    """(x0, y0, x1, y1) around every dyed pixel, found on a `factor`-times smaller image; None if none.
+
+    The paper's steps are local (3x3 filters, regions), so running them inside a box
+    with a margin gives the same regions as on the whole frame, for a fraction of
+    the pixels: the hair fills a small part of a 1920x1080 view.
+    """
+    H, W = rgb.shape[:2]
+    size = (max(W // factor, 1), max(H // factor, 1))
+    small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    bg = cv2.resize(background, size, interpolation=cv2.INTER_AREA) if background is not None else None
+    m = _dye_mask(cv2.split(small), bg, o)
+    ys, xs = np.nonzero(m)
+    if not len(xs):
+        return None
+    sx, sy = W / size[0], H / size[1]
+    return (max(int(xs.min() * sx) - margin, 0), max(int(ys.min() * sy) - margin, 0),
+            min(int((xs.max() + 1) * sx) + margin, W), min(int((ys.max() + 1) * sy) + margin, H))
+
+
 def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
-                 options: DetectConfig = DetectConfig(), frame: int = 0, camera: str = "") -> pd.DataFrame:
+                 options: DetectConfig = DetectConfig(), frame: int = 0, camera: str = "",
+                 roi: bool = True) -> pd.DataFrame:
     """Detect dyed stripe regions in one RGB frame (paper method).
 
     Parameters
@@ -63,6 +93,11 @@ def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
         Frame index written to the table.
     camera : str
         Camera name written to the table.
+    roi : bool
+        Work only inside the box around the dyed pixels of a 4x downscaled frame (same
+        regions, several times faster on a full-HD view; a stripe too small to survive
+        the downscale anywhere in the frame would be missed, so ``False`` runs on every
+        pixel).
 
     Returns
     -------
@@ -70,19 +105,44 @@ def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
         One row per region: columns of :data:`hairlab.tables.DETECTIONS`
         (camera, frame, x, y, area, color); x is the column and y the row.
     """
+    x, y, area, code = _detect_arrays(rgb, background, options, roi)
+    return _table(camera, np.full(len(x), frame, np.int64), x, y, area, code)
+
+
+def _table(camera, frame, x, y, area, code) -> pd.DataFrame:
+    """DETECTIONS from arrays, built once (pandas per frame would cost more than the detection)."""
+    if not len(x):
+        return empty(DETECTIONS)
+    df = pd.DataFrame({"camera": pd.array(np.full(len(x), camera, dtype=object), dtype="str"), "frame": frame,
+                       "x": x, "y": y, "area": area.astype(np.int64),
+                       "color": pd.array(np.asarray(DYES, dtype=object)[code], dtype="str")})
+    return df
+
+
+def _detect_arrays(rgb, background, o, roi):
+    """The detector proper: (x, y, area, dye code) arrays, ordered by dye, then row, then column."""
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
     if background is not None and background.shape != rgb.shape:
         raise ValueError(f"background: shape {background.shape} differs from the frame's {rgb.shape}")
-    o = options
+    none = (np.empty(0), np.empty(0), np.empty(0, np.int64), np.empty(0, np.int64))
+    ox = oy = 0
+    if roi:
+        box = _hair_box(rgb, background, o)
+        if box is None:
+            return none
+        x0, y0, x1, y1 = box
+        rgb = rgb[y0:y1, x0:x1]
+        background = background[y0:y1, x0:x1] if background is not None else None
+        ox, oy = x0, y0
     planes = cv2.split(rgb)  # contiguous planes: per-channel work without strided reductions
     total = planes[0].astype(np.int32) + planes[1] + planes[2]
     fg = _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness)
     scaled_total = int(round(o.ratio_threshold * 1000)) * total
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (o.morph_kernel, o.morph_kernel))
-    rows = []
-    for ch, dye in enumerate(DYES):
+    xs, ys, areas, codes = [], [], [], []
+    for ch in range(len(DYES)):
         # c / (R+G+B) > t  <=>  c > t * (R+G+B), in integers: no float image
         mask = (planes[ch].astype(np.int32) * 1000 > scaled_total) & fg
         m = mask.astype(np.uint8)
@@ -96,13 +156,14 @@ def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
         area = stats[1:, cv2.CC_STAT_AREA]
         keep = area >= o.min_area
         c = np.asarray(centroids, dtype=np.float64).reshape(-1, 2)[1:][keep]
-        rows.append(pd.DataFrame({"x": c[:, 0], "y": c[:, 1], "area": area[keep], "color": dye}))
-    if not rows:
-        return empty(DETECTIONS)
-    df = pd.concat(rows, ignore_index=True)
-    df.insert(0, "frame", frame)
-    df.insert(0, "camera", camera)
-    return conform(df, DETECTIONS)
+        order = np.lexsort((c[:, 0], c[:, 1]))
+        xs.append(c[order, 0] + ox)
+        ys.append(c[order, 1] + oy)
+        areas.append(area[keep][order])
+        codes.append(np.full(len(order), ch))
+    if not xs:
+        return none
+    return np.concatenate(xs), np.concatenate(ys), np.concatenate(areas), np.concatenate(codes)
 
 
 def background_plate(path: str | os.PathLike, *, max_frames: int = 15) -> np.ndarray:
@@ -145,7 +206,8 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
         n = (stop if stop is not None else video.frame_count) - start
         for i, img in tqdm(video.frames(start, stop), total=n, desc=f"detect {camera}", unit="frame",
                            disable=not progress, leave=False):
-            parts.append(detect_frame(img, background=background, options=options, frame=i, camera=camera))
+            x, y, area, code = _detect_arrays(img, background, options, True)
+            parts.append((np.full(len(x), i, np.int64), x, y, area, code))
     if not parts:
         return empty(DETECTIONS)
-    return conform(pd.concat(parts, ignore_index=True), DETECTIONS)
+    return _table(camera, *(np.concatenate(col) for col in zip(*parts)))

@@ -119,3 +119,19 @@ def test_compare_detections_scores_recall_false_and_error(small_capture):
     assert abs(r["false"] - 10 / (len(det) + 10)) < 1e-3
     half = compare_detections(det.iloc[::2], truth, stripe_colors=colors)
     assert abs(half["recall"] - 0.5) < 0.01 and half["false"] == 0.0
+
+
+def test_region_of_interest_gives_the_full_frame_regions(small_capture):
+    from hairlab.video import VideoReader
+
+    s = Session(small_capture["session"])
+    plate = background_plate(s.path(s.config.capture.background["cam3"]))
+    with VideoReader(s.video_path("cam3")) as v:
+        for i, img in v.frames(0, 6):
+            for bg in (None, plate):
+                full = detect_frame(img, background=bg, roi=False)
+                fast = detect_frame(img, background=bg)
+                assert len(full) == len(fast) > 20
+                assert (full.area.to_numpy() == fast.area.to_numpy()).all() and (full.color == fast.color).all()
+                np.testing.assert_allclose(full[["x", "y"]], fast[["x", "y"]], atol=1e-9)
+    assert len(detect_frame(np.full((90, 160, 3), 235, np.uint8))) == 0  # nothing dyed: no box, typed empty

@@ -56,24 +56,26 @@ def _dye_mask(planes, background, o) -> np.ndarray:
                  | (planes[2].astype(np.int32) * 1000 > scaled))
 
 
-def _hair_box(rgb, background, o, *, factor: int = 4, margin: int = 24):
-    """(x0, y0, x1, y1) around every dyed pixel, found on a `factor`-times smaller image; None if none.
+def _hair_box(rgb, background, o, *, margin: int = 8):
+    """(x0, y0, x1, y1) around every region the paper's steps can keep; None if there is none.
 
-    The paper's steps are local (3x3 filters, regions), so running them inside a box
-    with a margin gives the same regions as on the whole frame, for a fraction of
-    the pixels: the hair fills a small part of a 1920x1080 view.
+    A region that survives the opening (erosion by a k x k square) holds a whole k x k
+    block of dye pixels, so testing every k-th pixel of every k-th row finds each one;
+    the margin covers the dilation and the median filter. The steps are local, so
+    inside this box they give the same regions as on the whole frame, for a fraction
+    of the pixels (the hair fills a small part of a full-HD view).
     """
     H, W = rgb.shape[:2]
-    size = (max(W // factor, 1), max(H // factor, 1))
-    small = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-    bg = cv2.resize(background, size, interpolation=cv2.INTER_AREA) if background is not None else None
+    k = max(int(o.morph_kernel), 1)
+    small = np.ascontiguousarray(rgb[::k, ::k])
+    bg = np.ascontiguousarray(background[::k, ::k]) if background is not None else None
     m = _dye_mask(cv2.split(small), bg, o)
     ys, xs = np.nonzero(m)
     if not len(xs):
         return None
-    sx, sy = W / size[0], H / size[1]
-    return (max(int(xs.min() * sx) - margin, 0), max(int(ys.min() * sy) - margin, 0),
-            min(int((xs.max() + 1) * sx) + margin, W), min(int((ys.max() + 1) * sy) + margin, H))
+    pad = margin + k + o.median_size
+    return (max(int(xs.min()) * k - pad, 0), max(int(ys.min()) * k - pad, 0),
+            min(int(xs.max()) * k + 1 + pad, W), min(int(ys.max()) * k + 1 + pad, H))
 
 
 def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
@@ -94,10 +96,9 @@ def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
     camera : str
         Camera name written to the table.
     roi : bool
-        Work only inside the box around the dyed pixels of a 4x downscaled frame (same
-        regions, several times faster on a full-HD view; a stripe too small to survive
-        the downscale anywhere in the frame would be missed, so ``False`` runs on every
-        pixel).
+        Work only inside the box around the dyed pixels found on every k-th pixel (k the
+        opening's size; see :func:`_hair_box`): the same regions, several times faster on
+        a full-HD view. ``False`` runs on every pixel.
 
     Returns
     -------

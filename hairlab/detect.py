@@ -33,7 +33,7 @@ from .config import DetectConfig
 from .tables import DETECTIONS, DYES, conform, empty
 from .video import VideoReader
 
-__all__ = ["detect_frame", "detect_video", "background_plate"]
+__all__ = ["detect_frame", "detect_video", "background_plate", "dye_labels"]
 
 
 def _foreground(planes: list[np.ndarray], background: np.ndarray | None, threshold: int) -> np.ndarray:
@@ -120,6 +120,52 @@ def _table(camera, frame, x, y, area, code) -> pd.DataFrame:
     return df
 
 
+def _cleaned_masks(rgb, background, o) -> list[np.ndarray]:
+    """Per dye, the (H, W) uint8 0/1 mask after ratio, brightness, background, opening and median (§4.2)."""
+    planes = cv2.split(rgb)  # contiguous planes: per-channel work without strided reductions
+    total = planes[0].astype(np.int32) + planes[1] + planes[2]
+    fg = _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness)
+    scaled_total = int(round(o.ratio_threshold * 1000)) * total
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (o.morph_kernel, o.morph_kernel))
+    out = []
+    for ch in range(len(DYES)):
+        # c / (R+G+B) > t  <=>  c > t * (R+G+B), in integers: no float image
+        m = ((planes[ch].astype(np.int32) * 1000 > scaled_total) & fg).astype(np.uint8)
+        if o.morph_kernel > 1:
+            m = cv2.dilate(cv2.erode(m, kernel), kernel)
+        if o.median_size > 1:
+            m = cv2.medianBlur(m * 255, o.median_size) // 255
+        out.append(m)
+    return out
+
+
+def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
+               options: DetectConfig = DetectConfig()) -> np.ndarray:
+    """The detected stripe regions of one frame as an image: 0 none, 1 red, 2 green, 3 blue.
+
+    The regions :func:`detect_frame` takes centroids of (regions under `min_area` left out),
+    for display (the napari plugin's Labels layer).
+
+    Returns
+    -------
+    (H, W) uint8 array
+    """
+    rgb = np.asarray(rgb)
+    out = np.zeros(rgb.shape[:2], np.uint8)
+    box = _hair_box(rgb, background, options)
+    if box is None:
+        return out
+    x0, y0, x1, y1 = box
+    crop = rgb[y0:y1, x0:x1]
+    bg = background[y0:y1, x0:x1] if background is not None else None
+    view = out[y0:y1, x0:x1]
+    for ch, m in enumerate(_cleaned_masks(crop, bg, options)):
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        big = np.r_[False, stats[1:, cv2.CC_STAT_AREA] >= options.min_area]
+        view[big[lab]] = ch + 1
+    return out
+
+
 def _detect_arrays(rgb, background, o, roi):
     """The detector proper: (x, y, area, dye code) arrays, ordered by dye, then row, then column."""
     rgb = np.asarray(rgb)
@@ -137,20 +183,8 @@ def _detect_arrays(rgb, background, o, roi):
         rgb = rgb[y0:y1, x0:x1]
         background = background[y0:y1, x0:x1] if background is not None else None
         ox, oy = x0, y0
-    planes = cv2.split(rgb)  # contiguous planes: per-channel work without strided reductions
-    total = planes[0].astype(np.int32) + planes[1] + planes[2]
-    fg = _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness)
-    scaled_total = int(round(o.ratio_threshold * 1000)) * total
-    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (o.morph_kernel, o.morph_kernel))
     xs, ys, areas, codes = [], [], [], []
-    for ch in range(len(DYES)):
-        # c / (R+G+B) > t  <=>  c > t * (R+G+B), in integers: no float image
-        mask = (planes[ch].astype(np.int32) * 1000 > scaled_total) & fg
-        m = mask.astype(np.uint8)
-        if o.morph_kernel > 1:
-            m = cv2.dilate(cv2.erode(m, kernel), kernel)
-        if o.median_size > 1:
-            m = cv2.medianBlur(m * 255, o.median_size) // 255
+    for ch, m in enumerate(_cleaned_masks(rgb, background, o)):
         n, _, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)
         if n <= 1:
             continue

@@ -135,3 +135,21 @@ def test_region_of_interest_gives_the_full_frame_regions(small_capture):
                 assert (full.area.to_numpy() == fast.area.to_numpy()).all() and (full.color == fast.color).all()
                 np.testing.assert_allclose(full[["x", "y"]], fast[["x", "y"]], atol=1e-9)
     assert len(detect_frame(np.full((90, 160, 3), 235, np.uint8))) == 0  # nothing dyed: no box, typed empty
+
+
+def test_dye_labels_are_the_regions_detect_frame_measures(small_capture):
+    import cv2
+
+    from hairlab.detect import dye_labels
+    from hairlab.video import VideoReader
+
+    s = Session(small_capture["session"])
+    with VideoReader(s.video_path("cam1")) as v:
+        img = v.read(4)
+    lab = dye_labels(img)
+    det = detect_frame(img)
+    for code, dye in enumerate(("red", "green", "blue"), start=1):
+        n, _, stats, cents = cv2.connectedComponentsWithStats((lab == code).astype(np.uint8), connectivity=8)
+        got = np.asarray(sorted(map(tuple, np.round(cents[1:], 6))))
+        want = np.asarray(sorted(map(tuple, np.round(det[det.color == dye][["x", "y"]].to_numpy(), 6))))
+        np.testing.assert_allclose(got, want, atol=1e-6)

@@ -20,11 +20,12 @@ def test_round_trip_swaps_axes_only_here():
     assert len(points_to_tracks(np.empty((0, 3)), feats.iloc[:0], "a")) == 0
 
 
-def test_reader_gives_one_points_layer_per_camera(ran_capture, tmp_path):
+def test_reader_gives_image_labels_and_points_per_camera(ran_capture, tmp_path):
     assert get_reader(str(tmp_path)) is None
     reader = get_reader(str(ran_capture["session"]))
     layers = reader(str(ran_capture["session"]))
-    assert len(layers) == 8 and all(kind == "points" for _, _, kind in layers)
-    data, kwargs, _ = layers[0]
+    assert [kind for _, _, kind in layers] == ["image", "labels", "points"] * 8
+    data, kwargs, _ = layers[2]
     assert data.shape[1] == 3 and len(kwargs["face_color"]) == len(data)
-    assert read_session(str(ran_capture["session"] / "hairlab.toml"))[0][0].shape == data.shape
+    assert kwargs["translate"] == layers[0][1]["translate"] == layers[1][1]["translate"]
+    assert read_session(str(ran_capture["session"] / "hairlab.toml"))[2][0].shape == data.shape

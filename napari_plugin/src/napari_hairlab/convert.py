@@ -29,6 +29,8 @@ def tracks_to_points(tracks2d: pd.DataFrame, camera: str) -> tuple[np.ndarray, p
         strand, stripe, status, confidence per point.
     """
     t = tracks2d[(tracks2d.camera == camera) & tracks2d.x.notna() & tracks2d.y.notna()]
+    if "confidence" not in t.columns:  # tables written before the column existed
+        t = t.assign(confidence=1.0)
     data = np.column_stack([t.frame.to_numpy(float), t.y.to_numpy(float), t.x.to_numpy(float)]) \
         if len(t) else np.empty((0, 3))
     return data, t[_FEATURES].reset_index(drop=True)

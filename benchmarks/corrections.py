@@ -25,6 +25,17 @@ from hairlab.synth import SynthOptions, synthesize
 from hairlab.track import make_tracker
 
 
+def drag_and_time(trk, det, camera, frame, strand, stripe, x_true, y_true):
+    """Correct one point onto the detection nearest its true position; (seconds, frames retracked)."""
+    d = det[(det.camera == camera) & (det.frame == frame)]
+    near = d.iloc[int(np.argmin(np.hypot(d.x - x_true, d.y - y_true)))]
+    corr = pd.DataFrame([{"camera": camera, "frame": frame, "strand": strand, "stripe": int(stripe),
+                          "x": near.x, "y": near.y, "lost": False}])
+    t = time.perf_counter()
+    changed = trk.correct(corr)
+    return time.perf_counter() - t, changed.frame.nunique()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--capture", type=Path)
@@ -53,15 +64,8 @@ def main() -> None:
     times = []
     for frame in (5, 20, 35, 50):
         row = vis[vis.frame == frame].iloc[int(rng.integers(0, (vis.frame == frame).sum()))]
-        d = det[(det.camera == row.camera) & (det.frame == frame)]
-        near = d.iloc[int(np.argmin(np.hypot(d.x - row.x, d.y - row.y)))]
-        corr = pd.DataFrame([{"camera": row.camera, "frame": frame, "strand": row.strand, "stripe": int(row.stripe),
-                              "x": near.x, "y": near.y, "lost": False}])
-        t = time.perf_counter()
-        changed = trk.correct(corr)
-        dt = time.perf_counter() - t
+        dt, n = drag_and_time(trk, det, row.camera, frame, row.strand, row.stripe, row.x, row.y)
         times.append(dt)
-        n = changed.frame.nunique()
         print(f"correction at frame {frame:>2} ({row.camera} {row.strand}:{row.stripe}): {1000 * dt:6.0f} ms, "
               f"{n} frame(s) retracked ({1000 * dt / max(n, 1):.0f} ms per frame)")
     # corrections that fix a wrong point: its effect runs on until the tracks settle
@@ -69,15 +73,8 @@ def main() -> None:
     m = t2[t2.status == "tracked"].merge(vis, on=["camera", "frame", "strand", "stripe"], suffixes=("", "_t"))
     wrong = m[np.hypot(m.x - m.x_t, m.y - m.y_t) > 6].drop_duplicates(["strand", "stripe"]).head(3)
     for row in wrong.itertuples():
-        d = det[(det.camera == row.camera) & (det.frame == row.frame)]
-        near = d.iloc[int(np.argmin(np.hypot(d.x - row.x_t, d.y - row.y_t)))]
-        corr = pd.DataFrame([{"camera": row.camera, "frame": row.frame, "strand": row.strand,
-                              "stripe": int(row.stripe), "x": near.x, "y": near.y, "lost": False}])
-        t = time.perf_counter()
-        changed = trk.correct(corr)
-        dt = time.perf_counter() - t
+        dt, n = drag_and_time(trk, det, row.camera, row.frame, row.strand, row.stripe, row.x_t, row.y_t)
         times.append(dt)
-        n = changed.frame.nunique()
         print(f"fixing a wrong point at frame {row.frame:>2} ({row.camera} {row.strand}:{row.stripe}): "
               f"{1000 * dt:6.0f} ms, {n} frame(s) retracked")
     print(f"median correction {1000 * np.median(times):.0f} ms; full retrack {1000 * full:.0f} ms "

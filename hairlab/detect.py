@@ -120,6 +120,16 @@ def _table(camera, frame, x, y, area, code) -> pd.DataFrame:
     return df
 
 
+def _crop_to_hair(rgb, background, o):
+    """(frame crop, background crop, (x0, y0)) inside :func:`_hair_box`; None if nothing is dyed."""
+    box = _hair_box(rgb, background, o)
+    if box is None:
+        return None
+    x0, y0, x1, y1 = box
+    bg = background[y0:y1, x0:x1] if background is not None else None
+    return rgb[y0:y1, x0:x1], bg, (x0, y0)
+
+
 def _cleaned_masks(rgb, background, o) -> list[np.ndarray]:
     """Per dye, the (H, W) uint8 0/1 mask after ratio, brightness, background, opening and median (§4.2)."""
     planes = cv2.split(rgb)  # contiguous planes: per-channel work without strided reductions
@@ -152,13 +162,11 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
     """
     rgb = np.asarray(rgb)
     out = np.zeros(rgb.shape[:2], np.uint8)
-    box = _hair_box(rgb, background, options)
-    if box is None:
+    cropped = _crop_to_hair(rgb, background, options)
+    if cropped is None:
         return out
-    x0, y0, x1, y1 = box
-    crop = rgb[y0:y1, x0:x1]
-    bg = background[y0:y1, x0:x1] if background is not None else None
-    view = out[y0:y1, x0:x1]
+    crop, bg, (x0, y0) = cropped
+    view = out[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
     for ch, m in enumerate(_cleaned_masks(crop, bg, options)):
         n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         big = np.r_[False, stats[1:, cv2.CC_STAT_AREA] >= options.min_area]
@@ -176,13 +184,10 @@ def _detect_arrays(rgb, background, o, roi):
     none = (np.empty(0), np.empty(0), np.empty(0, np.int64), np.empty(0, np.int64))
     ox = oy = 0
     if roi:
-        box = _hair_box(rgb, background, o)
-        if box is None:
+        cropped = _crop_to_hair(rgb, background, o)
+        if cropped is None:
             return none
-        x0, y0, x1, y1 = box
-        rgb = rgb[y0:y1, x0:x1]
-        background = background[y0:y1, x0:x1] if background is not None else None
-        ox, oy = x0, y0
+        rgb, background, (ox, oy) = cropped
     xs, ys, areas, codes = [], [], [], []
     for ch, m in enumerate(_cleaned_masks(rgb, background, o)):
         n, _, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)

@@ -408,10 +408,8 @@ def resample_strands(points3d: pd.DataFrame, roots: pd.DataFrame, *, spacing: fl
             v = chain[:, :, k] - chain[:, :, k - 1]
             n = np.linalg.norm(v, axis=-1, keepdims=True)
             chain[:, :, k] = chain[:, :, k - 1] + lengths[k - 1] * v / np.where(n > 1e-12, n, np.nan)
-        knots = np.r_[0.0, np.cumsum(lengths)]
-    else:
-        # chord lengths differ per curve; a shared parameter (the nominal lengths) keeps it vectorised
-        knots = np.r_[0.0, np.cumsum(lengths)]
+    # one parameter for every curve, the nominal lengths (exact once the spacing is fixed): vectorised
+    knots = np.r_[0.0, np.cumsum(lengths)]
     Y = chain.reshape(F * S, J + 1, 3).transpose(1, 0, 2)
     out = _arclength_resample(knots, Y, nodes) if J >= 1 else np.full((nodes, F * S, 3), np.nan)
     out = out.transpose(1, 0, 2).reshape(F, S, nodes, 3)

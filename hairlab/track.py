@@ -199,6 +199,17 @@ def _assign(pred: np.ndarray, scale: np.ndarray, dets: np.ndarray, gate, *, with
     return r, c, conf
 
 
+def _chain_neighbours(V: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray):
+    """Rows of `V` (M, 3) at each point's chain neighbours: j-1, j+1, j-2, j+2 (NaN where none)."""
+    def at(idx):
+        return np.where((idx >= 0)[:, None], V[np.where(idx >= 0, idx, 0)], np.nan)
+
+    def second(nb):
+        return np.where(nb >= 0, nb[np.where(nb >= 0, nb, 0)], -1)
+
+    return at(chain_prev), at(chain_next), at(second(chain_prev)), at(second(chain_next))
+
+
 def _chain_motion(moved: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray) -> np.ndarray:
     """(M, 3) motion of each point predicted from its chain neighbours' motion `moved` (NaN if unknown).
 
@@ -206,12 +217,7 @@ def _chain_motion(moved: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndar
     nearer neighbour's, extrapolated linearly from the one beyond it when that is known
     (a tip swings further than the stripe above it).
     """
-    def at(idx):
-        return np.where((idx >= 0)[:, None], moved[np.where(idx >= 0, idx, 0)], np.nan)
-
-    prev1, next1 = at(chain_prev), at(chain_next)
-    prev2 = at(np.where(chain_prev >= 0, chain_prev[np.where(chain_prev >= 0, chain_prev, 0)], -1))
-    next2 = at(np.where(chain_next >= 0, chain_next[np.where(chain_next >= 0, chain_next, 0)], -1))
+    prev1, next1, prev2, next2 = _chain_neighbours(moved, chain_prev, chain_next)
     both = np.isfinite(prev1).all(1) & np.isfinite(next1).all(1)
     out = np.where(both[:, None], 0.5 * (prev1 + next1), np.nan)
     for near, far in ((prev1, prev2), (next1, next2)):
@@ -235,12 +241,7 @@ def _chain_guess(X: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray, 
         if not unknown.any():
             break
 
-        def at(idx):
-            return np.where((idx >= 0)[:, None], X[np.where(idx >= 0, idx, 0)], np.nan)
-
-        p1, n1 = at(chain_prev), at(chain_next)
-        p2 = at(np.where(chain_prev >= 0, chain_prev[np.where(chain_prev >= 0, chain_prev, 0)], -1))
-        n2 = at(np.where(chain_next >= 0, chain_next[np.where(chain_next >= 0, chain_next, 0)], -1))
+        p1, n1, p2, n2 = _chain_neighbours(X, chain_prev, chain_next)
 
         def ahead(a, b):  # one spacing beyond a, away from b
             d = a - b

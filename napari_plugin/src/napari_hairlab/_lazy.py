@@ -12,7 +12,7 @@ from collections import OrderedDict
 import numpy as np
 
 from hairlab.config import DetectConfig
-from hairlab.detect import dye_labels
+from hairlab.detect import background_plate, dye_labels
 from hairlab.video import VideoReader
 
 __all__ = ["VideoArray", "StripeLabels"]
@@ -89,10 +89,18 @@ class VideoArray(_FrameSource):
 class StripeLabels(_FrameSource):
     """The detected stripe regions of a video, (F, H, W) uint8: 0 none, 1 red, 2 green, 3 blue."""
 
-    def __init__(self, video: VideoArray, *, background: np.ndarray | None = None,
-                 options: DetectConfig = DetectConfig(), cache: int = 24):
+    def __init__(self, video: VideoArray, *, background=None, options: DetectConfig = DetectConfig(),
+                 cache: int = 24):
+        """`background`: a plate, or the path of an empty-backdrop video (read on first use)."""
         super().__init__(video.shape[0], video.shape[1:3], np.uint8, cache)
-        self.video, self.background, self.options = video, background, options
+        self.video, self.options = video, options
+        self._background = background
+
+    @property
+    def background(self) -> np.ndarray | None:
+        if self._background is not None and not isinstance(self._background, np.ndarray):
+            self._background = background_plate(self._background)
+        return self._background
 
     def _make(self, index: int) -> np.ndarray:
         return dye_labels(self.video.frame(index), background=self.background, options=self.options)

@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hairlab.detect import background_plate
 from hairlab.session import Session
 
 from ._lazy import StripeLabels, VideoArray
@@ -62,8 +61,7 @@ def read_session(path):
         layers.append((video, {"name": cam, "rgb": True, "translate": (0, ty, tx), "metadata": meta,
                                "contrast_limits": (0, 255)}, "image"))
         bg = cfg.capture.background.get(cam)
-        plate = background_plate(s.path(bg)) if bg else None
-        layers.append((StripeLabels(video, background=plate, options=cfg.detect),
+        layers.append((StripeLabels(video, background=s.path(bg) if bg else None, options=cfg.detect),
                        {"name": f"{cam} stripes", "translate": (0, ty, tx), "opacity": 0.45,
                         "colormap": LABEL_COLORS, "metadata": meta}, "labels"))
         if tracks is not None:

@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml napari_plugin/pyproject.toml
 	@$(PYTHON) -c 'import venv, ensurepip' 2>/dev/null || { $(SUDO) apt-get update && $(SUDO) apt-get install -y python3-venv; }
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]' -e './napari_plugin[pyqt5]'
+	$(BIN)/python -m pip install --quiet -e '.[test]' -e './napari_plugin[pyqt6]'
 	touch $(STAMP)
 
 setup: $(STAMP)

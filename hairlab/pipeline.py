@@ -88,7 +88,7 @@ def _part_path(parts: Path, task: tuple) -> Path:
 
 
 def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk_frames: int = 100,
-               progress: bool = False) -> Path:
+               progress: bool = False, on_progress=None) -> Path:
     """Detect stripes in every camera's video; writes ``output/detections.parquet``.
 
     The work is split into tasks of `chunk_frames` frames of one camera. Each
@@ -107,21 +107,29 @@ def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk
         workers must see the session's files at the same paths.
     chunk_frames : int
         Frames per task.
+    progress : bool
+        Show a tqdm bar.
+    on_progress : callable, optional
+        Called as ``on_progress(done, total)`` (tasks) after each task, for a GUI's progress bar.
 
     The result is the same whichever way it ran.
     """
     s = _session(session)
-    s.validate()
+    s.validate(labels=False)  # detection needs no names: the user names points on the detections
     if workers < 1 or chunk_frames < 1:
         raise ValueError(f"workers, chunk_frames: expected >= 1, got {workers}, {chunk_frames}")
     tasks = _chunks(s, chunk_frames)
     parts = _parts_dir(s, tasks)
     todo = [t for t in tasks if not _part_path(parts, t).exists()]
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="detect", unit="chunk", disable=not progress)
+    n_done = [len(tasks) - len(todo)]
 
     def done(task, table):
         write_parquet(table, _part_path(parts, task))
         bar.update()
+        n_done[0] += 1
+        if on_progress is not None:
+            on_progress(n_done[0], len(tasks))
 
     if scheduler:
         from distributed import Client, as_completed

@@ -145,8 +145,8 @@ class Session:
         return conform(df[list(CORRECTIONS)], CORRECTIONS)
 
     # -- validation -------------------------------------------------------
-    def problems(self) -> list[str]:
-        """Every problem found, each one line naming its file."""
+    def problems(self, *, labels: bool = True) -> list[str]:
+        """Every problem found, each one line naming its file (`labels`: check the first-frame labels too)."""
         out: list[str] = []
         cfg = self.config
         try:
@@ -175,6 +175,8 @@ class Session:
         if len(set(counts.values())) > 1:
             desc = ", ".join(f"{c}={n}" for c, n in counts.items())
             out.append(f"{self.video_path(cfg.cameras[0]).parent}: videos have different frame counts ({desc})")
+        if not labels:
+            return out
         try:
             df = read_csv(self.labels_path, list(LABELS))
             n = next(iter(counts.values())) if counts and len(set(counts.values())) == 1 else None
@@ -183,9 +185,9 @@ class Session:
             out.append(str(exc))
         return out
 
-    def validate(self) -> None:
-        """Raise the first problem found, if any."""
-        problems = self.problems()
+    def validate(self, *, labels: bool = True) -> None:
+        """Raise the first problem found, if any (`labels`: check the first-frame labels too)."""
+        problems = self.problems(labels=labels)
         if problems:
             exc = HairlabError(None, problems[0])
             raise exc

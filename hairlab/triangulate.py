@@ -322,7 +322,7 @@ def _nearest_strands(xyz: np.ndarray, strands: np.ndarray, stripes: np.ndarray, 
     with np.errstate(invalid="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # a stripe never measured: all-NaN mean
         mean[[pos[s] for s in strands], stripes] = np.nanmean(xyz, axis=0)
-    d = np.nanmean(np.linalg.norm(mean[:, None] - mean[None], axis=-1), axis=-1)
+        d = np.nanmean(np.linalg.norm(mean[:, None] - mean[None], axis=-1), axis=-1)  # two strands never seen
     np.fill_diagonal(d, np.inf)
     d = np.where(np.isfinite(d), d, np.inf)
     return {n: [names[j] for j in np.argsort(d[i])[:k] if np.isfinite(d[i, j])] for i, n in enumerate(names)}

@@ -101,8 +101,10 @@ class VideoReader:
         ----------
         start, stop : int
             Frame range; `stop` defaults to the end.
-        format : str
-            PyAV pixel format of the returned arrays (``"rgb24"`` gives (H, W, 3) uint8).
+        format : str or None
+            PyAV pixel format of the returned arrays (``"rgb24"`` gives (H, W, 3) uint8);
+            None yields the decoded ``av.VideoFrame`` itself, unconverted (for callers that
+            skip most frames: conversion costs about as much as decoding).
         """
         if start > 0:
             self._seek(start)
@@ -115,7 +117,7 @@ class VideoReader:
                     continue
                 if stop is not None and i >= stop:
                     break
-                yield i, frame.to_ndarray(format=format)
+                yield i, (frame if format is None else frame.to_ndarray(format=format))
         except av.FFmpegError as exc:
             raise HairlabError(self.path, f"decoding failed ({exc})") from None
 

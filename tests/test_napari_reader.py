@@ -1,6 +1,7 @@
 """The plugin's reader in a real viewer (virtual display): every camera, lazily, on one time slider."""
 
 import numpy as np
+import pandas as pd
 import pytest
 
 napari = pytest.importorskip("napari")
@@ -16,11 +17,20 @@ def test_session_opens_as_a_grid_of_lazy_cameras(make_napari_viewer, ran_capture
     viewer = make_napari_viewer()
     viewer.open(str(ran_capture["session"]), plugin="napari-hairlab")
     cams = s.config.cameras
-    assert len(viewer.layers) == 3 * len(cams)
+    assert len(viewer.layers) == 5 * len(cams)  # video, stripes, names, tracked points, trajectories
     images = [l for l in viewer.layers if isinstance(l.data, VideoArray)]
     labels = [l for l in viewer.layers if isinstance(l.data, StripeLabels)]
     points = [l for l in viewer.layers if l.name.endswith(" points")]
-    assert [l.name for l in images] == cams and len(labels) == len(points) == len(cams)
+    names = [l for l in viewer.layers if l.name.endswith(" labels")]
+    tracks = [l for l in viewer.layers if l.name.endswith(" tracks")]
+    assert [l.name for l in images] == cams and len(labels) == len(points) == len(names) == len(tracks) == len(cams)
+    lab = s.labels()
+    assert sum(len(l.data) for l in names) == len(lab)
+    assert all(type(l).__name__ == "Tracks" for l in tracks)
+    t2 = pd.read_parquet(s.output("tracks2d"))
+    cam2_seen = t2[(t2.camera == "cam2") & t2.x.notna()]
+    assert len(tracks[cams.index("cam2")].data) == len(cam2_seen)
+    assert set(tracks[cams.index("cam2")].features.dye) <= {0.0, 1.0, 2.0}
     # nothing decoded up front beyond what is on screen
     assert all(len(l.data._cache) <= 2 for l in images)
     # one slider for all; cameras side by side

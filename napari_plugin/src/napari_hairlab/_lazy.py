@@ -15,7 +15,7 @@ from hairlab.config import DetectConfig
 from hairlab.detect import background_plate, dye_labels
 from hairlab.video import VideoReader
 
-__all__ = ["VideoArray", "StripeLabels"]
+__all__ = ["VideoArray", "StripeLabels", "full_resolution"]
 
 
 class _FrameSource:
@@ -30,6 +30,10 @@ class _FrameSource:
 
     def __len__(self) -> int:
         return self.shape[0]
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
 
     def _make(self, index: int) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
@@ -63,36 +67,51 @@ class _FrameSource:
         raise TypeError("a lazily decoded video has no whole-array form; index it by frame")
 
 
-class VideoArray(_FrameSource):
-    """A video as a read-only (F, H, W, 3) uint8 array; frames decoded on demand (PyAV, frame-accurate)."""
+def _frames_for(nbytes: int, budget: int, lo: int = 4, hi: int = 64) -> int:
+    return int(np.clip(budget // max(nbytes, 1), lo, hi))
 
-    def __init__(self, path, *, cache: int = 24):
+
+class VideoArray(_FrameSource):
+    """A video as a read-only (F, H, W, 3) uint8 array; frames decoded on demand (PyAV, frame-accurate).
+
+    Keeps the last frames up to `cache_mb` (at least 4; 15 frames at 1920x1080). A
+    frame up to `skip_ahead` frames past the last one decoded is reached by decoding
+    forward (no seek back to the keyframe; frames in between are not converted).
+    """
+
+    def __init__(self, path, *, cache: int | None = None, cache_mb: float = 96, skip_ahead: int = 48):
         self.path = path
         self._reader = VideoReader(path)
         w, h = self._reader.size
+        cache = cache if cache is not None else _frames_for(w * h * 3, int(cache_mb * 2**20))
         super().__init__(self._reader.frame_count, (h, w, 3), np.uint8, cache)
+        self.skip_ahead = skip_ahead
         self._gen = None
         self._gen_next = -1
 
     def _make(self, index: int) -> np.ndarray:
-        if self._gen is None or index != self._gen_next:
-            self._gen = self._reader.frames(index)  # seek once, then decode forward
+        if self._gen is None or not self._gen_next <= index <= self._gen_next + self.skip_ahead:
+            self._gen = self._reader.frames(index, format=None)  # seek once, then decode forward
         try:
-            i, img = next(self._gen)
+            while True:
+                i, frame = next(self._gen)
+                if i >= index:
+                    break
         except StopIteration:
             self._gen = None
             raise IndexError(f"{self.path}: frame {index} could not be decoded") from None
         self._gen_next = i + 1
-        return img
+        return frame.to_ndarray(format="rgb24")
 
 
 class StripeLabels(_FrameSource):
     """The detected stripe regions of a video, (F, H, W) uint8: 0 none, 1 red, 2 green, 3 blue."""
 
     def __init__(self, video: VideoArray, *, background=None, options: DetectConfig = DetectConfig(),
-                 cache: int = 24):
+                 cache: int | None = None):
         """`background`: a plate, or the path of an empty-backdrop video (read on first use)."""
-        super().__init__(video.shape[0], video.shape[1:3], np.uint8, cache)
+        h, w = video.shape[1:3]
+        super().__init__(video.shape[0], (h, w), np.uint8, cache or max(video._cache_size, 4))
         self.video, self.options = video, options
         self._background = background
 
@@ -104,3 +123,8 @@ class StripeLabels(_FrameSource):
 
     def _make(self, index: int) -> np.ndarray:
         return dye_labels(self.video.frame(index), background=self.background, options=self.options)
+
+
+def full_resolution(layer):
+    """The full-resolution data of a layer, multiscale or not."""
+    return layer.data[0] if getattr(layer, "multiscale", False) else layer.data

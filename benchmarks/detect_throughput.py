@@ -1,7 +1,7 @@
 """Detection throughput against the decoder, in one run on one 1920x1080 H.264 video.
 
 Times (a) decode only with PyAV (frames to RGB, the form the detector takes),
-(b) decode + hairlab's paper detector, and (c) decode + a plain scikit-image
+(b) decode + hairlab's default detector and its paper detector, and (c) decode + a plain scikit-image
 version of the same §4.2 steps, all with one worker on the same video, and
 prints frame rates and the ratio b / a (the goal is 0.5 and more: detection should
 cost no more than decoding does).
@@ -46,6 +46,8 @@ def skimage_detect(rgb: np.ndarray, *, ratio: float = 0.5, min_brightness: int =
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--video", type=Path, help="A 1920x1080 H.264 video (default: render one).")
+    ap.add_argument("--session", type=Path, help="The session the video is from: its labels give the default "
+                                                 "detector its colour model (default: the rendered one's).")
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--skimage-frames", type=int, default=10, help="Frames for the (slow) scikit-image version.")
     a = ap.parse_args()
@@ -56,8 +58,10 @@ def main() -> None:
         tmp = tempfile.TemporaryDirectory()
         paths = synthesize(tmp.name, SynthOptions(frames=a.frames, size=(1920, 1080), cameras=2), progress=False)
         a.video = paths["session"] / "videos" / "cam0.mp4"
+        a.session = paths["session"]
     from hairlab.config import DetectConfig
     from hairlab.detect import detect_video
+    from hairlab.pipeline import color_models
     from hairlab.video import VideoReader
 
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -76,16 +80,24 @@ def main() -> None:
             return frames / (time.perf_counter() - t)
 
     decode = rate(lambda i, img: None, n)
-    opts = DetectConfig()
-    # (b) the pipeline's own path: detect_video streams the frames and builds one table
-    t = time.perf_counter()
-    det = detect_video(a.video, camera="cam", options=opts, stop=n)
-    paper = n / (time.perf_counter() - t)
+    model = color_models(a.session).get(a.video.stem) if a.session else None
+
+    def detect_rate(method):
+        # (b) the pipeline's own path: detect_video streams the frames and builds one table
+        t = time.perf_counter()
+        det = detect_video(a.video, camera="cam", options=DetectConfig(method=method), stop=n, color_model=model)
+        return n / (time.perf_counter() - t), len(det) / n
+
+    default, per_default = detect_rate("default")
+    paper, per_paper = detect_rate("paper")
     sk = rate(lambda i, img: skimage_detect(img), min(n, a.skimage_frames))
-    print(f"video: {a.video.name}, {size[0]}x{size[1]}, {n} frames, one worker")
+    print(f"video: {a.video.name}, {size[0]}x{size[1]}, {n} frames, one worker"
+          f"{', colour model from the labels' if model else ', no colour model (ratio test)'}")
     print(f"{'(a) decode only (PyAV, to RGB)':<44}{decode:8.1f} frames/s")
+    print(f"{'(b) decode + hairlab default detector':<44}{default:8.1f} frames/s   ratio b/a {default / decode:.2f}"
+          f"   ({per_default:.0f} regions per frame)")
     print(f"{'(b) decode + hairlab paper detector':<44}{paper:8.1f} frames/s   ratio b/a {paper / decode:.2f}"
-          f"   ({len(det) / n:.0f} regions per frame)")
+          f"   ({per_paper:.0f} regions per frame)")
     print(f"{'(c) decode + plain scikit-image equivalent':<44}{sk:8.1f} frames/s   ratio c/a {sk / decode:.2f}")
     if tmp:
         tmp.cleanup()

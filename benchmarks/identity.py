@@ -7,6 +7,7 @@ tracking time.
 
     .venv/bin/python benchmarks/identity.py CAPTURE [CAPTURE ...]
     .venv/bin/python benchmarks/identity.py --synth   # 960x540: all cameras labelled, two labelled, a harder one
+    .venv/bin/python benchmarks/identity.py --detect paper CAPTURE   # with the paper's detector
 """
 
 from __future__ import annotations
@@ -32,17 +33,20 @@ SYNTH = {
 }
 
 
-def evaluate(capture: Path, work: Path) -> list[str]:
+def evaluate(capture: Path, work: Path, detector: str | None = None) -> list[str]:
     lines = []
     det_done = None
     for method in ("multiview", "nearest"):
         s = work / f"{capture.name}-{method}"
         shutil.copytree(capture / "session", s, dirs_exist_ok=True)
         cfg = load_config(s / "hairlab.toml")
-        save_config(dataclasses.replace(cfg, track=dataclasses.replace(cfg.track, method=method)), s / "hairlab.toml")
+        cfg = dataclasses.replace(cfg, track=dataclasses.replace(cfg.track, method=method))
+        if detector:
+            cfg = dataclasses.replace(cfg, detect=dataclasses.replace(cfg.detect, method=detector))
+        save_config(cfg, s / "hairlab.toml")
         if det_done is None:
-            if not (s / "output" / "detections.parquet").exists():
-                run_detect(s)
+            if detector or not (s / "output" / "detections.parquet").exists():
+                run_detect(s, workers=2)
             det_done = s / "output" / "detections.parquet"
         else:
             (s / "output").mkdir(exist_ok=True)
@@ -62,6 +66,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("captures", nargs="*", type=Path)
     ap.add_argument("--synth", action="store_true", help="Synthesise the three standard captures first.")
+    ap.add_argument("--detect", choices=["default", "paper"],
+                    help="Detect again with this detector (default: each capture's own, or its detections).")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -73,7 +79,7 @@ def main() -> None:
                 caps.append((name, out))
         for name, cap in caps:
             print(name)
-            for line in evaluate(cap, tmp):
+            for line in evaluate(cap, tmp, a.detect):
                 print(line, flush=True)
 
 

@@ -65,7 +65,8 @@ class LabelsConfig:
 
 @dataclass(frozen=True)
 class DetectConfig:
-    method: str = "paper"
+    #: "default" (colour models from the labels, weighted moments, split and merged stripes) or "paper" (§4.2)
+    method: str = "default"
     #: a pixel is of dye c when c's share of R+G+B exceeds this
     ratio_threshold: float = 0.5
     #: ... and R+G+B is at least this (ratios of dark pixels are noise)
@@ -78,6 +79,10 @@ class DetectConfig:
     median_size: int = 3
     #: connected regions smaller than this (pixels) are noise
     min_area: int = 12
+    #: default detector: a pixel is of a dye within this many standard deviations of its colour
+    color_distance: float = 8.0
+    #: default detector: a region this many times a typical stripe's area holds several (0: never split)
+    split_factor: float = 1.45
 
 
 @dataclass(frozen=True)
@@ -162,7 +167,7 @@ class Config:
 
 
 _CHOICES = {
-    ("detect", "method"): ("paper",),
+    ("detect", "method"): ("default", "paper"),
     ("track", "method"): ("multiview", "nearest"),
     ("triangulate", "method"): ("robust", "dlt", "parallel"),
     ("triangulate", "fill"): ("spline", "paper"),

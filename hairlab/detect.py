@@ -23,6 +23,7 @@ Example
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -30,10 +31,10 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .config import DetectConfig
-from .tables import DETECTIONS, DYES, conform, empty
+from .tables import DETECTION_SHAPE, DETECTIONS, DYES, conform, empty
 from .video import VideoReader
 
-__all__ = ["detect_frame", "detect_video", "background_plate", "dye_labels"]
+__all__ = ["detect_frame", "detect_video", "background_plate", "dye_labels", "ColorModel", "learn_color_model"]
 
 
 def _foreground(planes: list[np.ndarray], background: np.ndarray | None, threshold: int) -> np.ndarray:
@@ -56,6 +57,15 @@ def _dye_mask(planes, background, o) -> np.ndarray:
                  | (planes[2].astype(np.int32) * 1000 > scaled))
 
 
+def _saturated(planes, background, o) -> np.ndarray:
+    """Pixels that could be of some dye for the default detector: subject, bright enough, and one
+    channel holding 40 % of R+G+B (far looser than any colour model; a superset of its pixels)."""
+    total = planes[0].astype(np.int32) + planes[1] + planes[2]
+    fg = _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness)
+    top = cv2.max(cv2.max(planes[0], planes[1]), planes[2]).astype(np.int32)
+    return fg & (top * 10 > 4 * total)
+
+
 def _hair_box(rgb, background, o, *, margin: int = 8):
     """(x0, y0, x1, y1) around every region the paper's steps can keep; None if there is none.
 
@@ -69,7 +79,7 @@ def _hair_box(rgb, background, o, *, margin: int = 8):
     k = max(int(o.morph_kernel), 1)
     small = np.ascontiguousarray(rgb[::k, ::k])
     bg = np.ascontiguousarray(background[::k, ::k]) if background is not None else None
-    m = _dye_mask(cv2.split(small), bg, o)
+    m = _dye_mask(cv2.split(small), bg, o) if o.method == "paper" else _saturated(cv2.split(small), bg, o)
     ys, xs = np.nonzero(m)
     if not len(xs):
         return None
@@ -80,8 +90,8 @@ def _hair_box(rgb, background, o, *, margin: int = 8):
 
 def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
                  options: DetectConfig = DetectConfig(), frame: int = 0, camera: str = "",
-                 roi: bool = True) -> pd.DataFrame:
-    """Detect dyed stripe regions in one RGB frame (paper method).
+                 roi: bool = True, color_model: "ColorModel | None" = None) -> pd.DataFrame:
+    """Detect dyed stripe regions in one RGB frame.
 
     Parameters
     ----------
@@ -99,24 +109,30 @@ def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
         Work only inside the box around the dyed pixels found on every k-th pixel (k the
         opening's size; see :func:`_hair_box`): the same regions, several times faster on
         a full-HD view. ``False`` runs on every pixel.
+    color_model : ColorModel, optional
+        This camera's dye colours (:func:`learn_color_model`), for ``method = "default"``;
+        without one the default detector classifies dyes by the ratio test.
 
     Returns
     -------
     pandas.DataFrame
         One row per region: columns of :data:`hairlab.tables.DETECTIONS`
-        (camera, frame, x, y, area, color); x is the column and y the row.
+        (camera, frame, x, y, area, color; x is the column and y the row) and of
+        :data:`hairlab.tables.DETECTION_SHAPE` (confidence, orientation, elongation;
+        NaN for the paper's detector, which does not measure them).
     """
-    x, y, area, code = _detect_arrays(rgb, background, options, roi)
-    return _table(camera, np.full(len(x), frame, np.int64), x, y, area, code)
+    cols = _detect_arrays(rgb, background, options, roi, color_model)
+    return _table(camera, np.full(len(cols[0]), frame, np.int64), *cols)
 
 
-def _table(camera, frame, x, y, area, code) -> pd.DataFrame:
+def _table(camera, frame, x, y, area, code, confidence, orientation, elongation) -> pd.DataFrame:
     """DETECTIONS from arrays, built once (pandas per frame would cost more than the detection)."""
     if not len(x):
-        return empty(DETECTIONS)
+        return empty({**DETECTIONS, **DETECTION_SHAPE})
     df = pd.DataFrame({"camera": pd.array(np.full(len(x), camera, dtype=object), dtype="str"), "frame": frame,
                        "x": x, "y": y, "area": area.astype(np.int64),
-                       "color": pd.array(np.asarray(DYES, dtype=object)[code], dtype="str")})
+                       "color": pd.array(np.asarray(DYES, dtype=object)[code], dtype="str"),
+                       "confidence": confidence, "orientation": orientation, "elongation": elongation})
     return df
 
 
@@ -150,7 +166,7 @@ def _cleaned_masks(rgb, background, o) -> list[np.ndarray]:
 
 
 def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
-               options: DetectConfig = DetectConfig()) -> np.ndarray:
+               options: DetectConfig = DetectConfig(), color_model: "ColorModel | None" = None) -> np.ndarray:
     """The detected stripe regions of one frame as an image: 0 none, 1 red, 2 green, 3 blue.
 
     The regions :func:`detect_frame` takes centroids of (regions under `min_area` left out),
@@ -167,6 +183,12 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
         return out
     crop, bg, (x0, y0) = cropped
     view = out[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
+    if options.method != "paper":
+        for k, lab, _, _, stats in _default_regions(crop, bg, options, color_model):
+            big = stats[:, cv2.CC_STAT_AREA] >= options.min_area
+            big[0] = False
+            view[big[lab]] = k + 1
+        return out
     for ch, m in enumerate(_cleaned_masks(crop, bg, options)):
         n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
         big = np.r_[False, stats[1:, cv2.CC_STAT_AREA] >= options.min_area]
@@ -174,14 +196,32 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
     return out
 
 
-def _detect_arrays(rgb, background, o, roi):
-    """The detector proper: (x, y, area, dye code) arrays, ordered by dye, then row, then column."""
-    rgb = np.asarray(rgb)
+def _check_frame(rgb, background):
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
     if background is not None and background.shape != rgb.shape:
         raise ValueError(f"background: shape {background.shape} differs from the frame's {rgb.shape}")
-    none = (np.empty(0), np.empty(0), np.empty(0, np.int64), np.empty(0, np.int64))
+
+
+def _no_regions():
+    e = np.empty(0)
+    return e, e, np.empty(0, np.int64), np.empty(0, np.int64), e, e, e
+
+
+def _detect_arrays(rgb, background, o, roi, model=None):
+    """(x, y, area, dye code, confidence, orientation, elongation) arrays of `o.method`'s detector."""
+    if o.method == "paper":
+        x, y, area, code = _paper_arrays(rgb, background, o, roi)
+        nan = np.full(len(x), np.nan)
+        return x, y, area, code, nan, nan, nan
+    return _default_arrays(rgb, background, o, model, roi)
+
+
+def _paper_arrays(rgb, background, o, roi):
+    """The paper's detector: (x, y, area, dye code) arrays, ordered by dye, then row, then column."""
+    rgb = np.asarray(rgb)
+    _check_frame(rgb, background)
+    none = _no_regions()[:4]
     ox = oy = 0
     if roi:
         cropped = _crop_to_hair(rgb, background, o)
@@ -206,6 +246,306 @@ def _detect_arrays(rgb, background, o, roi):
     return np.concatenate(xs), np.concatenate(ys), np.concatenate(areas), np.concatenate(codes)
 
 
+# -- the default detector -----------------------------------------------------------------------
+#
+# The paper's steps pick the pixels; the default detector then (1) classifies dye pixels by a
+# colour model learnt per camera from the user's first-frame names (chromaticity, so exposure
+# does not matter, and per camera, so white balance does not either), (2) measures each region
+# by moments weighted by the colour likelihood over the cleaned region grown back by the pixel
+# the opening took from its edges (no morphological bias), (3) splits regions that hold several
+# stripes of one dye (crossing strands) and merges fragments of one stripe cut by a strand in
+# front of it.
+
+@dataclass(frozen=True)
+class ColorModel:
+    """The chromaticity of each dye as one camera sees it: ``(r, g) = (R, G) / (R + G + B)``.
+
+    ``mean[dye]`` is the mean (r, g), ``icov[dye]`` the inverse covariance (2 x 2), learnt by
+    :func:`learn_color_model`; a pixel is of the dye whose Mahalanobis distance is smallest,
+    if that is at most ``DetectConfig.color_distance``.
+    """
+
+    mean: dict
+    icov: dict
+
+    def to_dict(self) -> dict:
+        return {"mean": {k: list(map(float, v)) for k, v in self.mean.items()},
+                "icov": {k: [list(map(float, r)) for r in v] for k, v in self.icov.items()}}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "ColorModel":
+        return cls({k: tuple(v) for k, v in d["mean"].items()},
+                   {k: tuple(tuple(r) for r in v) for k, v in d["icov"].items()})
+
+
+def learn_color_model(rgb: np.ndarray, points: pd.DataFrame, *, background: np.ndarray | None = None,
+                      options: DetectConfig = DetectConfig(), radius: float | None = None,
+                      min_samples: int = 12) -> ColorModel | None:
+    """Learn one camera's dye colours from named points in one of its frames.
+
+    Parameters
+    ----------
+    rgb : (H, W, 3) uint8 array
+        The frame the points were named in.
+    points : pandas.DataFrame
+        Columns x, y, color: the named stripes (the user's first-frame labels, with their dye).
+    background : (H, W, 3) uint8 array, optional
+    options : DetectConfig
+    radius : float, optional
+        Pixels around each point that are sampled (default: 2 px per 1000 px of image width, at least 1).
+    min_samples : int
+        A dye with fewer sampled pixels is left out (those pixels fall back to the ratio test).
+
+    Returns
+    -------
+    ColorModel or None
+        None if no dye had enough samples.
+    """
+    H, W = rgb.shape[:2]
+    r = radius if radius is not None else max(1.0, 2.0 * W / 1000)
+    planes = cv2.split(np.ascontiguousarray(rgb))
+    total = planes[0].astype(np.int32) + planes[1] + planes[2]
+    ok = _foreground(planes, background, options.background_threshold) & (total >= options.min_brightness)
+    ri = int(np.ceil(r))
+    dy, dx = np.mgrid[-ri:ri + 1, -ri:ri + 1]
+    disk = (dx ** 2 + dy ** 2) <= r * r
+    dx, dy = dx[disk], dy[disk]
+    mean, icov = {}, {}
+    for dye, g in points.groupby("color"):
+        xs = (np.rint(g.x.to_numpy())[:, None] + dx[None]).ravel().astype(int)
+        ys = (np.rint(g.y.to_numpy())[:, None] + dy[None]).ravel().astype(int)
+        inside = (xs >= 0) & (xs < W) & (ys >= 0) & (ys < H)
+        xs, ys = xs[inside], ys[inside]
+        keep = ok[ys, xs]
+        xs, ys = xs[keep], ys[keep]
+        t = total[ys, xs].astype(np.float64)
+        v = np.column_stack([planes[0][ys, xs] / t, planes[1][ys, xs] / t])
+        if dye not in DYES or len(v) < min_samples:
+            continue
+        # the dye's own pixels only: drop samples far from the bulk (edges, a neighbouring strand)
+        med = np.median(v, axis=0)
+        spread = np.median(np.abs(v - med), axis=0) * 1.4826 + 1e-3
+        v = v[(np.abs(v - med) <= 4 * spread).all(axis=1)]
+        if len(v) < min_samples:
+            continue
+        cov = np.cov(v.T) + np.eye(2) * (0.012 ** 2)  # floor: shading and noise the frame did not show
+        mean[dye] = tuple(v.mean(axis=0))
+        icov[dye] = tuple(map(tuple, np.linalg.inv(cov)))
+    return ColorModel(mean, icov) if mean else None
+
+
+def _likelihoods(planes, background, o, model: ColorModel | None):
+    """Per dye, a float32 likelihood image (0 where not of that dye): the colour model's, or the ratio test's."""
+    total = planes[0].astype(np.int32) + planes[1] + planes[2]
+    # skip the undyed hair, skin and backdrop before the per-pixel colour work
+    fg = _saturated(planes, background, o)
+    H, W = fg.shape
+    idx = np.flatnonzero(fg)
+    t = total.ravel()[idx].astype(np.float32)
+    chroma = [planes[c].ravel()[idx].astype(np.float32) / t for c in range(3)]
+    out = [np.zeros(H * W, np.float32) for _ in DYES]
+    d2 = np.full((len(DYES), len(idx)), np.inf, np.float32)
+    for k, dye in enumerate(DYES):
+        if model is not None and dye in model.mean:
+            m, a = np.asarray(model.mean[dye], np.float32), np.asarray(model.icov[dye], np.float32)
+            u, v = chroma[0] - m[0], chroma[1] - m[1]
+            d2[k] = a[0, 0] * u * u + 2 * a[0, 1] * u * v + a[1, 1] * v * v
+        else:  # the ratio test, as a distance: 0 well inside, the threshold's distance at its edge
+            excess = (chroma[k] - o.ratio_threshold) / 0.05
+            d2[k] = np.where(excess > 0, np.maximum(o.color_distance ** 2 - excess * o.color_distance ** 2, 0),
+                             np.inf)
+    best = np.argmin(d2, axis=0)
+    dmin = d2[best, np.arange(len(idx))]
+    good = dmin <= o.color_distance ** 2
+    like = np.exp(-0.5 * dmin / max(o.color_distance ** 2 / 4, 1e-6)).astype(np.float32)
+    for k in range(len(DYES)):
+        sel = good & (best == k)
+        out[k][idx[sel]] = np.maximum(like[sel], 1e-3)
+    return [o_.reshape(H, W) for o_ in out]
+
+
+_CORE_LIKELIHOOD = float(np.exp(-0.5))  # exp(-2 d^2 / D^2) at d = D / 2, D = color_distance
+
+
+def _default_regions(rgb, background, o, model):
+    """Per dye with regions: (dye code, uint16 region labels, likelihood image, label count, region stats).
+
+    Labels of regions under `min_area` stay in the image (removing them costs a pass over
+    it); :func:`_default_arrays` leaves them out by their stats.
+    """
+    planes = cv2.split(np.ascontiguousarray(rgb))
+    likes = _likelihoods(planes, background, o, model)
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (o.morph_kernel, o.morph_kernel))
+    grow = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+    per_dye = []
+    for k, like in enumerate(likes):
+        # hysteresis: regions are found among pixels within half the colour distance (the dye for
+        # sure), then measured over everything within it (their edges, mixed with what is beside)
+        raw = (like > 0).astype(np.uint8)
+        core = (like >= _CORE_LIKELIHOOD).astype(np.uint8)
+        m = cv2.dilate(cv2.erode(core, kernel), kernel) if o.morph_kernel > 1 else core
+        if o.median_size > 1:
+            m = cv2.medianBlur(m * 255, o.median_size) // 255
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8, ltype=cv2.CV_16U)
+        if n <= 1 or not (stats[1:, cv2.CC_STAT_AREA] >= o.min_area).any():
+            continue
+        # grow each region back by the pixel the opening and median took, within the dye's raw pixels
+        lab = cv2.dilate(lab, grow)
+        lab[raw == 0] = 0
+        per_dye.append((k, lab, like, n, stats))
+    return per_dye
+
+
+def _region_moments(lab: np.ndarray, w: np.ndarray, n: int):
+    """Per label 1..n-1: weight sum, weighted mean (x, y), weighted covariance (xx, yy, xy), pixel count."""
+    idx = np.flatnonzero(lab)
+    L = lab.ravel()[idx]
+    ww = w.ravel()[idx].astype(np.float64)
+    W_ = lab.shape[1]
+    xs, ys = (idx % W_).astype(np.float64), (idx // W_).astype(np.float64)
+    s = np.bincount(L, ww, n)
+    sx, sy = np.bincount(L, ww * xs, n), np.bincount(L, ww * ys, n)
+    sxx, syy, sxy = np.bincount(L, ww * xs * xs, n), np.bincount(L, ww * ys * ys, n), np.bincount(L, ww * xs * ys, n)
+    cnt = np.bincount(L, None, n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mx, my = sx / s, sy / s
+        cxx, cyy, cxy = sxx / s - mx * mx, syy / s - my * my, sxy / s - mx * my
+    return s[1:], mx[1:], my[1:], cxx[1:], cyy[1:], cxy[1:], cnt[1:]
+
+
+def _shape(cxx, cyy, cxy):
+    """Orientation (radians, of the long axis from the x axis) and elongation (long / short axis)."""
+    half = np.sqrt(np.maximum(((cxx - cyy) / 2) ** 2 + cxy ** 2, 0))
+    l1, l2 = (cxx + cyy) / 2 + half, np.maximum((cxx + cyy) / 2 - half, 1e-6)
+    return 0.5 * np.arctan2(2 * cxy, cxx - cyy), np.sqrt(np.maximum(l1, 1e-6) / l2)
+
+
+def _default_arrays(rgb, background, o, model, roi):
+    """The default detector: columns x, y, area, dye code, confidence, orientation, elongation."""
+    rgb = np.asarray(rgb)
+    _check_frame(rgb, background)
+    ox = oy = 0
+    if roi:
+        cropped = _crop_to_hair(rgb, background, o)
+        if cropped is None:
+            return _no_regions()
+        rgb, background, (ox, oy) = cropped
+    per_dye = _default_regions(rgb, background, o, model)
+    if not per_dye:
+        return _no_regions()
+    measured = []
+    for k, lab, like, n, stats in per_dye:
+        mo = _region_moments(lab, like, n)
+        keep = (mo[6] > 0) & (stats[1:, cv2.CC_STAT_AREA] >= o.min_area)
+        measured.append((k, lab, like, stats, keep, mo))
+    areas = np.concatenate([mo[6][keep] for *_, keep, mo in measured])
+    typical = float(np.median(areas)) if len(areas) else 0.0
+    cols = []
+    for k, lab, like, stats, keep, (s, mx, my, cxx, cyy, cxy, cnt) in measured:
+        ids = np.flatnonzero(keep) + 1
+        x, y, area = mx[keep], my[keep], cnt[keep].astype(np.int64)
+        conf = s[keep] / cnt[keep]
+        c_xx, c_yy, c_xy = cxx[keep], cyy[keep], cxy[keep]
+        if typical > 0 and o.split_factor > 0:
+            x, y, area, conf, c_xx, c_yy, c_xy = _split_merged(lab, like, stats, ids, x, y, area, conf, c_xx, c_yy,
+                                                               c_xy, typical, o.split_factor)
+            x, y, area, conf, c_xx, c_yy, c_xy = _merge_fragments(x, y, area, conf, c_xx, c_yy, c_xy, typical)
+        ang, elong = _shape(c_xx, c_yy, c_xy)
+        cols.append((x + ox, y + oy, area, np.full(len(x), k), conf, ang, elong))
+    return tuple(np.concatenate(c) for c in zip(*cols))
+
+
+#: a region 1.15 to `split_factor` times a typical stripe's area, filling less of its convex hull
+#: than this, is two overlapping stripes
+SOLIDITY = 0.85
+
+
+def _split_merged(lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typical, factor):
+    """Regions much larger than a typical stripe hold several: k-means their pixels into that many."""
+    H_, W_ = lab.shape
+
+    def pixels(i):  # inside the region's box (grown by the pixel the growth may add)
+        bx, by, bw, bh = stats[ids[i], :4]
+        x0, y0 = max(bx - 1, 0), max(by - 1, 0)
+        x1, y1 = min(bx + bw + 1, W_), min(by + bh + 1, H_)
+        sub_y, sub_x = np.nonzero(lab[y0:y1, x0:x1] == ids[i])
+        xs, ys = sub_x + x0, sub_y + y0
+        return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float32)
+
+    many = list(np.flatnonzero(area > factor * typical))
+    # a little larger than one stripe and far from convex: two stripes of one dye overlapping
+    for i in np.flatnonzero((area > 1.15 * typical) & (area <= factor * typical)):
+        _, pts = pixels(i)
+        hull = cv2.convexHull(pts)
+        hull_area = cv2.contourArea(hull) + cv2.arcLength(hull, True) / 2 + 1  # pixel centres -> pixel area
+        if area[i] / hull_area < SOLIDITY:
+            many.append(i)
+    if not many:
+        return x, y, area, conf, cxx, cyy, cxy
+    out = [list(a) for a in (x, y, area, conf, cxx, cyy, cxy)]
+    drop = set()
+    for i in many:
+        k = int(np.clip(np.rint(area[i] / typical), 2, 4))
+        pix, pts = pixels(i)
+        w = like.ravel()[pix].astype(np.float64)
+        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
+        # start from k slices along the long axis: deterministic (the same in every worker process)
+        axis = np.linalg.eigh(np.cov(pts.T))[1][:, -1]
+        proj = pts @ axis.astype(np.float32)
+        start = np.minimum((np.argsort(np.argsort(proj)) * k) // len(proj), k - 1).astype(np.int32)
+        _, part, _ = cv2.kmeans(pts, k, start.reshape(-1, 1), crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
+        part = part.ravel()
+        drop.add(i)
+        for c in range(k):
+            sel = part == c
+            if sel.sum() < 3:
+                continue
+            ws = w[sel] / w[sel].sum()
+            px, py = pts[sel, 0].astype(np.float64), pts[sel, 1].astype(np.float64)
+            mx_, my_ = (ws * px).sum(), (ws * py).sum()
+            vals = (mx_, my_, int(sel.sum()), float(w[sel].mean()), (ws * px * px).sum() - mx_ ** 2,
+                    (ws * py * py).sum() - my_ ** 2, (ws * px * py).sum() - mx_ * my_)
+            for col, v in zip(out, vals):
+                col.append(v)
+    keep = [j for j in range(len(out[0])) if j not in drop]
+    return tuple(np.asarray([col[j] for j in keep], dtype=np.int64 if c == 2 else np.float64)
+                 for c, col in enumerate(out))
+
+
+def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical):
+    """Two small regions of one dye close together are one stripe cut by a strand in front of it."""
+    small = np.flatnonzero(area < 0.6 * typical)
+    if len(small) < 2:
+        return x, y, area, conf, cxx, cyy, cxy
+    reach = 1.3 * np.sqrt(typical)
+    d = np.hypot(x[small, None] - x[None, small], y[small, None] - y[None, small])
+    pairs = [(d[a, b], small[a], small[b]) for a in range(len(small)) for b in range(a + 1, len(small))
+             if d[a, b] <= reach and area[small[a]] + area[small[b]] <= 1.2 * typical]
+    used, merged = set(), []
+    for _, i, j in sorted(pairs):
+        if i in used or j in used:
+            continue
+        used.update((i, j))
+        merged.append((i, j))
+    if not merged:
+        return x, y, area, conf, cxx, cyy, cxy
+    cols = [list(a) for a in (x, y, area, conf, cxx, cyy, cxy)]
+    for i, j in merged:
+        wi, wj = area[i] * conf[i], area[j] * conf[j]
+        t = wi + wj
+        mx_, my_ = (wi * x[i] + wj * x[j]) / t, (wi * y[i] + wj * y[j]) / t
+        # covariance of the union: the parts' own plus the spread of their centres
+        vxx = (wi * (cxx[i] + (x[i] - mx_) ** 2) + wj * (cxx[j] + (x[j] - mx_) ** 2)) / t
+        vyy = (wi * (cyy[i] + (y[i] - my_) ** 2) + wj * (cyy[j] + (y[j] - my_) ** 2)) / t
+        vxy = (wi * (cxy[i] + (x[i] - mx_) * (y[i] - my_)) + wj * (cxy[j] + (x[j] - mx_) * (y[j] - my_))) / t
+        for col, v in zip(cols, (mx_, my_, area[i] + area[j], t / (area[i] + area[j]), vxx, vyy, vxy)):
+            col.append(v)
+    gone = {i for pair in merged for i in pair}
+    keep = [j for j in range(len(cols[0])) if j not in gone]
+    return tuple(np.asarray([col[j] for j in keep], dtype=np.int64 if c == 2 else np.float64)
+                 for c, col in enumerate(cols))
+
+
 def background_plate(path: str | os.PathLike, *, max_frames: int = 15) -> np.ndarray:
     """The per-pixel median of the first frames of an empty-backdrop video, (H, W, 3) uint8."""
     with VideoReader(path) as video:
@@ -219,7 +559,7 @@ def background_plate(path: str | os.PathLike, *, max_frames: int = 15) -> np.nda
 
 def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray | None = None,
                  options: DetectConfig = DetectConfig(), start: int = 0, stop: int | None = None,
-                 progress: bool = False) -> pd.DataFrame:
+                 progress: bool = False, color_model: "ColorModel | None" = None) -> pd.DataFrame:
     """Detect stripes in every frame of one video, streaming.
 
     Parameters
@@ -235,19 +575,21 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
         Frame range.
     progress : bool
         Show a tqdm bar.
+    color_model : ColorModel, optional
+        This camera's dye colours, for ``method = "default"`` (see :func:`detect_frame`).
 
     Returns
     -------
     pandas.DataFrame
-        :data:`~hairlab.tables.DETECTIONS` rows for all frames.
+        :data:`~hairlab.tables.DETECTIONS` (+ :data:`~hairlab.tables.DETECTION_SHAPE`) rows for all frames.
     """
     parts = []
     with VideoReader(path) as video:
         n = (stop if stop is not None else video.frame_count) - start
         for i, img in tqdm(video.frames(start, stop), total=n, desc=f"detect {camera}", unit="frame",
                            disable=not progress, leave=False):
-            x, y, area, code = _detect_arrays(img, background, options, True)
-            parts.append((np.full(len(x), i, np.int64), x, y, area, code))
+            cols = _detect_arrays(img, background, options, True, color_model)
+            parts.append((np.full(len(cols[0]), i, np.int64), *cols))
     if not parts:
-        return empty(DETECTIONS)
+        return empty({**DETECTIONS, **DETECTION_SHAPE})
     return _table(camera, *(np.concatenate(col) for col in zip(*parts)))

@@ -115,7 +115,7 @@ def oracle_tracks(detections: pd.DataFrame, truth2d: pd.DataFrame, *, stripe_col
 
 
 def compare_detections(detections: pd.DataFrame, truth2d: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
-                       tolerance: float = 3.0, min_visible: float = 0.5) -> dict:
+                       tolerance: float = 3.0, min_visible: float = 0.5, false_tolerance: float | None = None) -> dict:
     """How well a detector finds the stripes of a synthetic capture.
 
     Detections and projected true stripe centres are matched one-to-one per camera,
@@ -125,10 +125,16 @@ def compare_detections(detections: pd.DataFrame, truth2d: pd.DataFrame, *, strip
     -------
     dict
         ``recall``: share of in-frame stripes at least `min_visible` visible that got a
-        detection; ``false``: share of detections matched to no stripe (any visibility);
+        detection; ``unmatched``: share of detections matched to no stripe (a fragment of a
+        mostly hidden stripe counts here: its centroid is far from the stripe's centre);
+        ``false``: share of detections with no stripe of their dye at all visible within
+        `false_tolerance` px (default 2 x `tolerance`, about a stripe's length at 1920x1080
+        with tolerance 10): detections of something that is no stripe;
         ``median_px`` / ``mean_px``: centroid error of the matched, fully visible stripes
         (visible >= 0.99); ``stripes``, ``detections``: the counts.
     """
+    from scipy.spatial import cKDTree
+
     tracks = oracle_tracks(detections, truth2d, stripe_colors=stripe_colors, tolerance=tolerance)
     key = ["camera", "frame", "strand", "stripe"]
     t = truth2d[truth2d.in_frame].merge(tracks[key + ["x", "y"]], on=key, how="left", suffixes=("_t", ""))
@@ -136,10 +142,22 @@ def compare_detections(detections: pd.DataFrame, truth2d: pd.DataFrame, *, strip
     found = t.x.notna()
     full = (t.visible >= 0.99) & found
     err = np.hypot(t.x - t.x_t, t.y - t.y_t)[full]
+    reach = 2 * tolerance if false_tolerance is None else false_tolerance
+    vis = truth2d[truth2d.in_frame & (truth2d.visible > 0)]
+    vis = vis.assign(color=[stripe_colors[a][int(b)] for a, b in zip(vis.strand, vis.stripe)])
+    near_any = np.zeros(len(detections), bool)
+    det = detections.reset_index(drop=True)
+    groups = dict(tuple(vis.groupby(["camera", "frame", "color"])))
+    for key, g in det.groupby(["camera", "frame", "color"]):
+        tg = groups.get(key)
+        if tg is not None:
+            d, _ = cKDTree(tg[["x", "y"]].to_numpy()).query(g[["x", "y"]].to_numpy())
+            near_any[g.index.to_numpy()] = d <= reach
     return {
         "stripes": int(seen.sum()), "detections": int(len(detections)),
         "recall": float((found & seen).sum() / max(seen.sum(), 1)),
-        "false": float(1 - found.sum() / max(len(detections), 1)),
+        "unmatched": float(1 - found.sum() / max(len(detections), 1)),
+        "false": float(1 - near_any.mean()) if len(det) else 0.0,
         "median_px": float(np.median(err)) if len(err) else float("nan"),
         "mean_px": float(np.mean(err)) if len(err) else float("nan"),
     }

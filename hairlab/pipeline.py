@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -21,9 +22,9 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .detect import background_plate, detect_video
-from .io import read_parquet, write_parquet
+from .io import read_parquet, write_parquet, write_text
 from .session import Session
-from .tables import CARDS, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
+from .tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
 from .track import track
 from .triangulate import fill_gaps, triangulate_tracks
 
@@ -36,13 +37,47 @@ def _session(session) -> Session:
 
 
 def _detect_chunk(video: str, camera: str, background: str | None, options: dict, start: int,
-                  stop: int) -> pd.DataFrame:
+                  stop: int, color_model: dict | None = None) -> pd.DataFrame:
     """One task: frames [start, stop) of one camera. Opens its own decoder, returns a table (never frames)."""
     from .config import DetectConfig
+    from .detect import ColorModel
 
     plate = _plate(background) if background else None
+    model = ColorModel.from_dict(color_model) if color_model else None
     return detect_video(video, camera=camera, background=plate, options=DetectConfig(**options), start=start,
-                        stop=stop)
+                        stop=stop, color_model=model)
+
+
+def color_models(session) -> dict:
+    """Each labelled camera's dye colours (:func:`hairlab.detect.learn_color_model`) from its named frame.
+
+    Returns camera -> ColorModel, for the cameras whose labels gave one; cameras
+    without labels are left out (the default detector uses the ratio test there).
+    """
+    from .detect import learn_color_model
+    from .errors import HairlabError
+    from .video import VideoReader
+
+    s = _session(session)
+    cfg = s.config
+    if not s.labels_path.exists():
+        return {}
+    try:
+        labels = s.labels()
+    except HairlabError:
+        return {}
+    out = {}
+    for (cam, frame), g in labels.groupby(["camera", "frame"]):
+        if cam in out:
+            continue
+        with VideoReader(s.video_path(cam)) as v:
+            img = next(v.frames(int(frame), int(frame) + 1))[1]
+        bg = cfg.capture.background.get(cam)
+        pts = g.assign(color=[cfg.hair.stripe_colors[a][int(b)] for a, b in zip(g.strand, g.stripe)])
+        model = learn_color_model(img, pts, background=_plate(str(s.path(bg))) if bg else None, options=cfg.detect)
+        if model is not None:
+            out[cam] = model
+    return out
 
 
 @functools.lru_cache(maxsize=16)
@@ -51,14 +86,15 @@ def _plate(path: str) -> np.ndarray:
     return background_plate(path)
 
 
-def _chunks(s: Session, chunk_frames: int) -> list[tuple]:
+def _chunks(s: Session, chunk_frames: int, models: dict) -> list[tuple]:
     cfg = s.config
     out = []
     for cam in cfg.cameras:
         bg = cfg.capture.background.get(cam)
+        model = models[cam].to_dict() if cam in models else None
         for a in range(0, s.n_frames, chunk_frames):
             out.append((str(s.video_path(cam)), cam, str(s.path(bg)) if bg else None,
-                        dataclasses.asdict(cfg.detect), a, min(a + chunk_frames, s.n_frames)))
+                        dataclasses.asdict(cfg.detect), a, min(a + chunk_frames, s.n_frames), model))
     return out
 
 
@@ -118,7 +154,10 @@ def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk
     s.validate(labels=False)  # detection needs no names: the user names points on the detections
     if workers < 1 or chunk_frames < 1:
         raise ValueError(f"workers, chunk_frames: expected >= 1, got {workers}, {chunk_frames}")
-    tasks = _chunks(s, chunk_frames)
+    models = color_models(s) if s.config.detect.method == "default" else {}
+    if models:
+        write_text(json.dumps({c: m.to_dict() for c, m in models.items()}, indent=1), s.output_dir / "color_models.json")
+    tasks = _chunks(s, chunk_frames, models)
     parts = _parts_dir(s, tasks)
     todo = [t for t in tasks if not _part_path(parts, t).exists()]
     bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="detect", unit="chunk", disable=not progress)
@@ -151,7 +190,8 @@ def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk
             done(t, _detect_chunk(*t))
     bar.close()
     tables = [read_parquet(_part_path(parts, t), list(DETECTIONS)) for t in tasks]
-    det = conform(pd.concat(tables, ignore_index=True), DETECTIONS) if tables else empty(DETECTIONS)
+    schema = {**DETECTIONS, **DETECTION_SHAPE}
+    det = conform(pd.concat(tables, ignore_index=True), schema) if tables else empty(schema)
     out = write_parquet(det, s.output("detections"))
     import shutil
 

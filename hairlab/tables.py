@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = [
-    "DETECTIONS", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS", "REVIEW", "CORRECTIONS",
+    "DETECTIONS", "DETECTION_SHAPE", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS", "REVIEW", "CORRECTIONS",
     "STRAND_KINDS",
     "DYES", "TRACK_STATUS", "POINT_STATUS", "empty", "conform",
 ]
@@ -34,6 +34,9 @@ DETECTIONS = {
     "camera": "str", "frame": "int64", "x": "float64", "y": "float64",
     "area": "int64", "color": "str",
 }
+#: what the default detector measures of each region besides its centroid (NaN from the paper's):
+#: mean colour likelihood (0..1), long-axis angle from the x axis (radians), long / short axis
+DETECTION_SHAPE = {"confidence": "float64", "orientation": "float64", "elongation": "float64"}
 LABELS = {
     "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",
     "x": "float64", "y": "float64",

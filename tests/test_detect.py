@@ -5,12 +5,15 @@ import pytest
 from hairlab.config import DetectConfig
 from hairlab.detect import background_plate, detect_frame, detect_video
 from hairlab.session import Session
-from hairlab.tables import DETECTIONS
+from hairlab.tables import DETECTION_SHAPE, DETECTIONS
+
+PAPER = DetectConfig(method="paper")
 
 
-def test_empty_frame_gives_typed_empty_table():
-    df = detect_frame(np.full((50, 60, 3), 235, np.uint8))
-    assert list(df.columns) == list(DETECTIONS) and len(df) == 0
+@pytest.mark.parametrize("method", ["default", "paper"])
+def test_empty_frame_gives_typed_empty_table(method):
+    df = detect_frame(np.full((50, 60, 3), 235, np.uint8), options=DetectConfig(method=method))
+    assert list(df.columns) == list(DETECTIONS) + list(DETECTION_SHAPE) and len(df) == 0
     assert df.frame.dtype == np.int64 and df.x.dtype == np.float64
 
 
@@ -21,12 +24,23 @@ def test_regions_colours_and_area_threshold():
     img[60:70, 60:72] = (30, 60, 180)
     img[5:7, 70:72] = (200, 30, 30)  # 4 px speck: noise
     img[30:40, 60:70] = (45, 35, 30)  # dark undyed hair: not a stripe
-    df = detect_frame(img, frame=3, camera="c").sort_values("color")
+    df = detect_frame(img, frame=3, camera="c", options=PAPER).sort_values("color")
     assert df.color.tolist() == ["blue", "green", "red"]
     assert (df.frame == 3).all() and (df.camera == "c").all()
     red = df[df.color == "red"].iloc[0]
     assert (red.x, red.y) == (12.5, 14.5)
     assert 50 <= red.area <= 60  # the median filter clips corners: the paper's morphological bias
+    assert df.confidence.isna().all()  # the paper measures no shape
+
+    # the default detector: the same regions, whole again, with their shape
+    d = detect_frame(img, frame=3, camera="c").sort_values("color")
+    assert d.color.tolist() == ["blue", "green", "red"]
+    red = d[d.color == "red"].iloc[0]
+    np.testing.assert_allclose((red.x, red.y), (12.5, 14.5), atol=1e-9)
+    assert red.area == 60  # no pixel lost to the opening or the median filter
+    assert abs(abs(red.orientation) - np.pi / 2) < 1e-6  # 10 rows x 6 columns: the long axis is vertical
+    assert abs(red.elongation - np.sqrt((10 ** 2 - 1) / (6 ** 2 - 1))) < 1e-6
+    assert 0.5 < red.confidence <= 1
 
 
 def test_bad_input_names_parameter():
@@ -40,7 +54,7 @@ def test_paper_detector_on_synthetic_video(small_capture):
     s = Session(small_capture["session"])
     cam = "cam1"
     plate = background_plate(s.path(s.config.capture.background[cam]))
-    det = detect_video(s.video_path(cam), camera=cam, background=plate, options=s.config.detect)
+    det = detect_video(s.video_path(cam), camera=cam, background=plate, options=PAPER)
     assert set(det.frame) == set(range(12))
     truth = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
     t = truth[(truth.camera == cam) & truth.in_frame & (truth.visible >= 0.9)]
@@ -59,7 +73,7 @@ def test_paper_detector_on_synthetic_video(small_capture):
     assert recall > 0.85, recall
     assert np.median(errs) < 0.5
     # the white-backdrop model finds the same stripes as the plate
-    det_w = detect_video(s.video_path(cam), camera=cam, stop=3, options=DetectConfig())
+    det_w = detect_video(s.video_path(cam), camera=cam, stop=3, options=PAPER)
     det_p = det[det.frame < 3]
     assert abs(len(det_w) - len(det_p)) <= 0.05 * len(det_p) + 2
 
@@ -116,7 +130,7 @@ def test_compare_detections_scores_recall_false_and_error(small_capture):
     noise = det.iloc[:10].assign(x=5.0, y=5.0)  # ten detections far from any stripe
     r = compare_detections(pd.concat([det, noise]), truth, stripe_colors=colors)
     assert r["recall"] > 0.999 and abs(r["median_px"] - 0.2) < 1e-9  # two same-dye stripes can coincide
-    assert abs(r["false"] - 10 / (len(det) + 10)) < 1e-3
+    assert abs(r["false"] - 10 / (len(det) + 10)) < 1e-3 and abs(r["unmatched"] - r["false"]) < 2e-3
     half = compare_detections(det.iloc[::2], truth, stripe_colors=colors)
     assert abs(half["recall"] - 0.5) < 0.01 and half["false"] == 0.0
 
@@ -128,9 +142,9 @@ def test_region_of_interest_gives_the_full_frame_regions(small_capture):
     plate = background_plate(s.path(s.config.capture.background["cam3"]))
     with VideoReader(s.video_path("cam3")) as v:
         for i, img in v.frames(0, 6):
-            for bg in (None, plate):
-                full = detect_frame(img, background=bg, roi=False)
-                fast = detect_frame(img, background=bg)
+            for bg, o in ((None, PAPER), (plate, PAPER), (None, DetectConfig()), (plate, DetectConfig())):
+                full = detect_frame(img, background=bg, roi=False, options=o)
+                fast = detect_frame(img, background=bg, options=o)
                 assert len(full) == len(fast) > 20
                 assert (full.area.to_numpy() == fast.area.to_numpy()).all() and (full.color == fast.color).all()
                 np.testing.assert_allclose(full[["x", "y"]], fast[["x", "y"]], atol=1e-9)
@@ -146,10 +160,89 @@ def test_dye_labels_are_the_regions_detect_frame_measures(small_capture):
     s = Session(small_capture["session"])
     with VideoReader(s.video_path("cam1")) as v:
         img = v.read(4)
-    lab = dye_labels(img)
-    det = detect_frame(img)
+    lab = dye_labels(img, options=PAPER)
+    det = detect_frame(img, options=PAPER)
     for code, dye in enumerate(("red", "green", "blue"), start=1):
         n, _, stats, cents = cv2.connectedComponentsWithStats((lab == code).astype(np.uint8), connectivity=8)
         got = np.asarray(sorted(map(tuple, np.round(cents[1:], 6))))
         want = np.asarray(sorted(map(tuple, np.round(det[det.color == dye][["x", "y"]].to_numpy(), 6))))
         np.testing.assert_allclose(got, want, atol=1e-6)
+
+    # the default detector's regions: every detection lies on a region of its dye
+    lab = dye_labels(img)
+    det = detect_frame(img)
+    code = det.color.map({"red": 1, "green": 2, "blue": 3}).to_numpy()
+    on = lab[np.rint(det.y).astype(int), np.rint(det.x).astype(int)]
+    assert (on == code).mean() > 0.95  # (a split pair's centres can fall between its parts)
+
+
+def _rect(img, x0, y0, x1, y1, color):
+    img[y0:y1, x0:x1] = color
+
+
+def test_default_splits_crossing_stripes_and_merges_a_cut_one():
+    img = np.full((120, 200, 3), 235, np.uint8)
+    red = (200, 30, 30)
+    for x0 in (20, 60, 100):  # three lone stripes set the typical size
+        _rect(img, x0, 10, x0 + 8, 26, red)
+    _rect(img, 150, 10, 158, 26, red)
+    _rect(img, 20, 70, 36, 78, red)      # two stripes of one dye crossing: an L of 2 x 128 px - overlap
+    _rect(img, 32, 62, 40, 78, red)
+    _rect(img, 100, 60, 108, 76, red)    # one stripe cut by a dark strand in front of it
+    img[66:69, 96:112] = (40, 30, 25)
+    d = detect_frame(img, options=DetectConfig(min_area=8))
+    p = detect_frame(img, options=DetectConfig(method="paper", min_area=8))
+    near = lambda df, x, y: np.hypot(df.x - x, df.y - y).min()  # noqa: E731
+    assert len(d) == len(p) == 7  # 4 lone + 2 crossing + 1 cut; the paper: 4 + 1 middle + 2 halves
+    assert near(d, 27.5, 73.5) < 2.5 and near(d, 35.5, 69.5) < 1  # both crossing stripes found
+    assert near(p, 27.5, 73.5) > 3 and near(p, 35.5, 69.5) > 3  # the paper gives their middle
+    assert near(d, 103.5, 67.5) < 1.0                     # the cut stripe is one point at its centre
+
+
+def test_colour_model_follows_the_camera_not_the_ratio_rule():
+    from hairlab.detect import ColorModel, learn_color_model
+
+    img = np.full((100, 160, 3), 225, np.uint8)
+    green = (85, 130, 100)     # a green stripe through a magenta cast: G/(R+G+B) = 0.41 < 0.5
+    skin = (200, 150, 120)     # skin, and a shadowed dark red: other chromaticities
+    for x0 in (10, 40, 70):
+        _rect(img, x0, 10, x0 + 8, 26, green)
+    _rect(img, 110, 10, 130, 40, skin)
+    _rect(img, 10, 60, 18, 76, green)
+    names = pd.DataFrame({"x": [13.5, 43.5, 73.5], "y": [17.5] * 3, "color": "green"})
+    model = learn_color_model(img, names)
+    assert set(model.mean) == {"green"} and ColorModel.from_dict(model.to_dict()) == model
+    with_model = detect_frame(img, color_model=model)
+    assert len(with_model) == 4 and (with_model.color == "green").all()  # every green stripe, not the skin
+    assert len(detect_frame(img, options=PAPER)) == 0  # the ratio rule sees none of them
+    assert learn_color_model(img, names.iloc[:0]) is None
+
+
+def test_default_beats_paper_on_a_synthetic_capture(small_capture, tmp_path):
+    import shutil
+
+    from hairlab.evaluate import compare_detections
+    from hairlab.pipeline import color_models, run_detect
+
+    s = Session(small_capture["session"])
+    colors = s.config.hair.stripe_colors
+    truth = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth = truth[truth.frame < 6]
+    models = color_models(s)
+    assert set(models) == set(s.config.cameras)  # every camera is labelled in this capture
+    scores = {}
+    for o in (PAPER, DetectConfig()):
+        det = pd.concat([detect_video(s.video_path(c), camera=c, options=o, stop=6, color_model=models.get(c))
+                         for c in s.config.cameras])
+        scores[o.method] = compare_detections(det, truth, stripe_colors=colors, tolerance=5)
+    paper, default = scores["paper"], scores["default"]
+    assert default["recall"] > paper["recall"] + 0.03 and default["recall"] > 0.95, scores
+    assert default["false"] <= 0.01 and default["median_px"] < 0.35, scores
+    # the pipeline learns the models from the labels and keeps them beside the table
+    dst = tmp_path / "s"
+    shutil.copytree(small_capture["session"], dst)
+    run_detect(dst, chunk_frames=50)
+    import json
+
+    saved = json.loads((dst / "output" / "color_models.json").read_text())
+    assert set(saved) == set(s.config.cameras) and set(saved["cam0"]["mean"]) == {"red", "green", "blue"}

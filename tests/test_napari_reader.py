@@ -44,7 +44,9 @@ def test_session_opens_as_a_grid_of_lazy_cameras(make_napari_viewer, ran_capture
     np.testing.assert_array_equal(cam2.data[7], want)  # frame-accurate
     np.testing.assert_array_equal(labels[cams.index("cam2")].data[7],
                                   dye_labels(want, background=labels[cams.index("cam2")].data.background,
-                                             options=s.config.detect))
+                                             options=s.config.detect,
+                                             color_model=labels[cams.index("cam2")].data.color_model))
+    assert labels[cams.index("cam2")].data.color_model is not None  # as detection learnt it
     p = points[cams.index("cam2")]
     assert {"strand", "stripe", "status", "confidence"} <= set(p.features.columns)
     hollow = p.features.status.to_numpy() == "predicted"

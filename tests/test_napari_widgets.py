@@ -108,6 +108,7 @@ def test_name_track_review_correct_save_rerun(make_napari_viewer, qtbot, fresh_s
     pipe.run()
     _wait(qtbot, pipe)
     assert (root / "labels" / "first_frame.csv").exists() and st.saved
+    assert (root / "output" / "color_models.json").exists()  # detected again, with the colours of the names
     assert {"points", "tracks"} <= set(camera_layers(viewer)["cam3"])  # named in cam3 too, by reprojection
     assert len(st.review)
 

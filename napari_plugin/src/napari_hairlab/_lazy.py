@@ -108,11 +108,12 @@ class StripeLabels(_FrameSource):
     """The detected stripe regions of a video, (F, H, W) uint8: 0 none, 1 red, 2 green, 3 blue."""
 
     def __init__(self, video: VideoArray, *, background=None, options: DetectConfig = DetectConfig(),
-                 cache: int | None = None):
-        """`background`: a plate, or the path of an empty-backdrop video (read on first use)."""
+                 cache: int | None = None, color_model=None):
+        """`background`: a plate, or the path of an empty-backdrop video (read on first use);
+        `color_model`: the camera's :class:`hairlab.detect.ColorModel`, as detection used it."""
         h, w = video.shape[1:3]
         super().__init__(video.shape[0], (h, w), np.uint8, cache or max(video._cache_size, 4))
-        self.video, self.options = video, options
+        self.video, self.options, self.color_model = video, options, color_model
         self._background = background
 
     @property
@@ -122,7 +123,8 @@ class StripeLabels(_FrameSource):
         return self._background
 
     def _make(self, index: int) -> np.ndarray:
-        return dye_labels(self.video.frame(index), background=self.background, options=self.options)
+        return dye_labels(self.video.frame(index), background=self.background, options=self.options,
+                          color_model=self.color_model)
 
 
 def full_resolution(layer):

@@ -72,6 +72,22 @@ def saved_labels(s: Session) -> pd.DataFrame:
         return empty(LABELS)
 
 
+def saved_color_models(s: Session) -> dict:
+    """camera -> ColorModel that detection learnt (``output/color_models.json``), if it did."""
+    import json
+
+    from hairlab.detect import ColorModel
+
+    p = s.output_dir / "color_models.json"
+    if not p.exists():
+        return {}
+    try:
+        return {c: ColorModel.from_dict(d) for c, d in json.loads(p.read_text()).items()}
+    except (ValueError, KeyError) as exc:
+        warnings.warn(f"{p}: unreadable colour models, ignored ({exc})", stacklevel=2)
+        return {}
+
+
 def points_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
     """Face/border colours and features of a ``points`` layer (also used to refresh one)."""
     if not len(features):
@@ -111,6 +127,7 @@ def read_session(path):
     order = [(st, j) for st in colors for j in range(len(colors[st]))]
     tracks = pd.read_parquet(s.output("tracks2d")) if s.output("tracks2d").exists() else None
     labels = saved_labels(s)
+    models = saved_color_models(s)
     videos = {cam: VideoArray(s.video_path(cam)) for cam in cfg.cameras}
     size = (videos[cfg.cameras[0]].shape[2], videos[cfg.cameras[0]].shape[1])
     text = {"string": "{strand}:{stripe}", "size": 8, "color": "white", "translation": (0, -8, 0)}
@@ -122,7 +139,8 @@ def read_session(path):
                                "metadata": {"hairlab_session": str(s.root), "camera": cam, "kind": "video"}},
                        "image"))
         bg = cfg.capture.background.get(cam)
-        stripes = StripeLabels(video, background=s.path(bg) if bg else None, options=cfg.detect)
+        stripes = StripeLabels(video, background=s.path(bg) if bg else None, options=cfg.detect,
+                               color_model=models.get(cam))
         layers.append((stripes, {"name": layer_name(cam, "stripes"), "translate": at, "opacity": 0.45,
                         "colormap": LABEL_COLORS,
                         "metadata": {"hairlab_session": str(s.root), "camera": cam, "kind": "stripes"}}, "labels"))

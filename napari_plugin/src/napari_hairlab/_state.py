@@ -145,8 +145,8 @@ class SessionState:
 
     def save(self) -> list[Path]:
         """Write the names and corrections to the session's files (atomically); clears the autosave."""
-        out = [write_csv(self.labels, self.session.labels_path),
-               write_csv(self.corrections, self.session.corrections_path)]
+        out = [_write_if_changed(self.labels, self.session.labels_path),
+               _write_if_changed(self.corrections, self.session.corrections_path)]
         for p in self._autosave_paths():
             p.unlink(missing_ok=True)
         self.saved = True
@@ -191,10 +191,12 @@ class SessionState:
             return empty(DETECTIONS)
         from hairlab.detect import background_plate, detect_frame
 
+        from ._reader import saved_color_models
+
         bg = self.config.capture.background.get(camera)
         plate = background_plate(self.session.path(bg)) if bg else None
         return detect_frame(np.asarray(image), background=plate, options=self.config.detect, frame=int(frame),
-                            camera=camera)
+                            camera=camera, color_model=saved_color_models(self.session).get(camera))
 
     # -- naming --------------------------------------------------------------------------
     def name(self, camera: str, frame: int, x: float, y: float, strand: str, stripe: int, *,
@@ -265,6 +267,17 @@ class SessionState:
             self.tracks = conform(pd.concat([keep, rows], ignore_index=True)
                                   .sort_values(["camera", "frame", "strand", "stripe"]), TRACKS2D)
         self.tracks_changed.emit(frames)
+
+
+def _write_if_changed(df: pd.DataFrame, path: Path) -> Path:
+    """Write `df` as CSV atomically, unless the file already holds exactly that (its date then tells
+    the truth about when the content last changed)."""
+    text = df.to_csv(index=False)
+    if path.exists() and path.read_text() == text:
+        return path
+    from hairlab.io import write_text
+
+    return write_text(text, path)
 
 
 def _same(a: pd.DataFrame, b: pd.DataFrame) -> bool:

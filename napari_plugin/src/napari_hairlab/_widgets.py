@@ -430,6 +430,14 @@ def run_stages(session, stages, report=lambda stage, fraction: None):
     report("done", 1.0)
 
 
+def models_stale(state) -> bool:
+    """True if the default detector has not yet learnt its colour models from the current names."""
+    if state.config.detect.method != "default" or not state.session.labels_path.exists():
+        return False
+    models = state.session.output_dir / "color_models.json"
+    return not models.exists() or models.stat().st_mtime < state.session.labels_path.stat().st_mtime
+
+
 class PipelineWidget(_SessionWidget):
     """Run pipeline stages in a worker thread, with a progress bar; the layers reload when done."""
 
@@ -475,6 +483,9 @@ class PipelineWidget(_SessionWidget):
             return None
         if "track" in stages and not st.saved:
             st.save()
+        if "track" in stages and "detect" not in stages and models_stale(st):
+            stages = ["detect", *stages]  # the default detector learns each camera's colours from the names
+            self.checks["detect"].setChecked(True)
         self.run_button.setEnabled(False)
         self.bar.setValue(0)
         self.worker = create_worker(run_stages, st.root, stages, self._progress.step.emit)

@@ -334,17 +334,9 @@ def learn_color_model(rgb: np.ndarray, points: pd.DataFrame, *, background: np.n
     return ColorModel(mean, icov) if mean else None
 
 
-def _likelihoods(planes, background, o, model: ColorModel | None):
-    """Per dye, a float32 likelihood image (0 where not of that dye): the colour model's, or the ratio test's."""
-    total = planes[0].astype(np.int32) + planes[1] + planes[2]
-    # skip the undyed hair, skin and backdrop before the per-pixel colour work
-    fg = _saturated(planes, background, o)
-    H, W = fg.shape
-    idx = np.flatnonzero(fg)
-    t = total.ravel()[idx].astype(np.float32)
-    chroma = [planes[c].ravel()[idx].astype(np.float32) / t for c in range(3)]
-    out = [np.zeros(H * W, np.float32) for _ in DYES]
-    d2 = np.full((len(DYES), len(idx)), np.inf, np.float32)
+def _distances(chroma, model, o):
+    """(3, ...) squared colour distance of chromaticities to each dye (inf: not that dye)."""
+    d2 = np.full((len(DYES), *chroma[0].shape), np.inf, np.float32)
     for k, dye in enumerate(DYES):
         if model is not None and dye in model.mean:
             m, a = np.asarray(model.mean[dye], np.float32), np.asarray(model.icov[dye], np.float32)
@@ -354,14 +346,57 @@ def _likelihoods(planes, background, o, model: ColorModel | None):
             excess = (chroma[k] - o.ratio_threshold) / 0.05
             d2[k] = np.where(excess > 0, np.maximum(o.color_distance ** 2 - excess * o.color_distance ** 2, 0),
                              np.inf)
-    best = np.argmin(d2, axis=0)
-    dmin = d2[best, np.arange(len(idx))]
-    good = dmin <= o.color_distance ** 2
-    like = np.exp(-0.5 * dmin / max(o.color_distance ** 2 / 4, 1e-6)).astype(np.float32)
+    return d2
+
+
+#: chromaticity steps of the lookup table (1/256: a third of the narrowest colour spread)
+_LUT_LEVELS = 256
+_LUTS: dict = {}
+
+
+def _chroma_lut(model, o):
+    """(dye code + 1, or 0) and likelihood for every quantised (r, g): the per-pixel work done once per model."""
+    import json
+
+    key = (json.dumps(model.to_dict(), sort_keys=True) if model is not None else None, o.ratio_threshold,
+           o.color_distance)
+    lut = _LUTS.get(key)
+    if lut is None:
+        q = (np.arange(_LUT_LEVELS, dtype=np.float32) + 0.5) / _LUT_LEVELS
+        r, g = np.meshgrid(q, q, indexing="ij")
+        d2 = _distances([r, g, 1 - r - g], model, o)
+        best = np.argmin(d2, axis=0)
+        dmin = np.take_along_axis(d2, best[None], 0)[0]
+        good = (dmin <= o.color_distance ** 2) & (r + g <= 1)
+        like = np.exp(-0.5 * dmin / max(o.color_distance ** 2 / 4, 1e-6))
+        code = np.where(good, best + 1, 0).astype(np.uint8).ravel()
+        lut = (code, np.where(good, np.maximum(like, 1e-3), 0).astype(np.float32).ravel())
+        if len(_LUTS) > 64:
+            _LUTS.clear()
+        _LUTS[key] = lut
+    return lut
+
+
+def _likelihoods(planes, background, o, model: ColorModel | None):
+    """Per dye, a float32 likelihood image (0 where not of that dye): the colour model's, or the ratio test's."""
+    total = planes[0].astype(np.int32) + planes[1] + planes[2]
+    # skip the undyed hair, skin and backdrop before the per-pixel colour work
+    fg = _saturated(planes, background, o)
+    H, W = fg.shape
+    idx = np.flatnonzero(fg)
+    scale = np.float32(_LUT_LEVELS) / total.ravel()[idx].astype(np.float32)
+    ri = np.minimum((planes[0].ravel()[idx] * scale).astype(np.int32), _LUT_LEVELS - 1)
+    gi = np.minimum((planes[1].ravel()[idx] * scale).astype(np.int32), _LUT_LEVELS - 1)
+    code_lut, like_lut = _chroma_lut(model, o)
+    cell = ri * _LUT_LEVELS + gi
+    code, like = code_lut[cell], like_lut[cell]
+    out = []
     for k in range(len(DYES)):
-        sel = good & (best == k)
-        out[k][idx[sel]] = np.maximum(like[sel], 1e-3)
-    return [o_.reshape(H, W) for o_ in out]
+        img = np.zeros(H * W, np.float32)
+        sel = code == k + 1
+        img[idx[sel]] = like[sel]
+        out.append(img.reshape(H, W))
+    return out
 
 
 _CORE_LIKELIHOOD = float(np.exp(-0.5))  # exp(-2 d^2 / D^2) at d = D / 2, D = color_distance

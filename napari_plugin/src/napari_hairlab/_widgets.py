@@ -301,12 +301,15 @@ class CorrectionWidget(_SessionWidget):
         self._pending: dict = {}
         self._hooked: set = set()
         layout = QVBoxLayout(self)
-        layout.addWidget(QLabel("Select a point layer's point (select mode) and drag it onto the right stripe; "
-                                "the drop snaps to the stripe."))
+        how = QLabel("Select a point in a camera's points layer (select mode) and drag it onto the right "
+                     "stripe; the drop snaps to the stripe.")
+        how.setWordWrap(True)
+        layout.addWidget(how)
         layout.addWidget(self.lost)
         layout.addWidget(self.retrack)
         layout.addWidget(self.busy)
         layout.addWidget(self.status)
+        layout.addStretch(1)
         napari_viewer.layers.events.inserted.connect(self._hook_layers)
         self._maybe_bind()
 
@@ -461,6 +464,7 @@ class PipelineWidget(_SessionWidget):
         layout.addWidget(self.run_button)
         layout.addWidget(self.bar)
         layout.addWidget(self.status)
+        layout.addStretch(1)
         self._maybe_bind()
 
     def bind(self, state) -> None:
@@ -521,6 +525,7 @@ class SaveWidget(_SessionWidget):
         layout = QVBoxLayout(self)
         layout.addWidget(self.button)
         layout.addWidget(self.status)
+        layout.addStretch(1)
         self._maybe_bind()
 
     def bind(self, state) -> None:
@@ -571,6 +576,7 @@ class View3DWidget(QWidget):
         layout.addLayout(row)
         layout.addWidget(self.button)
         layout.addWidget(self.status)
+        layout.addStretch(1)
 
     def open_view(self) -> list[str] | None:
         session = session_of(self.viewer)

@@ -399,7 +399,10 @@ def _likelihoods(planes, background, o, model: ColorModel | None):
     return out
 
 
-_CORE_LIKELIHOOD = float(np.exp(-0.5))  # exp(-2 d^2 / D^2) at d = D / 2, D = color_distance
+#: regions are found among pixels within this fraction of the colour distance (measured over all of it);
+#: 0.7 balanced recall and centroid error over two full-HD captures (0.5 and 0 each lost on one)
+_CORE_FRACTION = 0.7
+_CORE_LIKELIHOOD = float(np.exp(-2 * _CORE_FRACTION ** 2))  # the likelihood exp(-2 d^2 / D^2) there
 
 
 def _default_regions(rgb, background, o, model):
@@ -414,7 +417,7 @@ def _default_regions(rgb, background, o, model):
     grow = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
     per_dye = []
     for k, like in enumerate(likes):
-        # hysteresis: regions are found among pixels within half the colour distance (the dye for
+        # hysteresis: regions are found among pixels well inside the colour distance (the dye for
         # sure), then measured over everything within it (their edges, mixed with what is beside)
         raw = (like > 0).astype(np.uint8)
         core = (like >= _CORE_LIKELIHOOD).astype(np.uint8)

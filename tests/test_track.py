@@ -143,7 +143,7 @@ def tracked_small(small_capture):
 def _a_wrong_point(tracks, truth2d, frame_min=4):
     m = _truth_errors(tracks[tracks.status == "tracked"], truth2d[truth2d.visible >= 0.5])
     bad = m[(m.err > 6) & (m.frame >= frame_min)].sort_values("frame")
-    return bad.iloc[0]
+    return bad.iloc[0] if len(bad) else None
 
 
 def test_a_correction_holds_and_is_retracked_like_a_full_run(tracked_small, small_capture):
@@ -156,10 +156,19 @@ def test_a_correction_holds_and_is_retracked_like_a_full_run(tracked_small, smal
     before = trk.tracks()
     truth = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
     bad = _a_wrong_point(before, truth)
-    t = truth.set_index(["camera", "frame", "strand", "stripe"]).loc[(bad.camera, bad.frame, bad.strand, bad.stripe)]
-    # the user drags the point onto its stripe (the plugin snaps the drag to the detection there)
-    d = det[(det.camera == bad.camera) & (det.frame == bad.frame)]
-    near = d.iloc[int(np.argmin(np.hypot(d.x - t.x, d.y - t.y)))]
+    if bad is not None:
+        t = truth.set_index(["camera", "frame", "strand", "stripe"]).loc[(bad.camera, bad.frame, bad.strand,
+                                                                          bad.stripe)]
+        # the user drags the point onto its stripe (the plugin snaps the drag to the detection there)
+        d = det[(det.camera == bad.camera) & (det.frame == bad.frame)]
+        near = d.iloc[int(np.argmin(np.hypot(d.x - t.x, d.y - t.y)))]
+    else:  # tracking made no mistake here: the user moves a right point onto the next stripe of its dye,
+        # which must hold all the same
+        ok = before[(before.status == "tracked") & (before.frame >= 4)].sort_values(["frame", "camera"])
+        bad = ok.iloc[len(ok) // 2]
+        dye = kw["stripe_colors"][bad.strand][int(bad.stripe)]
+        d = det[(det.camera == bad.camera) & (det.frame == bad.frame) & (det.color == dye)]
+        near = d.iloc[int(np.argsort(np.hypot(d.x - bad.x, d.y - bad.y).to_numpy())[1])]
     corr = pd.DataFrame([{"camera": bad.camera, "frame": int(bad.frame), "strand": bad.strand,
                           "stripe": int(bad.stripe), "x": near.x, "y": near.y, "lost": False}])
     changed = trk.correct(corr)

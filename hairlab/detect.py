@@ -31,7 +31,7 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .config import DetectConfig
-from .tables import DETECTION_SHAPE, DETECTIONS, DYES, conform, empty
+from .tables import DETECTION_SHAPE, DETECTIONS, DYES, empty
 from .video import VideoReader
 
 __all__ = ["detect_frame", "detect_video", "background_plate", "dye_labels", "ColorModel", "learn_color_model"]
@@ -48,22 +48,26 @@ def _foreground(planes: list[np.ndarray], background: np.ndarray | None, thresho
     return (mx < 255 - threshold * 2) | (cv2.subtract(mx, mn) >= threshold)
 
 
+def _bright_subject(planes, background, o) -> tuple[np.ndarray, np.ndarray]:
+    """(pixels of the subject bright enough to judge their colour, R+G+B as int32)."""
+    total = planes[0].astype(np.int32) + planes[1] + planes[2]
+    return _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness), total
+
+
 def _dye_mask(planes, background, o) -> np.ndarray:
     """Pixels of any dye by the paper's ratio, brightness and background tests (bool)."""
-    total = planes[0].astype(np.int32) + planes[1] + planes[2]
-    fg = _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness)
+    fg, total = _bright_subject(planes, background, o)
     scaled = int(round(o.ratio_threshold * 1000)) * total
     return fg & ((planes[0].astype(np.int32) * 1000 > scaled) | (planes[1].astype(np.int32) * 1000 > scaled)
                  | (planes[2].astype(np.int32) * 1000 > scaled))
 
 
-def _saturated(planes, background, o) -> np.ndarray:
-    """Pixels that could be of some dye for the default detector: subject, bright enough, and one
-    channel holding 40 % of R+G+B (far looser than any colour model; a superset of its pixels)."""
-    total = planes[0].astype(np.int32) + planes[1] + planes[2]
-    fg = _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness)
+def _saturated(planes, background, o) -> tuple[np.ndarray, np.ndarray]:
+    """(pixels that could be of some dye for the default detector, R+G+B): subject, bright enough,
+    and one channel holding 40 % of R+G+B (far looser than any colour model; a superset of its pixels)."""
+    fg, total = _bright_subject(planes, background, o)
     top = cv2.max(cv2.max(planes[0], planes[1]), planes[2]).astype(np.int32)
-    return fg & (top * 10 > 4 * total)
+    return fg & (top * 10 > 4 * total), total
 
 
 def _hair_box(rgb, background, o, *, margin: int = 8):
@@ -79,7 +83,7 @@ def _hair_box(rgb, background, o, *, margin: int = 8):
     k = max(int(o.morph_kernel), 1)
     small = np.ascontiguousarray(rgb[::k, ::k])
     bg = np.ascontiguousarray(background[::k, ::k]) if background is not None else None
-    m = _dye_mask(cv2.split(small), bg, o) if o.method == "paper" else _saturated(cv2.split(small), bg, o)
+    m = _dye_mask(cv2.split(small), bg, o) if o.method == "paper" else _saturated(cv2.split(small), bg, o)[0]
     ys, xs = np.nonzero(m)
     if not len(xs):
         return None
@@ -149,8 +153,7 @@ def _crop_to_hair(rgb, background, o):
 def _cleaned_masks(rgb, background, o) -> list[np.ndarray]:
     """Per dye, the (H, W) uint8 0/1 mask after ratio, brightness, background, opening and median (§4.2)."""
     planes = cv2.split(rgb)  # contiguous planes: per-channel work without strided reductions
-    total = planes[0].astype(np.int32) + planes[1] + planes[2]
-    fg = _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness)
+    fg, total = _bright_subject(planes, background, o)
     scaled_total = int(round(o.ratio_threshold * 1000)) * total
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (o.morph_kernel, o.morph_kernel))
     out = []
@@ -304,8 +307,7 @@ def learn_color_model(rgb: np.ndarray, points: pd.DataFrame, *, background: np.n
     H, W = rgb.shape[:2]
     r = radius if radius is not None else max(1.0, 2.0 * W / 1000)
     planes = cv2.split(np.ascontiguousarray(rgb))
-    total = planes[0].astype(np.int32) + planes[1] + planes[2]
-    ok = _foreground(planes, background, options.background_threshold) & (total >= options.min_brightness)
+    ok, total = _bright_subject(planes, background, options)
     ri = int(np.ceil(r))
     dy, dx = np.mgrid[-ri:ri + 1, -ri:ri + 1]
     disk = (dx ** 2 + dy ** 2) <= r * r
@@ -379,9 +381,8 @@ def _chroma_lut(model, o):
 
 def _likelihoods(planes, background, o, model: ColorModel | None):
     """Per dye, a float32 likelihood image (0 where not of that dye): the colour model's, or the ratio test's."""
-    total = planes[0].astype(np.int32) + planes[1] + planes[2]
     # skip the undyed hair, skin and backdrop before the per-pixel colour work
-    fg = _saturated(planes, background, o)
+    fg, total = _saturated(planes, background, o)
     H, W = fg.shape
     idx = np.flatnonzero(fg)
     scale = np.float32(_LUT_LEVELS) / total.ravel()[idx].astype(np.float32)
@@ -493,6 +494,14 @@ def _default_arrays(rgb, background, o, model, roi):
     return tuple(np.concatenate(c) for c in zip(*cols))
 
 
+def _columns(cols: list[list], gone: set) -> tuple:
+    """The region columns (x, y, area, conf, cxx, cyy, cxy) as arrays, without the rows in `gone`
+    (regions replaced by the rows appended after them)."""
+    keep = [j for j in range(len(cols[0])) if j not in gone]
+    return tuple(np.asarray([col[j] for j in keep], dtype=np.int64 if c == 2 else np.float64)
+                 for c, col in enumerate(cols))
+
+
 #: a region 1.15 to `split_factor` times a typical stripe's area, filling less of its convex hull
 #: than this, is two overlapping stripes
 SOLIDITY = 0.85
@@ -545,9 +554,7 @@ def _split_merged(lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typica
                     (ws * py * py).sum() - my_ ** 2, (ws * px * py).sum() - mx_ * my_)
             for col, v in zip(out, vals):
                 col.append(v)
-    keep = [j for j in range(len(out[0])) if j not in drop]
-    return tuple(np.asarray([col[j] for j in keep], dtype=np.int64 if c == 2 else np.float64)
-                 for c, col in enumerate(out))
+    return _columns(out, drop)
 
 
 def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical):
@@ -578,10 +585,7 @@ def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical):
         vxy = (wi * (cxy[i] + (x[i] - mx_) * (y[i] - my_)) + wj * (cxy[j] + (x[j] - mx_) * (y[j] - my_))) / t
         for col, v in zip(cols, (mx_, my_, area[i] + area[j], t / (area[i] + area[j]), vxx, vyy, vxy)):
             col.append(v)
-    gone = {i for pair in merged for i in pair}
-    keep = [j for j in range(len(cols[0])) if j not in gone]
-    return tuple(np.asarray([col[j] for j in keep], dtype=np.int64 if c == 2 else np.float64)
-                 for c, col in enumerate(cols))
+    return _columns(cols, {i for pair in merged for i in pair})
 
 
 def background_plate(path: str | os.PathLike, *, max_frames: int = 15) -> np.ndarray:

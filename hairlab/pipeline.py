@@ -71,7 +71,7 @@ def color_models(session) -> dict:
         if cam in out:
             continue
         with VideoReader(s.video_path(cam)) as v:
-            img = next(v.frames(int(frame), int(frame) + 1))[1]
+            img = v.read(int(frame))
         bg = cfg.capture.background.get(cam)
         pts = g.assign(color=[cfg.hair.stripe_colors[a][int(b)] for a, b in zip(g.strand, g.stripe)])
         model = learn_color_model(img, pts, background=_plate(str(s.path(bg))) if bg else None, options=cfg.detect)
@@ -101,7 +101,6 @@ def _chunks(s: Session, chunk_frames: int, models: dict) -> list[tuple]:
 def _parts_dir(s: Session, tasks: list[tuple]) -> Path:
     """The folder of finished chunks, emptied if they came from other inputs or options."""
     import hashlib
-    import json
     import shutil
 
     parts = s.output_dir / ".detections-parts"

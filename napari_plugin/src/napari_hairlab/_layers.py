@@ -12,14 +12,10 @@ import weakref
 import numpy as np
 
 from ._lazy import full_resolution
-from ._reader import (LABEL_SIZE, POINT_SIZE, dye_colormap, labels_kwargs, layer_name, points_kwargs,
-                      tracks_kwargs)
+from ._reader import labels_kwargs, labels_layer, points_kwargs, points_layer, tracks_kwargs, tracks_layer
 from .convert import labels_to_points, tracks_to_points, tracks_to_tracks_layer
 
 __all__ = ["camera_layers", "camera_at", "world_point", "refresh_labels", "refresh_tracks", "find_point"]
-
-_TEXT = {"string": "{strand}:{stripe}", "size": 8, "color": "white", "translation": (0, -8, 0)}
-
 
 def camera_layers(viewer) -> dict[str, dict[str, object]]:
     """camera -> {kind: layer} for the layers the reader (or these functions) made."""
@@ -67,10 +63,7 @@ def refresh_labels(viewer, state) -> None:
         data, feats = labels_to_points(state.labels, cam)
         kw = labels_kwargs(feats, state.colors)
         if layer is None:
-            video = layers["video"]
-            viewer.add_points(data, name=layer_name(cam, "labels"), size=LABEL_SIZE, border_width=0.22,
-                              translate=video.translate, text=dict(_TEXT),
-                              metadata={"hairlab_session": str(state.root), "camera": cam, "kind": "labels"}, **kw)
+            viewer.add_points(data, **labels_layer(cam, state.root, layers["video"].translate, feats, state.colors))
         else:
             _set_points(layer, data, kw)
 
@@ -89,7 +82,6 @@ def refresh_tracks(viewer, state, *, guard=None) -> None:
         video = layers.get("video")
         if video is None:
             continue
-        meta = {"hairlab_session": str(state.root), "camera": cam}
         data, feats = tracks_to_points(state.tracks, cam)
         kw = points_kwargs(feats, state.colors)
         with guard():
@@ -98,25 +90,19 @@ def refresh_tracks(viewer, state, *, guard=None) -> None:
             else:
                 if "labels" in layers:  # the tracked points show the names from now on
                     layers["labels"].visible = False
-                viewer.add_points(data, name=layer_name(cam, "points"), size=POINT_SIZE, border_width=0.25,
-                                  translate=video.translate, text=dict(_TEXT), metadata={**meta, "kind": "points"},
-                                  **kw)
+                viewer.add_points(data, **points_layer(cam, state.root, video.translate, feats, state.colors))
         tdata, tfeats = tracks_to_tracks_layer(state.tracks, cam, state.points)
         if not len(tdata):
             continue
-        tkw = tracks_kwargs(tfeats, state.colors)
         if "tracks" in layers:
             t = layers["tracks"]
             with warnings.catch_warnings():  # new data drops the features for a moment: napari warns
                 warnings.simplefilter("ignore", UserWarning)
                 t.data = tdata
-            t.features = tkw["features"]
+            t.features = tracks_kwargs(tfeats, state.colors)["features"]
             t.color_by = "dye"
         else:
-            viewer.add_tracks(tdata, name=layer_name(cam, "tracks"), color_by="dye",
-                              colormaps_dict={"dye": dye_colormap()}, tail_length=8, head_length=0, tail_width=2,
-                              translate=video.translate, blending="translucent",
-                              metadata={**meta, "kind": "tracks"}, **tkw)
+            viewer.add_tracks(tdata, **tracks_layer(cam, state.root, video.translate, tfeats, state.colors))
 
 
 def find_point(layer, frame: int, strand: str, stripe: int) -> int | None:

@@ -110,6 +110,34 @@ def tracks_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
     return {"features": features.assign(dye=dye_codes(features, stripe_colors).astype(float))}
 
 
+#: the names drawn over points: "strand:stripe" above each
+TEXT = {"string": "{strand}:{stripe}", "size": 8, "color": "white", "translation": (0, -8, 0)}
+
+
+def _meta(root, camera: str, kind: str) -> dict:
+    return {"hairlab_session": str(root), "camera": camera, "kind": kind}
+
+
+def labels_layer(camera: str, root, translate, features: pd.DataFrame, stripe_colors, *, visible=True) -> dict:
+    """Keyword arguments of a camera's ``labels`` (first-frame names) Points layer."""
+    return {"name": layer_name(camera, "labels"), **labels_kwargs(features, stripe_colors), "border_width": 0.22,
+            "size": LABEL_SIZE, "translate": translate, "visible": visible, "text": {**TEXT, "visible": visible},
+            "metadata": _meta(root, camera, "labels")}
+
+
+def points_layer(camera: str, root, translate, features: pd.DataFrame, stripe_colors) -> dict:
+    """Keyword arguments of a camera's ``points`` (tracked points) Points layer."""
+    return {"name": layer_name(camera, "points"), **points_kwargs(features, stripe_colors), "border_width": 0.25,
+            "text": dict(TEXT), "size": POINT_SIZE, "translate": translate, "metadata": _meta(root, camera, "points")}
+
+
+def tracks_layer(camera: str, root, translate, features: pd.DataFrame, stripe_colors) -> dict:
+    """Keyword arguments of a camera's ``tracks`` (trajectories) Tracks layer."""
+    return {"name": layer_name(camera, "tracks"), **tracks_kwargs(features, stripe_colors), "color_by": "dye",
+            "colormaps_dict": {"dye": dye_colormap()}, "tail_length": 8, "head_length": 0, "tail_width": 2,
+            "translate": translate, "blending": "translucent", "metadata": _meta(root, camera, "tracks")}
+
+
 def dye_colormap():
     from napari.utils.colormaps import Colormap
 
@@ -130,40 +158,24 @@ def read_session(path):
     models = saved_color_models(s)
     videos = {cam: VideoArray(s.video_path(cam)) for cam in cfg.cameras}
     size = (videos[cfg.cameras[0]].shape[2], videos[cfg.cameras[0]].shape[1])
-    text = {"string": "{strand}:{stripe}", "size": 8, "color": "white", "translation": (0, -8, 0)}
     layers = []
     for cam, (ty, tx) in zip(cfg.cameras, grid_offsets(len(cfg.cameras), size)):
         at = (0, ty, tx)
         video = videos[cam]
         layers.append((video, {"name": layer_name(cam), "rgb": True, "translate": at, "contrast_limits": (0, 255),
-                               "metadata": {"hairlab_session": str(s.root), "camera": cam, "kind": "video"}},
-                       "image"))
+                               "metadata": _meta(s.root, cam, "video")}, "image"))
         bg = cfg.capture.background.get(cam)
         stripes = StripeLabels(video, background=s.path(bg) if bg else None, options=cfg.detect,
                                color_model=models.get(cam))
         layers.append((stripes, {"name": layer_name(cam, "stripes"), "translate": at, "opacity": 0.45,
-                        "colormap": LABEL_COLORS,
-                        "metadata": {"hairlab_session": str(s.root), "camera": cam, "kind": "stripes"}}, "labels"))
+                                 "colormap": LABEL_COLORS, "metadata": _meta(s.root, cam, "stripes")}, "labels"))
         data, feats = labels_to_points(labels, cam)
-        layers.append((data, {"name": layer_name(cam, "labels"), **labels_kwargs(feats, colors),
-                              "border_width": 0.22, "size": LABEL_SIZE, "translate": at,
-                              # once tracked, the points layer shows the names (ringed white at their frame)
-                              "visible": tracks is None,
-                              "text": {**text, "visible": tracks is None},
-                              "metadata": {"hairlab_session": str(s.root), "camera": cam, "kind": "labels"}},
-                       "points"))
+        # once tracked, the points layer shows the names (ringed white at their frame)
+        layers.append((data, labels_layer(cam, s.root, at, feats, colors, visible=tracks is None), "points"))
         if tracks is not None:
             data, feats = tracks_to_points(tracks, cam)
-            layers.append((data, {"name": layer_name(cam, "points"), **points_kwargs(feats, colors),
-                                  "border_width": 0.25, "text": dict(text), "size": POINT_SIZE, "translate": at,
-                                  "metadata": {"hairlab_session": str(s.root), "camera": cam, "kind": "points"}},
-                           "points"))
+            layers.append((data, points_layer(cam, s.root, at, feats, colors), "points"))
             tdata, tfeats = tracks_to_tracks_layer(tracks, cam, order)
             if len(tdata):
-                layers.append((tdata, {"name": layer_name(cam, "tracks"), **tracks_kwargs(tfeats, colors),
-                                       "color_by": "dye", "colormaps_dict": {"dye": dye_colormap()},
-                                       "tail_length": 8, "head_length": 0, "tail_width": 2, "translate": at,
-                                       "blending": "translucent",
-                                       "metadata": {"hairlab_session": str(s.root), "camera": cam,
-                                                    "kind": "tracks"}}, "tracks"))
+                layers.append((tdata, tracks_layer(cam, s.root, at, tfeats, colors), "tracks"))
     return layers

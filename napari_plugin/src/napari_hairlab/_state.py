@@ -103,6 +103,8 @@ class SessionState:
         self.tracker = None
         self._det = None
         self._det_by_key = None
+        self._plates: dict = {}
+        self._models = None
         self.updating = False  # True while layers are being refilled from the state (not user edits)
 
     @contextlib.contextmanager
@@ -168,7 +170,7 @@ class SessionState:
         self.tracks = self._read_tracks()
         self.review = self._read_review()
         self.tracker = None
-        self._det = self._det_by_key = None
+        self._det = self._det_by_key = self._models = None  # detection may have learnt new colour models
         self.tracks_changed.emit(None)
         self.review_changed.emit()
 
@@ -193,10 +195,13 @@ class SessionState:
 
         from ._reader import saved_color_models
 
-        bg = self.config.capture.background.get(camera)
-        plate = background_plate(self.session.path(bg)) if bg else None
-        return detect_frame(np.asarray(image), background=plate, options=self.config.detect, frame=int(frame),
-                            camera=camera, color_model=saved_color_models(self.session).get(camera))
+        if camera not in self._plates:  # a plate is the median of many decoded frames: once per camera
+            bg = self.config.capture.background.get(camera)
+            self._plates[camera] = background_plate(self.session.path(bg)) if bg else None
+        if self._models is None:
+            self._models = saved_color_models(self.session)
+        return detect_frame(np.asarray(image), background=self._plates[camera], options=self.config.detect,
+                            frame=int(frame), camera=camera, color_model=self._models.get(camera))
 
     # -- naming --------------------------------------------------------------------------
     def name(self, camera: str, frame: int, x: float, y: float, strand: str, stripe: int, *,

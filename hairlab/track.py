@@ -25,6 +25,7 @@ import pandas as pd
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
+from ._ray_search import place_single_labels
 from .tables import DETECTIONS, LABELS, TRACKS2D, conform, empty
 
 __all__ = ["snap_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker", "make_tracker"]
@@ -481,6 +482,8 @@ class MultiviewTracker:
         self._pos = pos
         self.chain_prev = np.array([pos.get((s, j - 1), -1) for s, j in points])
         self.chain_next = np.array([pos.get((s, j + 1), -1) for s, j in points])
+        strand_of = points.get_level_values(0).to_numpy()
+        self.chains = [np.flatnonzero(strand_of == s) for s in pd.unique(strand_of)]
         F = n_frames
         self.xs = np.full((F, C, M, 2), np.nan)
         self.status = np.full((F, C, M), "lost", dtype=object)
@@ -559,6 +562,11 @@ class MultiviewTracker:
         tri = lambda obs: self._triangulate(self.cameras, obs, threshold=self.threshold)[0]  # noqa: E731
         if f == self.start:
             Xp = tri(self.seed_obs)
+            if spacing is not None:
+                # points labelled in one camera: found on their label's ray by the other cameras
+                dets = {(ci, d): D for ci, n in enumerate(self.names) for d in np.unique(self.dye)
+                        if (D := self.by_key.get((n, f, d))) is not None}
+                Xp = place_single_labels(Xp, self.seed_obs, self.cameras, dets, self.dye, self.chains, spacing)
         else:
             vel = np.where(np.isfinite(prev2), prev - prev2, 0.0)
             Xp = prev + vel

@@ -82,16 +82,66 @@ def test_multiview_beats_nearest_and_names_unlabelled_cameras(small_capture):
     share = {name: (_truth_errors(t, seen).err < 3).mean() for name, t in (("multiview", mv), ("nearest", nn))}
     # at 640x360 a stripe is a few pixels: 3D matching still holds far more points than nearest
     assert share["multiview"] > 0.76 and share["multiview"] > share["nearest"] + 0.18, share  # measured 0.79 vs 0.56
-    # labels in two adjacent cameras only: every camera gets named points by reprojection
-    two = track(det, labels[labels.camera.isin(["cam0", "cam1"])], method="multiview", cameras=s.calibration,
-                spacing=cfg.hair.stripe_spacing, **kw)
-    assert set(two.camera) == set(cfg.cameras)
-    m = _truth_errors(two, seen)
-    # points labelled in one camera or none are found from their strand's chain
-    assert (m[~m.camera.isin(["cam0", "cam1"])].err < 3).mean() > 0.5  # measured 0.59
-    assert set(two.status) <= {"labelled", "tracked", "predicted", "lost"}
     with pytest.raises(ValueError, match="cameras"):
         track(det, labels, method="multiview", **kw)
+
+
+@pytest.mark.parametrize("pair", [("cam0", "cam1"), ("cam2", "cam3")])
+def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, small_capture, pair):
+    from hairlab.evaluate import compare_points3d
+    from hairlab.triangulate import fill_gaps, triangulate_tracks
+
+    s, det, kw = tracked_small
+    cfg = s.config
+    labels = s.labels()
+    two = labels[labels.camera.isin(pair)]
+    # many points are seen by one of the two cameras only (and whole strands' roots by neither)
+    per_point = two.groupby(["strand", "stripe"]).camera.nunique()
+    assert (per_point == 1).sum() >= 10
+    out = {}
+    for method in ("multiview", "nearest"):
+        t = track(det, two, method=method, **kw)
+        pts = fill_gaps(triangulate_tracks(t, s.calibration, strands=cfg.hair.strands, stripes_per_strand=6,
+                                           n_frames=s.n_frames, method="robust"), spacing=cfg.hair.stripe_spacing)
+        out[method] = compare_points3d(pts, pd.read_parquet(small_capture["truth"] / "points3d.parquet"))["within"]
+        if method == "multiview":  # names points in every camera (nearest: in the labelled ones only)
+            assert set(t.camera) == set(cfg.cameras)
+            assert set(t.status) <= {"labelled", "tracked", "predicted", "lost"}
+    # measured: 1.000 and 0.992 (multiview) against 0.29 and 0.33 (nearest)
+    assert out["multiview"] >= 0.985 and out["nearest"] < 0.5, out
+
+
+def test_a_point_labelled_in_one_camera_is_found_on_its_ray():
+    from hairlab._ray_search import place_single_labels
+    from hairlab.synth import HEAD_CENTER, make_cameras
+
+    cams = make_cameras(8, (960, 540), np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    # three strands of 6 stripes hanging in front of cam0, 4 cm apart; one dye for all (the worst case)
+    roots = HEAD_CENTER + np.array([[0.12, -0.05, 0.0], [0.12, 0.0, 0.0], [0.12, 0.05, 0.0]])
+    X = (roots[:, None, :] - np.arange(6)[None, :, None] * np.array([0.0, 0.0, 0.04])).reshape(-1, 3)
+    X += rng.normal(0, 0.002, X.shape)
+    M, C = len(X), len(cams)
+    dye = np.array(["red"] * M)
+    chains = [np.arange(6 * k, 6 * k + 6) for k in range(3)]
+    uv = np.stack([c.project(X) for c in cams.cameras])  # (C, M, 2)
+    seed = np.full((C, M, 2), np.nan)
+    seed[0] = uv[0]                       # every point labelled in cam0 ...
+    seed[1, :6] = uv[1, :6]               # ... and the first strand in cam1 too
+    known = np.full((M, 3), np.nan)
+    known[:6] = X[:6]
+    # detections: the truth in every camera except the labelling one, plus same-dye clutter
+    dets = {}
+    for ci in range(1, C):
+        clutter = rng.uniform([0, 0], [960, 540], (40, 2))
+        dets[ci, "red"] = np.vstack([uv[ci][np.isfinite(uv[ci]).all(1)], clutter])
+    out = place_single_labels(known, seed, cams, dets, dye, chains, 0.04)
+    err_mm = 1000 * np.linalg.norm(out[6:] - X[6:], axis=1)
+    assert np.isfinite(err_mm).all() and err_mm.max() < 3.0, err_mm.round(2)
+    np.testing.assert_array_equal(out[:6], known[:6])  # known points are left alone
+    # with no other camera's detection, a lone label stays unknown rather than guessed
+    none = place_single_labels(known, seed, cams, {}, dye, chains, 0.04)
+    assert np.isnan(none[6:]).all()
 
 
 @pytest.fixture(scope="module")

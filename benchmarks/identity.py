@@ -6,7 +6,8 @@ detections and prints the share within 20 mm, the median and RMSE, and the
 tracking time.
 
     .venv/bin/python benchmarks/identity.py CAPTURE [CAPTURE ...]
-    .venv/bin/python benchmarks/identity.py --synth   # 960x540: all cameras labelled, two labelled, a harder one
+    .venv/bin/python benchmarks/identity.py --synth   # 960x540: all cameras labelled, two labelled, a harder
+                                                      # one with all and with two labelled
     .venv/bin/python benchmarks/identity.py --detect paper CAPTURE   # with the paper's detector
 """
 
@@ -19,6 +20,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import pandas as pd
+
 from hairlab.config import load_config, save_config
 from hairlab.evaluate import compare_points3d
 from hairlab.io import read_parquet
@@ -30,6 +33,8 @@ SYNTH = {
     "960x540, all cameras labelled": SynthOptions(frames=60, size=(960, 540)),
     "960x540, labels in cam0+cam1 only": SynthOptions(frames=60, size=(960, 540), label_cameras=("cam0", "cam1")),
     "960x540, wind 2, moving head": SynthOptions(frames=60, size=(960, 540), wind=2.0, head_motion=1.0, seed=5),
+    "960x540, wind 2, moving head, labels in cam0+cam1 only": SynthOptions(
+        frames=60, size=(960, 540), wind=2.0, head_motion=1.0, seed=5, label_cameras=("cam0", "cam1")),
 }
 
 
@@ -78,7 +83,8 @@ def main() -> None:
                 synthesize(out, opt, progress=False)
                 caps.append((name, out))
         for name, cap in caps:
-            print(name)
+            labels = pd.read_csv(cap / "session" / "labels" / "first_frame.csv")
+            print(f"{name}: first-frame labels in {labels.camera.nunique()} cameras")
             for line in evaluate(cap, tmp, a.detect):
                 print(line, flush=True)
 

@@ -83,6 +83,9 @@ class DetectConfig:
     color_distance: float = 8.0
     #: default detector: a region this many times a typical stripe's area holds several (0: never split)
     split_factor: float = 1.45
+    #: default detector: regions are found at half resolution (and measured at full) in a camera whose
+    #: named stripes cover at least this many pixels (0: always at full resolution)
+    coarse_area: float = 400.0
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
+from . import _detect_engine as _engine
 from .config import DetectConfig
 from .tables import DETECTION_SHAPE, DETECTIONS, DYES, empty
 from .video import VideoReader
@@ -81,15 +82,13 @@ def _hair_box(rgb, background, o, *, margin: int = 8):
     """
     H, W = rgb.shape[:2]
     k = max(int(o.morph_kernel), 1)
-    small = np.ascontiguousarray(rgb[::k, ::k])
-    bg = np.ascontiguousarray(background[::k, ::k]) if background is not None else None
-    m = _dye_mask(cv2.split(small), bg, o) if o.method == "paper" else _saturated(cv2.split(small), bg, o)[0]
-    ys, xs = np.nonzero(m)
-    if not len(xs):
+    ratio = int(round(o.ratio_threshold * 1000)) if o.method == "paper" else 0
+    x0, y0, x1, y1 = _engine.dyed_box(rgb, background if background is not None else rgb, background is not None,
+                                      k, int(o.background_threshold), int(o.min_brightness), ratio)
+    if x1 < 0:
         return None
     pad = margin + k + o.median_size
-    return (max(int(xs.min()) * k - pad, 0), max(int(ys.min()) * k - pad, 0),
-            min(int(xs.max()) * k + 1 + pad, W), min(int(ys.max()) * k + 1 + pad, H))
+    return max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + 1 + pad, W), min(y1 + 1 + pad, H)
 
 
 def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
@@ -187,7 +186,7 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
     crop, bg, (x0, y0) = cropped
     view = out[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
     if options.method != "paper":
-        for k, lab, _, _, stats in _default_regions(crop, bg, options, color_model):
+        for k, lab, _, _, stats, _ in _regions(crop, bg, options, color_model):
             big = stats[:, cv2.CC_STAT_AREA] >= options.min_area
             big[0] = False
             view[big[lab]] = k + 1
@@ -270,15 +269,20 @@ class ColorModel:
 
     mean: dict
     icov: dict
+    #: median area (pixels) of the named stripes' regions in the frame the model was learnt from
+    stripe_area: float | None = None
 
     def to_dict(self) -> dict:
-        return {"mean": {k: list(map(float, v)) for k, v in self.mean.items()},
-                "icov": {k: [list(map(float, r)) for r in v] for k, v in self.icov.items()}}
+        d = {"mean": {k: list(map(float, v)) for k, v in self.mean.items()},
+             "icov": {k: [list(map(float, r)) for r in v] for k, v in self.icov.items()}}
+        if self.stripe_area is not None:
+            d["stripe_area"] = float(self.stripe_area)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "ColorModel":
         return cls({k: tuple(v) for k, v in d["mean"].items()},
-                   {k: tuple(tuple(r) for r in v) for k, v in d["icov"].items()})
+                   {k: tuple(tuple(r) for r in v) for k, v in d["icov"].items()}, d.get("stripe_area"))
 
 
 def learn_color_model(rgb: np.ndarray, points: pd.DataFrame, *, background: np.ndarray | None = None,
@@ -333,7 +337,17 @@ def learn_color_model(rgb: np.ndarray, points: pd.DataFrame, *, background: np.n
         cov = np.cov(v.T) + np.eye(2) * (0.012 ** 2)  # floor: shading and noise the frame did not show
         mean[dye] = tuple(v.mean(axis=0))
         icov[dye] = tuple(map(tuple, np.linalg.inv(cov)))
-    return ColorModel(mean, icov) if mean else None
+    if not mean:
+        return None
+    # how large this camera's stripes are: the regions (full resolution) nearest the named points
+    model = ColorModel(mean, icov)
+    x, y, area, code, *_ = _default_arrays(rgb, background, options, model, True)
+    if len(x):
+        d = np.hypot(points.x.to_numpy()[:, None] - x[None], points.y.to_numpy()[:, None] - y[None])
+        near = d.min(axis=1) <= max(3 * r, 5.0)
+        if near.any():
+            model = ColorModel(mean, icov, float(np.median(area[d.argmin(axis=1)[near]])))
+    return model
 
 
 def _distances(chroma, model, o):
@@ -379,25 +393,19 @@ def _chroma_lut(model, o):
     return lut
 
 
-def _likelihoods(planes, background, o, model: ColorModel | None):
-    """Per dye, a float32 likelihood image (0 where not of that dye): the colour model's, or the ratio test's."""
-    # skip the undyed hair, skin and backdrop before the per-pixel colour work
-    fg, total = _saturated(planes, background, o)
-    H, W = fg.shape
-    idx = np.flatnonzero(fg)
-    scale = np.float32(_LUT_LEVELS) / total.ravel()[idx].astype(np.float32)
-    ri = np.minimum((planes[0].ravel()[idx] * scale).astype(np.int32), _LUT_LEVELS - 1)
-    gi = np.minimum((planes[1].ravel()[idx] * scale).astype(np.int32), _LUT_LEVELS - 1)
+def _classified(rgb, background, o, model: ColorModel | None):
+    """(uint8 code image: 0, or dye code + 1 with CORE_BIT in the core; float32 likelihood image).
+
+    The colour model's, or the ratio test's, through its lookup table; pixels that are
+    backdrop, too dark or unsaturated (the undyed hair, skin) are 0 (one compiled pass).
+    """
+    H, W = rgb.shape[:2]
+    code, like = np.empty((H, W), np.uint8), np.empty((H, W), np.float32)
     code_lut, like_lut = _chroma_lut(model, o)
-    cell = ri * _LUT_LEVELS + gi
-    code, like = code_lut[cell], like_lut[cell]
-    out = []
-    for k in range(len(DYES)):
-        img = np.zeros(H * W, np.float32)
-        sel = code == k + 1
-        img[idx[sel]] = like[sel]
-        out.append(img.reshape(H, W))
-    return out
+    bg = background if background is not None else rgb
+    _engine.classify(rgb, bg, background is not None, int(o.background_threshold), int(o.min_brightness),
+                     code_lut, like_lut, _LUT_LEVELS, np.float32(_CORE_LIKELIHOOD), code, like)
+    return code, like
 
 
 #: regions are found among pixels within this fraction of the colour distance (measured over all of it);
@@ -407,45 +415,99 @@ _CORE_LIKELIHOOD = float(np.exp(-2 * _CORE_FRACTION ** 2))  # the likelihood exp
 
 
 def _default_regions(rgb, background, o, model):
-    """Per dye with regions: (dye code, uint16 region labels, likelihood image, label count, region stats).
+    """Per dye with regions: (dye code, uint16 region labels, likelihood image, label count, region stats,
+    None: the moments are not yet measured).
 
     Labels of regions under `min_area` stay in the image (removing them costs a pass over
     it); :func:`_default_arrays` leaves them out by their stats.
     """
-    planes = cv2.split(np.ascontiguousarray(rgb))
-    likes = _likelihoods(planes, background, o, model)
+    code, like = _classified(rgb, background, o, model)
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (o.morph_kernel, o.morph_kernel))
     grow = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+    dye_of = cv2.bitwise_and(code, _engine.CORE_BIT - 1)
     per_dye = []
-    for k, like in enumerate(likes):
+    for k in range(len(DYES)):
         # hysteresis: regions are found among pixels well inside the colour distance (the dye for
         # sure), then measured over everything within it (their edges, mixed with what is beside)
-        raw = (like > 0).astype(np.uint8)
-        core = (like >= _CORE_LIKELIHOOD).astype(np.uint8)
+        raw = cv2.compare(dye_of, k + 1, cv2.CMP_EQ)  # 0 / 255
+        core = cv2.compare(code, (k + 1) | _engine.CORE_BIT, cv2.CMP_EQ)
         m = cv2.dilate(cv2.erode(core, kernel), kernel) if o.morph_kernel > 1 else core
         if o.median_size > 1:
-            m = cv2.medianBlur(m * 255, o.median_size) // 255
+            m = cv2.medianBlur(m, o.median_size)
         n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8, ltype=cv2.CV_16U)
         if n <= 1 or not (stats[1:, cv2.CC_STAT_AREA] >= o.min_area).any():
             continue
         # grow each region back by the pixel the opening and median took, within the dye's raw pixels
-        lab = cv2.dilate(lab, grow)
-        lab[raw == 0] = 0
-        per_dye.append((k, lab, like, n, stats))
+        grown = cv2.dilate(lab, grow)
+        lab = np.zeros_like(grown)
+        cv2.copyTo(grown, raw, lab)
+        per_dye.append((k, lab, like, n, stats, None))
+    return per_dye
+
+
+def _regions(rgb, background, o, model):
+    """The default detector's regions: :func:`_coarse_regions` where the camera's stripes are large
+    (``o.coarse_area``), else :func:`_default_regions`."""
+    coarse = (model is not None and model.stripe_area is not None and o.coarse_area > 0
+              and model.stripe_area >= o.coarse_area)
+    return (_coarse_regions if coarse else _default_regions)(rgb, background, o, model)
+
+
+def _coarse_regions(rgb, background, o, model):
+    """:func:`_default_regions` found at half resolution, measured at full resolution.
+
+    The hysteresis, opening, median and labelling run on every other pixel of every other
+    row (a quarter of the work); each region, grown by one half-resolution pixel, then takes
+    the full-resolution pixels of its dye inside it (:func:`_engine.refine`), which are all
+    that is measured. For stripes of hundreds of pixels (full-HD views) the regions are the
+    same stripes; small ones would not survive the coarse opening, so this runs only when the
+    camera's colour model says its stripes are large (``ColorModel.stripe_area``).
+    """
+    H, W = rgb.shape[:2]
+    small = rgb[::2, ::2]
+    bsmall = background[::2, ::2] if background is not None else None
+    code, _ = _classified(small, bsmall, o, model)
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (o.morph_kernel, o.morph_kernel))
+    grow = cv2.getStructuringElement(cv2.MORPH_RECT, (3, 3))
+    coarse = np.zeros((len(DYES), *code.shape), np.uint16)
+    found = []
+    for k in range(len(DYES)):
+        core = cv2.compare(code, (k + 1) | _engine.CORE_BIT, cv2.CMP_EQ)
+        m = cv2.dilate(cv2.erode(core, kernel), kernel) if o.morph_kernel > 1 else core
+        if o.median_size > 1:
+            m = cv2.medianBlur(m, o.median_size)
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8, ltype=cv2.CV_16U)
+        if n <= 1 or not (4 * stats[1:, cv2.CC_STAT_AREA] >= o.min_area).any():
+            continue
+        coarse[k] = cv2.dilate(lab, grow)
+        found.append((k, n, stats))
+    if not found:
+        return []
+    labs, like = np.empty((len(DYES), H, W), np.uint16), np.empty((H, W), np.float32)
+    sums = np.zeros((len(DYES), 7, max(n for _, n, _ in found)))
+    code_lut, like_lut = _chroma_lut(model, o)
+    _engine.refine(rgb, background if background is not None else rgb, background is not None,
+                   int(o.background_threshold), int(o.min_brightness), code_lut, like_lut, _LUT_LEVELS, coarse,
+                   labs, like, sums)
+    per_dye = []
+    for k, n, stats in found:
+        st = stats.copy()
+        # the full-resolution box of the grown region (the callers add one pixel around it)
+        st[:, 0], st[:, 1] = 2 * stats[:, 0] - 1, 2 * stats[:, 1] - 1
+        st[:, 2], st[:, 3] = 2 * stats[:, 2] + 2, 2 * stats[:, 3] + 2
+        st[:, cv2.CC_STAT_AREA] = 4 * stats[:, cv2.CC_STAT_AREA]
+        sm = sums[k, :, :n]
+        per_dye.append((k, labs[k], like, n, st, _moments(*sm[:6], sm[6].astype(np.int64))))
     return per_dye
 
 
 def _region_moments(lab: np.ndarray, w: np.ndarray, n: int):
     """Per label 1..n-1: weight sum, weighted mean (x, y), weighted covariance (xx, yy, xy), pixel count."""
-    idx = np.flatnonzero(lab)
-    L = lab.ravel()[idx]
-    ww = w.ravel()[idx].astype(np.float64)
-    W_ = lab.shape[1]
-    xs, ys = (idx % W_).astype(np.float64), (idx // W_).astype(np.float64)
-    s = np.bincount(L, ww, n)
-    sx, sy = np.bincount(L, ww * xs, n), np.bincount(L, ww * ys, n)
-    sxx, syy, sxy = np.bincount(L, ww * xs * xs, n), np.bincount(L, ww * ys * ys, n), np.bincount(L, ww * xs * ys, n)
-    cnt = np.bincount(L, None, n)
+    return _moments(*_engine.region_moments(lab, w, n))
+
+
+def _moments(s, sx, sy, sxx, syy, sxy, cnt):
+    """Region sums (label 0 first) to: weight, mean x, y, covariance xx, yy, xy, pixel count (labels 1..)."""
     with np.errstate(invalid="ignore", divide="ignore"):
         mx, my = sx / s, sy / s
         cxx, cyy, cxy = sxx / s - mx * mx, syy / s - my * my, sxy / s - mx * my
@@ -469,12 +531,12 @@ def _default_arrays(rgb, background, o, model, roi):
         if cropped is None:
             return _no_regions()
         rgb, background, (ox, oy) = cropped
-    per_dye = _default_regions(rgb, background, o, model)
+    per_dye = _regions(rgb, background, o, model)
     if not per_dye:
         return _no_regions()
     measured = []
-    for k, lab, like, n, stats in per_dye:
-        mo = _region_moments(lab, like, n)
+    for k, lab, like, n, stats, mo in per_dye:
+        mo = mo if mo is not None else _region_moments(lab, like, n)
         keep = (mo[6] > 0) & (stats[1:, cv2.CC_STAT_AREA] >= o.min_area)
         measured.append((k, lab, like, stats, keep, mo))
     areas = np.concatenate([mo[6][keep] for *_, keep, mo in measured])
@@ -519,11 +581,17 @@ def _split_merged(lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typica
         xs, ys = sub_x + x0, sub_y + y0
         return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float32)
 
+    def outline(i):  # the region's boundary pixels: the same convex hull as all its pixels, far fewer
+        bx, by, bw, bh = stats[ids[i], :4]
+        x0, y0 = max(bx - 1, 0), max(by - 1, 0)
+        sub = (lab[y0:min(by + bh + 1, H_), x0:min(bx + bw + 1, W_)] == ids[i]).astype(np.uint8)
+        contours, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(int(x0), int(y0)))
+        return np.concatenate(contours).astype(np.float32)
+
     many = list(np.flatnonzero(area > factor * typical))
     # a little larger than one stripe and far from convex: two stripes of one dye overlapping
     for i in np.flatnonzero((area > 1.15 * typical) & (area <= factor * typical)):
-        _, pts = pixels(i)
-        hull = cv2.convexHull(pts)
+        hull = cv2.convexHull(outline(i))
         hull_area = cv2.contourArea(hull) + cv2.arcLength(hull, True) / 2 + 1  # pixel centres -> pixel area
         if area[i] / hull_area < SOLIDITY:
             many.append(i)

@@ -25,7 +25,7 @@ import pandas as pd
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from ._ray_search import place_single_labels
+from ._first_frame import discover_strands, place_single_labels
 from .tables import DETECTIONS, LABELS, TRACKS2D, conform, empty
 
 __all__ = ["snap_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker", "make_tracker"]
@@ -492,6 +492,8 @@ class MultiviewTracker:
         self.P2 = np.full((F, M, 3), np.nan)       # the "previous" position carried into the next frame
         self.lost_for = np.zeros((F, M), int)
         self.corr: dict[int, list[tuple[int, int, np.ndarray]]] = {}
+        self._start_X: np.ndarray | None = None   # where tracking starts (:meth:`_start_positions`)
+        self._found: dict | None = None           # strands found unlabelled in the first frame
         if corrections is not None and len(corrections):
             self._add_corrections(corrections)
 
@@ -561,12 +563,7 @@ class MultiviewTracker:
         cp, cn = self.chain_prev, self.chain_next
         tri = lambda obs: self._triangulate(self.cameras, obs, threshold=self.threshold)[0]  # noqa: E731
         if f == self.start:
-            Xp = tri(self.seed_obs)
-            if spacing is not None:
-                # points labelled in one camera: found on their label's ray by the other cameras
-                dets = {(ci, d): D for ci, n in enumerate(self.names) for d in np.unique(self.dye)
-                        if (D := self.by_key.get((n, f, d))) is not None}
-                Xp = place_single_labels(Xp, self.seed_obs, self.cameras, dets, self.dye, self.chains, spacing)
+            Xp = self._start_positions()
         else:
             vel = np.where(np.isfinite(prev2), prev - prev2, 0.0)
             Xp = prev + vel
@@ -620,6 +617,10 @@ class MultiviewTracker:
                 for arr in (obs2, st2, conf2):
                     arr[:, [i, k]] = arr[:, [k, i]]
                 good[[i, k]] = good[[k, i]]
+        if f == self.start and self._found is None:
+            self._found = self._discover(obs2, Xf, good, f) if spacing is not None else {}
+            if self._found:  # strands nobody labelled, found from the other cameras: the frame again
+                return self._step(f, prev, prev2, lost_for)
         self._predict(obs2, st2, conf2, Xf, good)
         lost_for = np.where(good, 0, lost_for + 1)
         # a point measured this frame keeps its velocity; one still lost holds (no extrapolation)
@@ -627,6 +628,45 @@ class MultiviewTracker:
         self.xs[f], self.status[f], self.conf[f] = obs2, st2, conf2
         self.X[f], self.P2[f], self.lost_for[f] = Xf, prev2_new, lost_for
         return Xf, prev2_new, lost_for
+
+    def _frame_dets(self, f) -> dict:
+        """(camera index, dye) -> (K, 2) detections of frame `f`."""
+        return {(ci, d): D for ci, n in enumerate(self.names) for d in np.unique(self.dye)
+                if (D := self.by_key.get((n, f, d))) is not None}
+
+    def _start_positions(self) -> np.ndarray:
+        """(M, 3) where tracking starts: the labels triangulated; a point labelled in one camera found
+        on its ray by the others (:func:`place_single_labels`); strands found unlabelled (NaN: unknown)."""
+        if self._start_X is None:
+            X = self._triangulate(self.cameras, self.seed_obs, threshold=self.threshold)[0]
+            if self.spacing is not None:
+                X = place_single_labels(X, self.seed_obs, self.cameras, self._frame_dets(self.start), self.dye,
+                                        self.chains, self.spacing)
+            self._start_X = X
+        X = self._start_X.copy()
+        for m, p in (self._found or {}).items():
+            X[m] = p
+        return X
+
+    def _discover(self, obs, X, good, f) -> dict:
+        """Strands without a single label, found among the detections no named point explains."""
+        labelled = np.isfinite(self.seed_obs).all(axis=-1).any(axis=0)
+        missing = [i for i, ch in enumerate(self.chains) if not labelled[ch].any()]
+        if not missing:
+            return {}
+        free, every = {}, self._frame_dets(f)
+        for (ci, d), D in every.items():
+            # a detection is explained when a named point took it and its 3D position agrees (a view
+            # the robust triangulation rejected explains nothing)
+            sel = (self.dye == d) & good
+            pts = obs[ci, sel]
+            pts = pts[np.hypot(*(pts - self.cameras.cameras[ci].project(X[sel])).T) < 3.0]
+            taken = np.zeros(len(D), bool)
+            if len(pts):
+                taken = np.hypot(*(D[:, None] - pts[None]).transpose(2, 0, 1)).min(axis=1) < 0.5
+            free[ci, d] = D[~taken]
+        return discover_strands(np.where(good[:, None], X, np.nan), free, every, self.cameras, self.dye, self.chains,
+                                missing, self.spacing)
 
     def _predict(self, obs, st, conf, X, good):
         """Where a measured point has no detection in a camera, show its reprojection as ``predicted``."""

@@ -246,3 +246,47 @@ def test_default_beats_paper_on_a_synthetic_capture(small_capture, tmp_path):
 
     saved = json.loads((dst / "output" / "color_models.json").read_text())
     assert set(saved) == set(s.config.cameras) and set(saved["cam0"]["mean"]) == {"red", "green", "blue"}
+
+
+def test_full_hd_regions_found_at_half_resolution_are_measured_at_full(tmp_path):
+    """A 1920x1080 view: regions found on a quarter of the pixels give the stripes the full-resolution
+    search gives, with the same sub-pixel centroids (both measured on full-resolution pixels)."""
+    import dataclasses
+
+    from hairlab.detect import learn_color_model
+    from hairlab.synth import SynthOptions, render_frame, simulate
+
+    cap = simulate(SynthOptions(frames=1, size=(1920, 1080), cameras=8, seed=4))
+    ci = 2
+    img, visible = render_frame(cap, ci, 0)
+    cam = cap.cameras.cameras[ci]
+    X = cap.stripe_points[0].reshape(-1, 3)
+    uv = cam.project(X)
+    colors = np.array([c for s in cap.strand_names for c in cap.stripe_colors[s]])
+    seen = visible.ravel() >= 0.5
+    names = pd.DataFrame({"x": uv[seen, 0], "y": uv[seen, 1], "color": colors[seen]})
+    model = learn_color_model(img, names)
+    assert model.stripe_area >= DetectConfig().coarse_area  # full-HD stripes: the coarse search is on
+    coarse = detect_frame(img, color_model=model)
+    full = detect_frame(img, color_model=model, options=DetectConfig(coarse_area=0))
+
+    def score(det):
+        err = []
+        for (x, y), c in zip(uv[seen], colors[seen]):
+            d = det[det.color == c]
+            err.append(np.hypot(d.x - x, d.y - y).min() if len(d) else np.inf)
+        err = np.array(err)
+        return (err <= 10).mean(), np.median(err[err <= 10])
+
+    (rc, mc), (rf, mf) = score(coarse), score(full)
+    assert rc >= 0.97 and rc >= rf - 0.02, (rc, rf)   # measured 1.00 and 1.00 (median 0.152 and 0.153 px)
+    assert mc <= 0.35 and abs(mc - mf) < 0.05, (mc, mf)
+    # the same stripes: nearly every coarse centroid is a full-resolution one, within a tenth of a pixel
+    d = np.hypot(coarse.x.to_numpy()[:, None] - full.x.to_numpy()[None],
+                 coarse.y.to_numpy()[:, None] - full.y.to_numpy()[None]).min(axis=1)
+    assert (d < 0.1).mean() > 0.85, (d < 0.1).mean()  # measured 0.94
+    # the model remembers the stripe size (colour models are saved as JSON)
+    from hairlab.detect import ColorModel
+
+    assert ColorModel.from_dict(model.to_dict()).stripe_area == model.stripe_area
+    assert dataclasses.replace(model, stripe_area=None).to_dict().get("stripe_area") is None

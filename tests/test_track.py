@@ -112,7 +112,7 @@ def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, s
 
 
 def test_a_point_labelled_in_one_camera_is_found_on_its_ray():
-    from hairlab._ray_search import place_single_labels
+    from hairlab._first_frame import place_single_labels
     from hairlab.synth import HEAD_CENTER, make_cameras
 
     cams = make_cameras(8, (960, 540), np.random.default_rng(0))
@@ -264,3 +264,57 @@ def test_statuses_and_confidence(tracked_small):
     assert t.loc[t.status == "tracked", "confidence"].between(0, 1).all()
     assert (t.loc[t.status.isin(["lost", "predicted"]), "confidence"] == 0).all()
     assert t.loc[t.status == "predicted", "x"].notna().all() and t.loc[t.status == "lost", "x"].isna().all()
+
+
+def test_a_strand_nobody_labelled_is_found_between_its_neighbours(tracked_small, small_capture):
+    from hairlab.evaluate import point_errors
+    from hairlab.triangulate import fill_gaps, triangulate_tracks
+
+    s, det, kw = tracked_small
+    cfg = s.config
+    labels = s.labels()
+    truth = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    for hidden, pair in (("s05", None), ("s07", ("cam0", "cam1"))):
+        lab = labels[labels.strand != hidden]
+        if pair:
+            lab = lab[lab.camera.isin(pair)]
+        t = track(det, lab, method="multiview", **kw)
+        pts = fill_gaps(triangulate_tracks(t, s.calibration, strands=cfg.hair.strands, stripes_per_strand=6,
+                                           n_frames=s.n_frames, method="robust"), spacing=cfg.hair.stripe_spacing)
+        e = point_errors(pts, truth)
+        share = (e[e.strand == hidden].error_mm <= 20).mean()
+        overall = (e.error_mm <= 20).mean()
+        # measured: 1.00 and 1.00 for the hidden strand, 1.00 and 1.00 overall
+        assert share >= 0.9 and overall >= 0.98, (hidden, share, overall)
+
+
+def test_discover_strands_follows_the_dye_sequence_and_the_order_round_the_head():
+    from hairlab._first_frame import discover_strands
+    from hairlab.synth import HEAD_CENTER, make_cameras
+
+    cams = make_cameras(8, (960, 540), np.random.default_rng(0))
+    rng = np.random.default_rng(2)
+    # five strands round the front of the head, 6 stripes each; the middle one (index 2) nobody labelled
+    az = np.radians([-40, -20, 0, 20, 40])
+    roots = HEAD_CENTER + 0.12 * np.c_[np.cos(az), np.sin(az), np.zeros(5)]
+    X = (roots[:, None, :] - np.arange(6)[None, :, None] * np.array([0.0, 0.0, 0.04])).reshape(-1, 3)
+    X += rng.normal(0, 0.001, X.shape)
+    dyes = ["red", "green", "blue"]
+    dye = np.array([dyes[(i + j) % 3] for i in range(5) for j in range(6)])
+    chains = [np.arange(6 * i, 6 * i + 6) for i in range(5)]
+    known = X.copy()
+    known[chains[2]] = np.nan
+    # the unexplained detections: the hidden strand's, in every camera that faces it, plus clutter
+    free = {}
+    for ci, cam in enumerate(cams.cameras):
+        inside = cam.world_to_camera(X[chains[2]])[:, 2] > 0
+        for d in dyes:
+            sel = inside & (dye[chains[2]] == d)
+            free[ci, d] = np.vstack([cam.project(X[chains[2]][sel]), rng.uniform([0, 0], [960, 540], (5, 2))])
+    found = discover_strands(known, free, free, cams, dye, chains, [2], 0.04)
+    assert sorted(found) == list(chains[2])
+    err_mm = 1000 * np.array([np.linalg.norm(found[m] - X[m]) for m in chains[2]])
+    assert err_mm.max() < 3.0, err_mm.round(2)
+    # the same stripes cannot be strand 1's (known) nor a strand with another dye sequence
+    other = discover_strands(known, free, free, cams, np.roll(dye, 6), chains, [2], 0.04)
+    assert len(other) == 0 or all(np.linalg.norm(other[m] - X[m]) > 0.01 for m in other)

@@ -1,14 +1,18 @@
-"""Placing points that the user labelled in one camera only (first frame of tracking).
+"""Naming, in the first frame of tracking, the points the user did not label in two cameras.
 
-A label in one camera fixes a ray, not a point. Every detection of the stripe's dye
-in another camera that lies near the ray's epipolar line proposes a depth on it; a
-proposal is believed as far as other cameras see a detection of that dye where it
-projects. Along each strand the proposals are then chosen together (Viterbi): stripe
-j lies one spacing from stripe j - 1, so a proposal that fits its neighbours beats a
-lone one with a little more support. Detections already explained by points
-labelled in two cameras are not proposed again.
+Two jobs, both private engines of :class:`hairlab.track.MultiviewTracker`:
 
-Private engine of :class:`hairlab.track.MultiviewTracker`.
+- :func:`place_single_labels`. A label in one camera fixes a ray, not a point. Every
+  detection of the stripe's dye in another camera that lies near the ray's epipolar line
+  proposes a depth on it; a proposal is believed as far as other cameras see a detection
+  of that dye where it projects. Along each strand the proposals are then chosen
+  together (Viterbi, :func:`_viterbi`): stripe j lies one spacing from stripe j - 1, so a
+  proposal that fits its neighbours beats a lone one with a little more support.
+  Detections already explained by points labelled in two cameras are not proposed again.
+- :func:`discover_strands`. A strand nobody labelled (hidden from the labelled cameras) is
+  found among the detections no named point explains: stripes that three cameras see,
+  chained one spacing apart, whose dyes follow the strand's sequence and which lie between
+  its neighbours in ``hair.strands`` (the strands in their order round the head).
 """
 
 from __future__ import annotations

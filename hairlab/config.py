@@ -288,6 +288,9 @@ def _check_semantics(cfg: Config, path) -> None:
                 raise HairlabError(path, f"hair.stripe_colors.{strand}: unknown colour '{c}' (use {', '.join(DYES)})")
     if cfg.detect.median_size % 2 != 1:
         raise HairlabError(path, "detect.median_size must be odd")
+    for key in ("color_distance", "split_factor", "coarse_area"):
+        if getattr(cfg.detect, key) < 0:
+            raise HairlabError(path, f"detect.{key} must be >= 0")
     pair = cfg.triangulate.stereo_pair
     if pair and (len(pair) != 2 or any(c not in cap.videos for c in pair) or pair[0] == pair[1]):
         raise HairlabError(path, f"triangulate.stereo_pair must name two different cameras of capture.videos, got {pair}")

@@ -438,8 +438,15 @@ class MultiviewTracker:
     neighbours are off the spacing and which strays from where its neighbours' motion
     puts it is searched for again there, with the wide gate; runs of same-dye stripes
     of two strands lying against each other are swapped back when the swap straightens
-    both chains (:func:`_chain_swaps`); points labelled in fewer than two cameras are
-    placed by the chain (on their one label's ray) and searched for.
+    both chains (:func:`_chain_swaps`).
+
+    In the first frame, a point labelled in one camera is found on its label's ray by
+    the other cameras' detections of its dye, chosen along its strand
+    (:func:`hairlab._first_frame.place_single_labels`); a point labelled nowhere on a
+    labelled strand is placed by the chain and searched for; and a strand labelled
+    nowhere is found among the detections nothing else explains, by its dye sequence and
+    its place between its neighbours in ``hair.strands``
+    (:func:`hairlab._first_frame.discover_strands`); then the frame is tracked again.
 
     Status of a 2D point: ``labelled`` (the user's first-frame click), ``corrected``
     (the user's correction; x, y NaN if they marked it lost), ``tracked`` (a matched

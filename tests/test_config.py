@@ -32,6 +32,7 @@ def test_defaults_follow_the_paper():
     (lambda d: d["hair"]["stripe_colors"]["s00"].__setitem__(0, "purple"), "unknown colour 'purple'"),
     (lambda d: d["hair"].update(stripes_per_strand=5), "has 6 colours, expected stripes_per_strand = 5"),
     (lambda d: d.update(track={"method": "magic"}), "track.method = 'magic' is not one of"),
+    (lambda d: d.update(detect={"coarse_area": -1.0}), "detect.coarse_area must be >= 0"),
 ])
 def test_bad_config_names_the_key(mutate, message):
     d = minimal()

@@ -4,7 +4,8 @@ Times (a) decode only with PyAV (frames to RGB, the form the detector takes),
 (b) decode + hairlab's default detector and its paper detector, and (c) decode + a plain scikit-image
 version of the same §4.2 steps, all with one worker on the same video, and
 prints frame rates and the ratio b / a (the goal is 0.5 and more: detection should
-cost no more than decoding does).
+cost no more than decoding does). The timings are interleaved over ``--rounds`` rounds and the
+median round counts: the machines are shared.
 
     .venv/bin/python benchmarks/detect_throughput.py [--video cam0.mp4] [--frames 60]
 
@@ -50,6 +51,7 @@ def main() -> None:
                                                  "detector its colour model (default: the rendered one's).")
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--skimage-frames", type=int, default=10, help="Frames for the (slow) scikit-image version.")
+    ap.add_argument("--rounds", type=int, default=3, help="Interleaved rounds of each timing (the median counts).")
     a = ap.parse_args()
     tmp = None
     if a.video is None:
@@ -79,7 +81,6 @@ def main() -> None:
                 fn(i, img)
             return frames / (time.perf_counter() - t)
 
-    decode = rate(lambda i, img: None, n)
     model = color_models(a.session).get(a.video.stem) if a.session else None
 
     def detect_rate(method):
@@ -88,10 +89,18 @@ def main() -> None:
         det = detect_video(a.video, camera="cam", options=DetectConfig(method=method), stop=n, color_model=model)
         return n / (time.perf_counter() - t), len(det) / n
 
-    default, per_default = detect_rate("default")
-    paper, per_paper = detect_rate("paper")
+    # rounds interleave the three timings, so that a busy spell of a shared machine hits them alike;
+    # the median round counts
+    rounds = {"decode": [], "default": [], "paper": []}
+    detect_rate("default")  # warm-up: compiled kernels, lookup tables
+    for _ in range(a.rounds):
+        rounds["decode"].append(rate(lambda i, img: None, n))
+        rounds["default"].append(detect_rate("default")[0])
+        rounds["paper"].append(detect_rate("paper")[0])
+    decode, default, paper = (float(np.median(rounds[k])) for k in ("decode", "default", "paper"))
+    per_default, per_paper = detect_rate("default")[1], detect_rate("paper")[1]
     sk = rate(lambda i, img: skimage_detect(img), min(n, a.skimage_frames))
-    print(f"video: {a.video.name}, {size[0]}x{size[1]}, {n} frames, one worker"
+    print(f"video: {a.video.name}, {size[0]}x{size[1]}, {n} frames, one worker, median of {a.rounds} rounds"
           f"{', colour model from the labels' if model else ', no colour model (ratio test)'}")
     print(f"{'(a) decode only (PyAV, to RGB)':<44}{decode:8.1f} frames/s")
     print(f"{'(b) decode + hairlab default detector':<44}{default:8.1f} frames/s   ratio b/a {default / decode:.2f}"

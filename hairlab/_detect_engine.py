@@ -125,13 +125,15 @@ def dyed_box(rgb, bg, use_bg, step, bg_threshold, min_brightness, ratio_permille
 
 
 @njit(cache=True, nogil=True)
-def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, levels, coarse, lab, like, sums):
+def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, levels, coarse, anywhere, lab, like,
+           sums):
     """Full-resolution regions from half-resolution ones.
 
     ``coarse`` (3, H // 2 + 1, W // 2 + 1) uint16 holds each dye's regions found at half
     resolution (grown); a full-resolution pixel joins region L of dye k when its half-resolution
-    parent is in L and the pixel itself classifies as dye k (the tests of :func:`classify`).
-    Fills ``lab`` (3, H, W) uint16 and ``like`` (H, W) float32, and adds each region's moments
+    parent is in L and the pixel itself classifies as dye k (the tests of :func:`classify`);
+    ``anywhere`` (uint8, half resolution) is nonzero where any dye has a region. Sets ``lab``
+    (3, H, W) uint16 and ``like`` (H, W) float32, which must come in zeroed, and adds each region's moments
     to ``sums`` (3, 7, n) float64: weight, weighted x, y, xx, yy, xy, and pixel count (the sums of
     :func:`region_moments`, in the same order). Pixels outside every coarse region are not
     classified at all.
@@ -139,13 +141,10 @@ def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, le
     H, W = like.shape
     lv = np.float32(levels)
     for y in range(H):
+        yh = y >> 1
         for x in range(W):
-            lab[0, y, x] = 0
-            lab[1, y, x] = 0
-            lab[2, y, x] = 0
-            like[y, x] = 0.0
-            yh, xh = y >> 1, x >> 1
-            if coarse[0, yh, xh] == 0 and coarse[1, yh, xh] == 0 and coarse[2, yh, xh] == 0:
+            xh = x >> 1
+            if anywhere[yh, xh] == 0:
                 continue
             r = np.int32(rgb[y, x, 0])
             g = np.int32(rgb[y, x, 1])

@@ -22,6 +22,8 @@ Example
 
 from __future__ import annotations
 
+import functools
+import json
 import os
 from dataclasses import dataclass
 
@@ -71,24 +73,30 @@ def _saturated(planes, background, o) -> tuple[np.ndarray, np.ndarray]:
     return fg & (top * 10 > 4 * total), total
 
 
-def _hair_box(rgb, background, o, *, margin: int = 8):
+def _hair_box(rgb, background, o, *, margin: int = 8, coarse: bool = False):
     """(x0, y0, x1, y1) around every region the paper's steps can keep; None if there is none.
 
     A region that survives the opening (erosion by a k x k square) holds a whole k x k
     block of dye pixels, so testing every k-th pixel of every k-th row finds each one;
     the margin covers the dilation and the median filter. The steps are local, so
     inside this box they give the same regions as on the whole frame, for a fraction
-    of the pixels (the hair fills a small part of a full-HD view).
+    of the pixels (the hair fills a small part of a full-HD view). With `coarse` (regions
+    found at half resolution, :func:`_coarse_regions`) every 2k-th pixel is enough.
     """
     H, W = rgb.shape[:2]
     k = max(int(o.morph_kernel), 1)
+    if coarse:  # an opening at half resolution keeps regions holding a 2k x 2k block
+        k *= 2
     ratio = int(round(o.ratio_threshold * 1000)) if o.method == "paper" else 0
     x0, y0, x1, y1 = _engine.dyed_box(rgb, background if background is not None else rgb, background is not None,
                                       k, int(o.background_threshold), int(o.min_brightness), ratio)
     if x1 < 0:
         return None
     pad = margin + k + o.median_size
-    return max(x0 - pad, 0), max(y0 - pad, 0), min(x1 + 1 + pad, W), min(y1 + 1 + pad, H)
+    x0, y0 = max(x0 - pad, 0), max(y0 - pad, 0)
+    if coarse:  # on even pixels: the half-resolution grid is the frame's, wherever the box falls
+        x0, y0 = x0 & ~1, y0 & ~1
+    return x0, y0, min(x1 + 1 + pad, W), min(y1 + 1 + pad, H)
 
 
 def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
@@ -139,9 +147,9 @@ def _table(camera, frame, x, y, area, code, confidence, orientation, elongation)
     return df
 
 
-def _crop_to_hair(rgb, background, o):
+def _crop_to_hair(rgb, background, o, coarse: bool = False):
     """(frame crop, background crop, (x0, y0)) inside :func:`_hair_box`; None if nothing is dyed."""
-    box = _hair_box(rgb, background, o)
+    box = _hair_box(rgb, background, o, coarse=coarse)
     if box is None:
         return None
     x0, y0, x1, y1 = box
@@ -180,7 +188,7 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
     """
     rgb = np.asarray(rgb)
     out = np.zeros(rgb.shape[:2], np.uint8)
-    cropped = _crop_to_hair(rgb, background, options)
+    cropped = _crop_to_hair(rgb, background, options, _is_coarse(options, color_model))
     if cropped is None:
         return out
     crop, bg, (x0, y0) = cropped
@@ -279,6 +287,11 @@ class ColorModel:
             d["stripe_area"] = float(self.stripe_area)
         return d
 
+    @functools.cached_property
+    def key(self) -> str:
+        """The model's numbers as one string (its lookup table's cache key)."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
     @classmethod
     def from_dict(cls, d: dict) -> "ColorModel":
         return cls({k: tuple(v) for k, v in d["mean"].items()},
@@ -372,10 +385,7 @@ _LUTS: dict = {}
 
 def _chroma_lut(model, o):
     """(dye code + 1, or 0) and likelihood for every quantised (r, g): the per-pixel work done once per model."""
-    import json
-
-    key = (json.dumps(model.to_dict(), sort_keys=True) if model is not None else None, o.ratio_threshold,
-           o.color_distance)
+    key = (model.key if model is not None else None, o.ratio_threshold, o.color_distance)
     lut = _LUTS.get(key)
     if lut is None:
         q = (np.arange(_LUT_LEVELS, dtype=np.float32) + 0.5) / _LUT_LEVELS
@@ -445,12 +455,16 @@ def _default_regions(rgb, background, o, model):
     return per_dye
 
 
+def _is_coarse(o, model) -> bool:
+    """Whether the default detector finds this camera's regions at half resolution (large stripes)."""
+    return (o.method != "paper" and model is not None and model.stripe_area is not None and o.coarse_area > 0
+            and model.stripe_area >= o.coarse_area)
+
+
 def _regions(rgb, background, o, model):
     """The default detector's regions: :func:`_coarse_regions` where the camera's stripes are large
     (``o.coarse_area``), else :func:`_default_regions`."""
-    coarse = (model is not None and model.stripe_area is not None and o.coarse_area > 0
-              and model.stripe_area >= o.coarse_area)
-    return (_coarse_regions if coarse else _default_regions)(rgb, background, o, model)
+    return (_coarse_regions if _is_coarse(o, model) else _default_regions)(rgb, background, o, model)
 
 
 def _coarse_regions(rgb, background, o, model):
@@ -483,12 +497,13 @@ def _coarse_regions(rgb, background, o, model):
         found.append((k, n, stats))
     if not found:
         return []
-    labs, like = np.empty((len(DYES), H, W), np.uint16), np.empty((H, W), np.float32)
+    labs, like = np.zeros((len(DYES), H, W), np.uint16), np.zeros((H, W), np.float32)
     sums = np.zeros((len(DYES), 7, max(n for _, n, _ in found)))
+    anywhere = cv2.compare(coarse.max(axis=0), 0, cv2.CMP_GT)
     code_lut, like_lut = _chroma_lut(model, o)
     _engine.refine(rgb, background if background is not None else rgb, background is not None,
                    int(o.background_threshold), int(o.min_brightness), code_lut, like_lut, _LUT_LEVELS, coarse,
-                   labs, like, sums)
+                   anywhere, labs, like, sums)
     per_dye = []
     for k, n, stats in found:
         st = stats.copy()
@@ -527,7 +542,7 @@ def _default_arrays(rgb, background, o, model, roi):
     _check_frame(rgb, background)
     ox = oy = 0
     if roi:
-        cropped = _crop_to_hair(rgb, background, o)
+        cropped = _crop_to_hair(rgb, background, o, _is_coarse(o, model))
         if cropped is None:
             return _no_regions()
         rgb, background, (ox, oy) = cropped
@@ -606,20 +621,20 @@ def _split_merged(lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typica
         crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
         # start from k slices along the long axis: deterministic (the same in every worker process)
         axis = np.linalg.eigh(np.cov(pts.T))[1][:, -1]
-        proj = pts @ axis.astype(np.float32)
-        start = np.minimum((np.argsort(np.argsort(proj)) * k) // len(proj), k - 1).astype(np.int32)
+        rank = np.empty(len(pts), np.int64)
+        rank[np.argsort(pts @ axis.astype(np.float32))] = np.arange(len(pts))
+        start = np.minimum((rank * k) // len(pts), k - 1).astype(np.int32)
         _, part, _ = cv2.kmeans(pts, k, start.reshape(-1, 1), crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
         part = part.ravel()
         drop.add(i)
-        for c in range(k):
-            sel = part == c
-            if sel.sum() < 3:
-                continue
-            ws = w[sel] / w[sel].sum()
-            px, py = pts[sel, 0].astype(np.float64), pts[sel, 1].astype(np.float64)
-            mx_, my_ = (ws * px).sum(), (ws * py).sum()
-            vals = (mx_, my_, int(sel.sum()), float(w[sel].mean()), (ws * px * px).sum() - mx_ ** 2,
-                    (ws * py * py).sum() - my_ ** 2, (ws * px * py).sum() - mx_ * my_)
+        # every part's weighted moments at once
+        px, py = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+        sums = [np.bincount(part, v, k) for v in (w, w * px, w * py, w * px * px, w * py * py, w * px * py)]
+        cnt = np.bincount(part, None, k)
+        for c in np.flatnonzero(cnt >= 3):
+            sw, sx, sy, sxx, syy, sxy = (v[c] for v in sums)
+            mx_, my_ = sx / sw, sy / sw
+            vals = (mx_, my_, int(cnt[c]), sw / cnt[c], sxx / sw - mx_ ** 2, syy / sw - my_ ** 2, sxy / sw - mx_ * my_)
             for col, v in zip(out, vals):
                 col.append(v)
     return _columns(out, drop)

@@ -12,6 +12,7 @@ labels, as ``hairlab detect`` does) and prints, against the projected true strip
 
     .venv/bin/python benchmarks/detect_accuracy.py CAPTURE [CAPTURE ...] [--frames 30]
     .venv/bin/python benchmarks/detect_accuracy.py            # renders a 1920x1080 capture (8 cameras, 8 frames)
+    .venv/bin/python benchmarks/detect_accuracy.py CAPTURE --set split_factor=1.6   # another setting
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ from hairlab.pipeline import color_models
 from hairlab.session import Session
 
 
-def evaluate(capture: Path, frames: int, tolerance: float, methods: list[str]) -> list[str]:
+def evaluate(capture: Path, frames: int, tolerance: float, methods: list[str], overrides: dict | None = None) -> list[str]:
     s = Session(capture / "session")
     cfg = s.config
     truth = pd.read_parquet(capture / "truth" / "points2d.parquet")
@@ -38,7 +39,7 @@ def evaluate(capture: Path, frames: int, tolerance: float, methods: list[str]) -
     plates = {c: background_plate(s.path(p)) for c, p in cfg.capture.background.items()}
     lines = []
     for method in methods:
-        o = dataclasses.replace(cfg.detect, method=method)
+        o = dataclasses.replace(cfg.detect, method=method, **(overrides or {}))
         models = color_models(s) if method == "default" else {}
         t = time.perf_counter()
         det = pd.concat([detect_video(s.video_path(c), camera=c, options=o, stop=frames, background=plates.get(c),
@@ -57,6 +58,8 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--tolerance", type=float, default=10.0)
     ap.add_argument("--detect", default="default,paper", help="Comma-separated detectors.")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="Override a [detect] number of the capture's hairlab.toml (repeatable).")
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         caps = list(a.captures)
@@ -68,7 +71,8 @@ def main() -> None:
             a.frames = min(a.frames, 8)
         for cap in caps:
             print(f"{cap} (first {a.frames} frames, tolerance {a.tolerance:g} px)", flush=True)
-            for line in evaluate(cap, a.frames, a.tolerance, a.detect.split(",")):
+            overrides = {k: float(v) for k, v in (kv.split("=", 1) for kv in a.set)}
+            for line in evaluate(cap, a.frames, a.tolerance, a.detect.split(","), overrides):
                 print(line, flush=True)
 
 

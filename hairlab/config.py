@@ -79,10 +79,11 @@ class DetectConfig:
     median_size: int = 3
     #: connected regions smaller than this (pixels) are noise
     min_area: int = 12
-    #: default detector: a pixel is of a dye within this many standard deviations of its colour
-    color_distance: float = 8.0
+    #: default detector: a pixel is of a dye within this many standard deviations of its colour (6 and the
+    #: split factor 1.6 gave the best recall over two full-HD captures, benchmarks/detect_accuracy.py)
+    color_distance: float = 6.0
     #: default detector: a region this many times a typical stripe's area holds several (0: never split)
-    split_factor: float = 1.45
+    split_factor: float = 1.6
     #: default detector: regions are found at half resolution (and measured at full) in a camera whose
     #: named stripes cover at least this many pixels (0: always at full resolution)
     coarse_area: float = 400.0

@@ -79,10 +79,11 @@ class DetectConfig:
     median_size: int = 3
     #: connected regions smaller than this (pixels) are noise
     min_area: int = 12
-    #: default detector: a pixel is of a dye within this many standard deviations of its colour (6 and the
-    #: split factor 1.6 gave the best recall over two full-HD captures, benchmarks/detect_accuracy.py)
-    color_distance: float = 6.0
-    #: default detector: a region this many times a typical stripe's area holds several (0: never split)
+    #: default detector: a pixel is of a dye within this many standard deviations of its colour (6 found 0.2
+    #: points more stripes at full HD, but lost strands in the windy 960x540 capture: 8 it is)
+    color_distance: float = 8.0
+    #: default detector: a region this many times a typical stripe's area holds several (0: never split;
+    #: 1.6 gave the best recall over two full-HD captures, benchmarks/detect_accuracy.py)
     split_factor: float = 1.6
     #: default detector: regions are found at half resolution (and measured at full) in a camera whose
     #: named stripes cover at least this many pixels (0: always at full resolution)

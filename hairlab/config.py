@@ -48,7 +48,10 @@ class CaptureConfig:
 
 @dataclass(frozen=True)
 class HairConfig:
+    #: strand names in their order round the head (tracking finds a strand nobody labelled between
+    #: its neighbours in this list)
     strands: list[str]
+    #: strand -> dye per stripe, root to tip (kept in the order of `strands`)
     stripe_colors: dict[str, list[str]]
     stripes_per_strand: int = 6
     stripe_spacing: float = 0.04  # metres, centre to centre
@@ -255,7 +258,10 @@ def config_from_dict(data: dict, path: str | os.PathLike | None = None) -> Confi
             raise HairlabError(path, f"missing required section [{name}]")
     cfg = Config(**kwargs)
     _check_semantics(cfg, path)
-    return cfg
+    # stripe_colors in the order of hair.strands (the order round the head, which tracking relies on)
+    hair = cfg.hair
+    colors = {s: hair.stripe_colors[s] for s in hair.strands}
+    return dataclasses.replace(cfg, hair=dataclasses.replace(hair, stripe_colors=colors))
 
 
 def _check_semantics(cfg: Config, path) -> None:

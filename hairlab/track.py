@@ -399,6 +399,7 @@ def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, p
     points : pandas.MultiIndex
         (strand, stripe) of every point.
     stripe_colors : dict
+        Strand -> dye per stripe, strands in their order round the head (``hair.strands``).
     n_frames : int
     gate, refine_gate : float
         Matching gates in metres.
@@ -815,7 +816,8 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict
     labels : pandas.DataFrame
         The user's clicks, :data:`~hairlab.tables.LABELS`.
     stripe_colors : dict
-        Strand -> dye per stripe.
+        Strand -> dye per stripe, strands in their order round the head (``hair.strands``; the
+        multi-view tracker finds a strand nobody labelled between its neighbours in this order).
     n_frames : int
         Frames per video.
     method : {"multiview", "nearest"}

@@ -44,6 +44,13 @@ def test_bad_config_names_the_key(mutate, message):
     assert "\n" not in str(e.value)
 
 
+def test_stripe_colors_follow_the_order_of_the_strands():
+    d = minimal()
+    d["hair"]["stripe_colors"] = dict(reversed(list(d["hair"]["stripe_colors"].items())))
+    cfg = config_from_dict(d)
+    assert list(cfg.hair.stripe_colors) == cfg.hair.strands == ["s00", "s01"]
+
+
 def test_round_trip(tmp_path):
     cfg = config_from_dict(minimal())
     save_config(cfg, tmp_path / "hairlab.toml")

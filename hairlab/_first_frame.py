@@ -37,27 +37,30 @@ def _rays(cam, uv: np.ndarray) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def _closest_on_ray(c_a, r_a, c_b, r_b):
-    """Parameters (t, s) of the closest points of ray a (one) and rays b (K): c_a + t r_a, c_b + s r_b."""
+def _closest_on_rays(c_a, r_a, c_b, r_b):
+    """Parameters (t, s), each (Ka, Kb), of the closest points c_a + t r_a and c_b + s r_b of every
+    ray of camera a (`r_a` (Ka, 3) unit directions from centre `c_a`) and every ray of camera b."""
     w0 = c_a - c_b
-    B = r_b @ r_a
-    D = w0 @ r_a
-    E = (r_b * w0).sum(axis=1)
-    den = 1.0 - B**2
+    B = r_a @ r_b.T
+    D, E = r_a @ w0, r_b @ w0
     with np.errstate(divide="ignore", invalid="ignore"):
-        t = (B * E - D) / den
-        s = (E - B * D) / den
+        den = 1.0 - B**2
+        t = (B * E[None] - D[:, None]) / den
+        s = (E[None] - B * D[:, None]) / den
     return t, s
+
+
+def min_distance(P: np.ndarray, Q: np.ndarray | None) -> np.ndarray:
+    """(len(P),) distance from each row of `P` (N, 2) to the nearest row of `Q` (inf if `Q` is empty)."""
+    if Q is None or not len(Q) or not len(P):
+        return np.full(len(P), np.inf)
+    return np.hypot(*(P[:, None, :] - Q[None, :, :]).transpose(2, 0, 1)).min(axis=1)
 
 
 def _nearest_px(cam, X: np.ndarray, dets: np.ndarray | None) -> np.ndarray:
     """(K,) pixel distance from the projections of X (K, 3) to the nearest of `dets` (inf if none)."""
-    out = np.full(len(X), np.inf)
-    if dets is None or not len(dets) or not len(X):
-        return out
-    uv = cam.project(X)
-    front = cam.world_to_camera(X)[:, 2] > 0
-    d = np.hypot(*(uv[:, None, :] - dets[None, :, :]).transpose(2, 0, 1)).min(axis=1)
+    d = min_distance(cam.project(X), dets)
+    front = cam.world_to_camera(X)[:, 2] > 0 if len(X) else np.zeros(0, bool)
     return np.where(front & np.isfinite(d), d, np.inf)
 
 
@@ -93,7 +96,7 @@ def proposals(cameras, ci: int, uv: np.ndarray, dets: list[np.ndarray | None], d
         D = dets[cb]
         if cb == ci or D is None or not len(D):
             continue
-        t, s = _closest_on_ray(c_a, r_a, cam.center, _rays(cam, D))
+        t, s = (v[0] for v in _closest_on_rays(c_a, r_a[None], cam.center, _rays(cam, D)))
         X = c_a + t[:, None] * r_a
         ok = (t > depth_range[0]) & (t < depth_range[1]) & (s > 0)
         ok &= np.hypot(*(cam.project(X) - D).T) < EPIPOLAR_PX
@@ -203,14 +206,8 @@ def place_single_labels(X: np.ndarray, seed_obs: np.ndarray, cameras, dets: dict
     # detections explained by a known point, or labelled by the user, are not proposed again
     free = {}
     for (ci, d), D in dets.items():
-        taken = np.zeros(len(D), bool)
-        kd = known & (dye == d)
-        if kd.any():
-            taken |= np.hypot(*(D[:, None, :] - cams[ci].project(X[kd])[None]).transpose(2, 0, 1)).min(axis=1) \
-                < SUPPORT_PX
-        ld = has[ci] & (dye == d) & ~known
-        if ld.any():
-            taken |= np.hypot(*(D[:, None, :] - seed_obs[ci, ld][None]).transpose(2, 0, 1)).min(axis=1) < 0.5
+        taken = (min_distance(D, cams[ci].project(X[known & (dye == d)])) < SUPPORT_PX) \
+            | (min_distance(D, seed_obs[ci, has[ci] & (dye == d) & ~known]) < 0.5)
         free[ci, d] = D[~taken]
     options: list[list] = [[] for _ in range(len(X))]
     for m in np.flatnonzero(known):
@@ -258,13 +255,7 @@ def _pair_candidates(cameras, free: dict, every: dict, dye: str, centre: np.ndar
                 continue
             ca, cb = cams[a].center, cams[b].center
             ra, rb = rays[a], rays[b]
-            w0 = ca - cb
-            B = ra @ rb.T
-            D, E = ra @ w0, rb @ w0
-            with np.errstate(divide="ignore", invalid="ignore"):
-                den = 1.0 - B**2
-                t = (B * E[None] - D[:, None]) / den
-                s = (E[None] - B * D[:, None]) / den
+            t, s = _closest_on_rays(ca, ra, cb, rb)
             X = 0.5 * ((ca + t[..., None] * ra[:, None]) + (cb + s[..., None] * rb[None]))
             ok = (t > 0) & (s > 0) & (np.linalg.norm(X - centre, axis=2) < radius)
             ia, ib = np.nonzero(ok)

@@ -57,22 +57,6 @@ def _bright_subject(planes, background, o) -> tuple[np.ndarray, np.ndarray]:
     return _foreground(planes, background, o.background_threshold) & (total >= o.min_brightness), total
 
 
-def _dye_mask(planes, background, o) -> np.ndarray:
-    """Pixels of any dye by the paper's ratio, brightness and background tests (bool)."""
-    fg, total = _bright_subject(planes, background, o)
-    scaled = int(round(o.ratio_threshold * 1000)) * total
-    return fg & ((planes[0].astype(np.int32) * 1000 > scaled) | (planes[1].astype(np.int32) * 1000 > scaled)
-                 | (planes[2].astype(np.int32) * 1000 > scaled))
-
-
-def _saturated(planes, background, o) -> tuple[np.ndarray, np.ndarray]:
-    """(pixels that could be of some dye for the default detector, R+G+B): subject, bright enough,
-    and one channel holding 40 % of R+G+B (far looser than any colour model; a superset of its pixels)."""
-    fg, total = _bright_subject(planes, background, o)
-    top = cv2.max(cv2.max(planes[0], planes[1]), planes[2]).astype(np.int32)
-    return fg & (top * 10 > 4 * total), total
-
-
 def _hair_box(rgb, background, o, *, margin: int = 8, coarse: bool = False):
     """(x0, y0, x1, y1) around every region the paper's steps can keep; None if there is none.
 
@@ -518,7 +502,8 @@ def _coarse_regions(rgb, background, o, model):
 
 def _region_moments(lab: np.ndarray, w: np.ndarray, n: int):
     """Per label 1..n-1: weight sum, weighted mean (x, y), weighted covariance (xx, yy, xy), pixel count."""
-    return _moments(*_engine.region_moments(lab, w, n))
+    sums = _engine.region_moments(lab, w, n)
+    return _moments(*sums[:6], sums[6].astype(np.int64))
 
 
 def _moments(s, sx, sy, sxx, syy, sxy, cnt):

@@ -25,7 +25,7 @@ import pandas as pd
 from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
-from ._first_frame import discover_strands, place_single_labels
+from ._first_frame import SUPPORT_PX, discover_strands, min_distance, place_single_labels
 from .tables import DETECTIONS, LABELS, TRACKS2D, conform, empty
 
 __all__ = ["snap_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker", "make_tracker"]
@@ -668,11 +668,8 @@ class MultiviewTracker:
             # the robust triangulation rejected explains nothing)
             sel = (self.dye == d) & good
             pts = obs[ci, sel]
-            pts = pts[np.hypot(*(pts - self.cameras.cameras[ci].project(X[sel])).T) < 3.0]
-            taken = np.zeros(len(D), bool)
-            if len(pts):
-                taken = np.hypot(*(D[:, None] - pts[None]).transpose(2, 0, 1)).min(axis=1) < 0.5
-            free[ci, d] = D[~taken]
+            pts = pts[np.hypot(*(pts - self.cameras.cameras[ci].project(X[sel])).T) < SUPPORT_PX]
+            free[ci, d] = D[min_distance(D, pts) >= 0.5]
         return discover_strands(np.where(good[:, None], X, np.nan), free, every, self.cameras, self.dye, self.chains,
                                 missing, self.spacing)
 

@@ -148,3 +148,66 @@ def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, le
             lab[k, y, x] = L
             like[y, x] = lut_like[cell]
             _add_moments(sums[k], L, lut_like[cell], x, y)
+
+
+@njit(cache=True, nogil=True)
+def two_means(px, py, bright, ax, ay, iters):
+    """Two-means of a region's pixels (float64 px, py), started from the halves across axis (ax, ay)
+    on either side of the centroid.
+
+    Returns (part (n,) int32 of 0 / 1, brightness contrast of the parts): the variance of the
+    parts' mean brightness over the mean squared brightness deviation within them (plus 1 so
+    that flat regions give 0). Lloyd's iterations stop when no pixel changes part.
+    """
+    n = px.size
+    part = np.zeros(n, np.int32)
+    mx, my = px.mean(), py.mean()
+    sx0 = sy0 = c0 = sx1 = sy1 = c1 = 0.0
+    for i in range(n):  # the start, and its parts' sums
+        if (px[i] - mx) * ax + (py[i] - my) * ay > 0:
+            part[i] = 1
+            sx1 += px[i]
+            sy1 += py[i]
+            c1 += 1.0
+        else:
+            sx0 += px[i]
+            sy0 += py[i]
+            c0 += 1.0
+    for _ in range(iters):
+        if c0 == 0 or c1 == 0:
+            break
+        mx0, my0, mx1, my1 = sx0 / c0, sy0 / c0, sx1 / c1, sy1 / c1
+        # nearer centre 1 <=> on its side of the bisector: a linear test per pixel
+        nx, ny = mx1 - mx0, my1 - my0
+        cut = 0.5 * (mx1 * mx1 + my1 * my1 - mx0 * mx0 - my0 * my0)
+        changed = 0
+        sx0 = sy0 = c0 = sx1 = sy1 = c1 = 0.0
+        for i in range(n):
+            q = np.int32(1) if px[i] * nx + py[i] * ny > cut else np.int32(0)
+            if q != part[i]:
+                part[i] = q
+                changed += 1
+            if q == 1:
+                sx1 += px[i]
+                sy1 += py[i]
+                c1 += 1.0
+            else:
+                sx0 += px[i]
+                sy0 += py[i]
+                c0 += 1.0
+        if changed == 0:
+            break
+    if c0 == 0 or c1 == 0:
+        return part, 0.0
+    b0 = b1 = 0.0
+    for i in range(n):
+        if part[i] == 1:
+            b1 += bright[i]
+        else:
+            b0 += bright[i]
+    m0, m1 = b0 / c0, b1 / c1
+    within = 0.0
+    for i in range(n):
+        d = bright[i] - (m1 if part[i] == 1 else m0)
+        within += d * d
+    return part, ((m0 - m1) / 2) ** 2 / (within / n + 1.0)

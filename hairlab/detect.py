@@ -548,9 +548,10 @@ def _default_arrays(rgb, background, o, model, roi):
         conf = s[keep] / cnt[keep]
         c_xx, c_yy, c_xy = cxx[keep], cyy[keep], cxy[keep]
         if typical > 0 and o.split_factor > 0:
-            x, y, area, conf, c_xx, c_yy, c_xy = _split_merged(lab, like, stats, ids, x, y, area, conf, c_xx, c_yy,
+            x, y, area, conf, c_xx, c_yy, c_xy = _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, c_xx, c_yy,
                                                                c_xy, typical, o.split_factor)
-            x, y, area, conf, c_xx, c_yy, c_xy = _merge_fragments(x, y, area, conf, c_xx, c_yy, c_xy, typical)
+            x, y, area, conf, c_xx, c_yy, c_xy = _merge_fragments(x, y, area, conf, c_xx, c_yy, c_xy, typical,
+                                                                   lambda p, q: _all_subject(rgb, background, o, p, q))
         ang, elong = _shape(c_xx, c_yy, c_xy)
         cols.append((x + ox, y + oy, area, np.full(len(x), k), conf, ang, elong))
     return tuple(np.concatenate(c) for c in zip(*cols))
@@ -565,12 +566,23 @@ def _columns(cols: list[list], gone: set) -> tuple:
 
 
 #: a region 1.15 to `split_factor` times a typical stripe's area, filling less of its convex hull
-#: than this, is two overlapping stripes
+#: than this, is two overlapping stripes (crossing)
 SOLIDITY = 0.85
+#: a region of at least `_SHADE_PIXELS` pixels, 1.05 to `split_factor` times a typical stripe's
+#: area, whose two parts differ in brightness by more than `_TWO_SHADES`, is two stripes side by
+#: side (:func:`_best_partition`); smaller regions are too few pixels, mostly edges, to tell.
+#: Chosen on three full-HD captures (recall of stripes at least half visible).
+_SHADE_PIXELS = 400
+_TWO_SHADES = 0.03
 
 
-def _split_merged(lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typical, factor):
-    """Regions much larger than a typical stripe hold several: k-means their pixels into that many."""
+def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typical, factor):
+    """Regions that hold several stripes of one dye, parted into them (:func:`_best_partition`).
+
+    A region over `factor` times a typical stripe's area holds about area / typical stripes; one
+    a little larger than a stripe holds two if it is far from convex (`SOLIDITY`), or, if large,
+    its two parts differ in brightness (`_TWO_SHADES`).
+    """
     H_, W_ = lab.shape
 
     def pixels(i):  # inside the region's box (grown by the pixel the growth may add)
@@ -579,7 +591,7 @@ def _split_merged(lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typica
         x1, y1 = min(bx + bw + 1, W_), min(by + bh + 1, H_)
         sub_y, sub_x = np.nonzero(lab[y0:y1, x0:x1] == ids[i])
         xs, ys = sub_x + x0, sub_y + y0
-        return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float32)
+        return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float32), xs, ys
 
     def outline(i):  # the region's boundary pixels: the same convex hull as all its pixels, far fewer
         bx, by, bw, bh = stats[ids[i], :4]
@@ -588,30 +600,32 @@ def _split_merged(lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typica
         contours, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(int(x0), int(y0)))
         return np.concatenate(contours).astype(np.float32)
 
-    many = list(np.flatnonzero(area > factor * typical))
-    # a little larger than one stripe and far from convex: two stripes of one dye overlapping
-    for i in np.flatnonzero((area > 1.15 * typical) & (area <= factor * typical)):
+    def partition(i, k):  # (pixel indices, pixel centres, part of each, brightness contrast of the parts)
+        pix, pts, xs, ys = pixels(i)
+        bright = rgb[ys, xs].sum(axis=1, dtype=np.int32).astype(np.float64) if len(pts) >= _SHADE_PIXELS else None
+        return (pix, pts, *_best_partition(pts, bright, k, (cxx[i], cyy[i], cxy[i])))
+
+    def solidity(i):
         hull = cv2.convexHull(outline(i))
-        hull_area = cv2.contourArea(hull) + cv2.arcLength(hull, True) / 2 + 1  # pixel centres -> pixel area
-        if area[i] / hull_area < SOLIDITY:
-            many.append(i)
-    if not many:
+        return area[i] / (cv2.contourArea(hull) + cv2.arcLength(hull, True) / 2 + 1)  # pixel centres -> area
+
+    parts = {int(i): partition(i, int(np.clip(np.rint(area[i] / typical), 2, 4)))
+             for i in np.flatnonzero(area > factor * typical)}
+    # a little larger than one stripe, and far from convex, or in two parts of two brightnesses:
+    # two stripes of one dye overlapping (crossing, or side by side)
+    for i in np.flatnonzero((area > 1.05 * typical) & (area <= factor * typical)):
+        if area[i] > 1.15 * typical and solidity(i) < SOLIDITY:
+            parts[int(i)] = partition(i, 2)
+        elif area[i] >= _SHADE_PIXELS:
+            p = partition(i, 2)
+            if p[3] > _TWO_SHADES:
+                parts[int(i)] = p
+    if not parts:
         return x, y, area, conf, cxx, cyy, cxy
     out = [list(a) for a in (x, y, area, conf, cxx, cyy, cxy)]
-    drop = set()
-    for i in many:
-        k = int(np.clip(np.rint(area[i] / typical), 2, 4))
-        pix, pts = pixels(i)
+    for pix, pts, part, _ in parts.values():
+        k = int(part.max()) + 1
         w = like.ravel()[pix].astype(np.float64)
-        crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
-        # start from k slices along the long axis: deterministic (the same in every worker process)
-        axis = np.linalg.eigh(np.cov(pts.T))[1][:, -1]
-        rank = np.empty(len(pts), np.int64)
-        rank[np.argsort(pts @ axis.astype(np.float32))] = np.arange(len(pts))
-        start = np.minimum((rank * k) // len(pts), k - 1).astype(np.int32)
-        _, part, _ = cv2.kmeans(pts, k, start.reshape(-1, 1), crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
-        part = part.ravel()
-        drop.add(i)
         # every part's weighted moments at once
         px, py = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
         sums = [np.bincount(part, v, k) for v in (w, w * px, w * py, w * px * px, w * py * py, w * px * py)]
@@ -622,18 +636,70 @@ def _split_merged(lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typica
             vals = (mx_, my_, int(cnt[c]), sw / cnt[c], sxx / sw - mx_ ** 2, syy / sw - my_ ** 2, sxy / sw - mx_ * my_)
             for col, v in zip(out, vals):
                 col.append(v)
-    return _columns(out, drop)
+    return _columns(out, set(parts))
 
 
-def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical):
-    """Two small regions of one dye close together are one stripe cut by a strand in front of it."""
+def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tuple) -> tuple[np.ndarray, float]:
+    """(part of each pixel, brightness contrast of the parts) of a region holding `k` stripes.
+
+    Its pixel centres `pts` (n, 2) are parted by k-means started from k slices across the
+    region's long axis (from its moments `cov`: xx, yy, xy), or, for two parts, across its
+    short axis when those parts differ clearly more in brightness (`bright`, (n,) R+G+B, given
+    for regions of `_SHADE_PIXELS` and more; smaller ones, and more parts, by OpenCV's k-means). Two stripes end to end part
+    across the long axis; two side by side (neighbouring strands, one in front of the other)
+    part across the short one, though their union is often longer than wide; two strands lie at
+    two angles to the light, so their stripes differ in brightness, and one stripe's halves do
+    not. The contrast is the variance of the parts' mean brightness over that within them
+    (NaN where it is not measured). The starts are deterministic (the same in every worker process).
+    """
+    if k == 2 and bright is not None:
+        cxx, cyy, cxy = cov
+        angle = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
+        px, py = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+        best, best_score = None, -1.0
+        for ax, ay in ((np.cos(angle), np.sin(angle)), (-np.sin(angle), np.cos(angle))):  # long axis first
+            part, score = _engine.two_means(px, py, bright, ax, ay, 20)
+            if score > best_score * _CONTRAST:  # the long axis's slices unless the other is clearly better
+                best, best_score = part, score
+        return best, best_score
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
+    axis = np.linalg.eigh(np.cov(pts.T))[1][:, -1]
+    rank = np.empty(len(pts), np.int64)
+    rank[np.argsort(pts @ axis.astype(np.float32))] = np.arange(len(pts))
+    start = np.minimum((rank * k) // len(pts), k - 1).astype(np.int32)
+    _, part, _ = cv2.kmeans(pts, k, start.reshape(-1, 1), crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
+    return part.ravel(), float("nan")
+
+
+#: the short axis's two parts are taken when they differ this many times more in brightness
+_CONTRAST = 2.0
+
+
+def _all_subject(rgb, background, o, p, q, n: int = 12) -> bool:
+    """Whether every point of the segment from p to q (pixel x, y) is subject, not backdrop."""
+    t = np.linspace(0, 1, n)[:, None]
+    xy = np.rint(np.asarray(p) * (1 - t) + np.asarray(q) * t).astype(int)
+    H, W = rgb.shape[:2]
+    xs, ys = np.clip(xy[:, 0], 0, W - 1), np.clip(xy[:, 1], 0, H - 1)
+    planes = [np.ascontiguousarray(rgb[ys, xs, c])[None] for c in range(3)]
+    bg = background[ys, xs][None] if background is not None else None
+    return bool(_foreground(planes, bg, o.background_threshold).all())
+
+
+def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical, joined=None):
+    """Two small regions of one dye close together are one stripe cut by a strand in front of it.
+
+    ``joined(p, q)``, if given, says whether the two fragments' centres (x, y) are joined by
+    the subject: two small stripes with backdrop between them are not one.
+    """
     small = np.flatnonzero(area < 0.6 * typical)
     if len(small) < 2:
         return x, y, area, conf, cxx, cyy, cxy
     reach = 1.3 * np.sqrt(typical)
     d = np.hypot(x[small, None] - x[None, small], y[small, None] - y[None, small])
     pairs = [(d[a, b], small[a], small[b]) for a in range(len(small)) for b in range(a + 1, len(small))
-             if d[a, b] <= reach and area[small[a]] + area[small[b]] <= 1.2 * typical]
+             if d[a, b] <= reach and area[small[a]] + area[small[b]] <= 1.2 * typical
+             and (joined is None or joined((x[small[a]], y[small[a]]), (x[small[b]], y[small[b]])))]
     used, merged = set(), []
     for _, i, j in sorted(pairs):
         if i in used or j in used:

@@ -199,6 +199,34 @@ def test_default_splits_crossing_stripes_and_merges_a_cut_one():
     assert near(d, 103.5, 67.5) < 1.0                     # the cut stripe is one point at its centre
 
 
+def test_default_parts_stripes_side_by_side_by_their_shades():
+    """Two large stripes of one dye side by side, one in front (another shade), are two points;
+    one large stripe of one shade stays one, and two small stripes with backdrop between stay two."""
+    img = np.full((140, 260, 3), 235, np.uint8)
+    for x0 in (10, 40, 200, 230):  # lone stripes, 20 x 32 = 640 px: the typical size
+        _rect(img, x0, 10, x0 + 20, 42, (200, 30, 30))
+    _rect(img, 60, 60, 80, 92, (200, 30, 30))   # behind: 53 % visible
+    _rect(img, 70, 62, 90, 94, (150, 22, 22))   # in front, in shade (the same chromaticity)
+    _rect(img, 150, 60, 178, 95, (200, 30, 30))  # one near stripe, 980 px, of one shade
+    d = detect_frame(img)
+    red = d[d.color == "red"]
+    pair = red[(red.x > 55) & (red.x < 95) & (red.y > 55)]
+    near = lambda df, x, y: np.hypot(df.x - x, df.y - y).min()  # noqa: E731
+    assert len(pair) == 2 and near(pair, 80, 78) < 5 and near(pair, 70, 76) < 5  # (one point between them before)
+    assert np.ptp(pair.x) > 8  # parted across the short axis, the way the two lie
+    one = red[(red.x > 140) & (red.x < 190) & (red.y > 55)]
+    assert len(one) == 1 and near(one, 163.5, 77) < 0.5
+
+    img = np.full((60, 200, 3), 235, np.uint8)
+    for x0 in (20, 60, 100, 140):  # lone stripes, 8 x 16 = 128 px
+        _rect(img, x0, 5, x0 + 8, 21, (200, 30, 30))
+    _rect(img, 40, 40, 46, 48, (200, 30, 30))  # two small stripes, backdrop between
+    _rect(img, 54, 40, 60, 48, (200, 30, 30))
+    d = detect_frame(img, options=DetectConfig(min_area=8))
+    small = d[d.y > 30]
+    assert len(small) == 2 and near(small, 42.5, 43.5) < 0.5 and near(small, 56.5, 43.5) < 0.5
+
+
 def test_colour_model_follows_the_camera_not_the_ratio_rule():
     from hairlab.detect import ColorModel, learn_color_model
 

@@ -211,3 +211,25 @@ def two_means(px, py, bright, ax, ay, iters):
         d = bright[i] - (m1 if part[i] == 1 else m0)
         within += d * d
     return part, ((m0 - m1) / 2) ** 2 / (within / n + 1.0)
+
+
+@njit(cache=True, nogil=True)
+def region_pixels(lab, rgb, x0, y0, x1, y1, label):
+    """Pixel columns, rows (int64) and R+G+B (float64) of region `label` inside the box [x0, x1) x [y0, y1)."""
+    n = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if lab[y, x] == label:
+                n += 1
+    xs = np.empty(n, np.int64)
+    ys = np.empty(n, np.int64)
+    bright = np.empty(n, np.float64)
+    j = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            if lab[y, x] == label:
+                xs[j] = x
+                ys[j] = y
+                bright[j] = np.float64(rgb[y, x, 0]) + np.float64(rgb[y, x, 1]) + np.float64(rgb[y, x, 2])
+                j += 1
+    return xs, ys, bright

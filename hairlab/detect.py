@@ -585,13 +585,12 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
     """
     H_, W_ = lab.shape
 
-    def pixels(i):  # inside the region's box (grown by the pixel the growth may add)
+    def pixels(i):  # inside the region's box (grown by the pixel the growth may add), with their R+G+B
         bx, by, bw, bh = stats[ids[i], :4]
         x0, y0 = max(bx - 1, 0), max(by - 1, 0)
         x1, y1 = min(bx + bw + 1, W_), min(by + bh + 1, H_)
-        sub_y, sub_x = np.nonzero(lab[y0:y1, x0:x1] == ids[i])
-        xs, ys = sub_x + x0, sub_y + y0
-        return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float32), xs, ys
+        xs, ys, bright = _engine.region_pixels(lab, rgb, x0, y0, x1, y1, ids[i])
+        return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float32), bright
 
     def outline(i):  # the region's boundary pixels: the same convex hull as all its pixels, far fewer
         bx, by, bw, bh = stats[ids[i], :4]
@@ -601,9 +600,9 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
         return np.concatenate(contours).astype(np.float32)
 
     def partition(i, k):  # (pixel indices, pixel centres, part of each, brightness contrast of the parts)
-        pix, pts, xs, ys = pixels(i)
-        bright = rgb[ys, xs].sum(axis=1, dtype=np.int32).astype(np.float64) if len(pts) >= _SHADE_PIXELS else None
-        return (pix, pts, *_best_partition(pts, bright, k, (cxx[i], cyy[i], cxy[i])))
+        pix, pts, bright = pixels(i)
+        return (pix, pts, *_best_partition(pts, bright if len(pts) >= _SHADE_PIXELS else None, k,
+                                           (cxx[i], cyy[i], cxy[i])))
 
     def solidity(i):
         hull = cv2.convexHull(outline(i))

@@ -643,13 +643,16 @@ def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tup
 
     Its pixel centres `pts` (n, 2) are parted by k-means started from k slices across the
     region's long axis (from its moments `cov`: xx, yy, xy), or, for two parts, across its
-    short axis when those parts differ clearly more in brightness (`bright`, (n,) R+G+B, given
-    for regions of `_SHADE_PIXELS` and more; smaller ones, and more parts, by OpenCV's k-means). Two stripes end to end part
-    across the long axis; two side by side (neighbouring strands, one in front of the other)
-    part across the short one, though their union is often longer than wide; two strands lie at
-    two angles to the light, so their stripes differ in brightness, and one stripe's halves do
-    not. The contrast is the variance of the parts' mean brightness over that within them
-    (NaN where it is not measured). The starts are deterministic (the same in every worker process).
+    short axis when those parts differ clearly more in brightness. `bright` (n,), the pixels'
+    R+G+B, is given for regions of `_SHADE_PIXELS` and more; smaller ones, and more parts,
+    go to OpenCV's k-means from the long axis only.
+
+    Two stripes end to end part across the long axis; two side by side (neighbouring strands,
+    one in front of the other) part across the short one, though their union is often longer
+    than wide. Two strands lie at two angles to the light, so their stripes differ in
+    brightness, and one stripe's halves do not. The contrast is the variance of the parts' mean
+    brightness over that within them (NaN where it is not measured). The starts are
+    deterministic (the same in every worker process).
     """
     if k == 2 and bright is not None:
         cxx, cyy, cxy = cov

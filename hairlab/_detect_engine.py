@@ -150,6 +150,30 @@ def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, le
             _add_moments(sums[k], L, lut_like[cell], x, y)
 
 
+@njit(cache=True, inline="always")
+def _halve(px, py, part, ox, oy, nx, ny, cut):
+    """Put each pixel in part 1 if ((x, y) - (ox, oy)) . (nx, ny) > cut, else 0.
+
+    Returns (pixels that changed part, part 0's sums x, y, count, part 1's sums x, y, count).
+    """
+    changed = 0
+    sx0 = sy0 = c0 = sx1 = sy1 = c1 = 0.0
+    for i in range(px.size):
+        q = np.int32(1) if (px[i] - ox) * nx + (py[i] - oy) * ny > cut else np.int32(0)
+        if q != part[i]:
+            part[i] = q
+            changed += 1
+        if q == 1:
+            sx1 += px[i]
+            sy1 += py[i]
+            c1 += 1.0
+        else:
+            sx0 += px[i]
+            sy0 += py[i]
+            c0 += 1.0
+    return changed, sx0, sy0, c0, sx1, sy1, c1
+
+
 @njit(cache=True, nogil=True)
 def two_means(px, py, bright, ax, ay, iters):
     """Two-means of a region's pixels (float64 px, py), started from the halves across axis (ax, ay)
@@ -161,40 +185,14 @@ def two_means(px, py, bright, ax, ay, iters):
     """
     n = px.size
     part = np.zeros(n, np.int32)
-    mx, my = px.mean(), py.mean()
-    sx0 = sy0 = c0 = sx1 = sy1 = c1 = 0.0
-    for i in range(n):  # the start, and its parts' sums
-        if (px[i] - mx) * ax + (py[i] - my) * ay > 0:
-            part[i] = 1
-            sx1 += px[i]
-            sy1 += py[i]
-            c1 += 1.0
-        else:
-            sx0 += px[i]
-            sy0 += py[i]
-            c0 += 1.0
+    _, sx0, sy0, c0, sx1, sy1, c1 = _halve(px, py, part, px.mean(), py.mean(), ax, ay, 0.0)
     for _ in range(iters):
         if c0 == 0 or c1 == 0:
             break
         mx0, my0, mx1, my1 = sx0 / c0, sy0 / c0, sx1 / c1, sy1 / c1
         # nearer centre 1 <=> on its side of the bisector: a linear test per pixel
-        nx, ny = mx1 - mx0, my1 - my0
-        cut = 0.5 * (mx1 * mx1 + my1 * my1 - mx0 * mx0 - my0 * my0)
-        changed = 0
-        sx0 = sy0 = c0 = sx1 = sy1 = c1 = 0.0
-        for i in range(n):
-            q = np.int32(1) if px[i] * nx + py[i] * ny > cut else np.int32(0)
-            if q != part[i]:
-                part[i] = q
-                changed += 1
-            if q == 1:
-                sx1 += px[i]
-                sy1 += py[i]
-                c1 += 1.0
-            else:
-                sx0 += px[i]
-                sy0 += py[i]
-                c0 += 1.0
+        changed, sx0, sy0, c0, sx1, sy1, c1 = _halve(px, py, part, 0.0, 0.0, mx1 - mx0, my1 - my0,
+                                                     0.5 * (mx1 * mx1 + my1 * my1 - mx0 * mx0 - my0 * my0))
         if changed == 0:
             break
     if c0 == 0 or c1 == 0:

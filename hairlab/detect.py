@@ -574,6 +574,9 @@ SOLIDITY = 0.85
 #: Chosen on three full-HD captures (recall of stripes at least half visible).
 _SHADE_PIXELS = 400
 _TWO_SHADES = 0.03
+#: such a region's parts are taken across its short axis when they differ this many times more in
+#: brightness than the parts across its long axis
+_CONTRAST = 2.0
 
 
 def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typical, factor):
@@ -590,7 +593,7 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
         x0, y0 = max(bx - 1, 0), max(by - 1, 0)
         x1, y1 = min(bx + bw + 1, W_), min(by + bh + 1, H_)
         xs, ys, bright = _engine.region_pixels(lab, rgb, x0, y0, x1, y1, ids[i])
-        return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float32), bright
+        return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float64), bright
 
     def outline(i):  # the region's boundary pixels: the same convex hull as all its pixels, far fewer
         bx, by, bw, bh = stats[ids[i], :4]
@@ -599,7 +602,7 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
         contours, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(int(x0), int(y0)))
         return np.concatenate(contours).astype(np.float32)
 
-    def partition(i, k):  # (pixel indices, pixel centres, part of each, brightness contrast of the parts)
+    def partition(i, k):  # (pixel indices, pixel centres (n, 2), part of each, brightness contrast of the parts)
         pix, pts, bright = pixels(i)
         return (pix, pts, *_best_partition(pts, bright if len(pts) >= _SHADE_PIXELS else None, k,
                                            (cxx[i], cyy[i], cxy[i])))
@@ -626,7 +629,7 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
         k = int(part.max()) + 1
         w = like.ravel()[pix].astype(np.float64)
         # every part's weighted moments at once
-        px, py = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+        px, py = pts[:, 0], pts[:, 1]
         sums = [np.bincount(part, v, k) for v in (w, w * px, w * py, w * px * px, w * py * py, w * px * py)]
         cnt = np.bincount(part, None, k)
         for c in np.flatnonzero(cnt >= 3):
@@ -641,7 +644,7 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
 def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tuple) -> tuple[np.ndarray, float]:
     """(part of each pixel, brightness contrast of the parts) of a region holding `k` stripes.
 
-    Its pixel centres `pts` (n, 2) are parted by k-means started from k slices across the
+    Its pixel centres `pts` (n, 2) float64 are parted by k-means started from k slices across the
     region's long axis (from its moments `cov`: xx, yy, xy), or, for two parts, across its
     short axis when those parts differ clearly more in brightness. `bright` (n,), the pixels'
     R+G+B, is given for regions of `_SHADE_PIXELS` and more; smaller ones, and more parts,
@@ -657,13 +660,14 @@ def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tup
     if k == 2 and bright is not None:
         cxx, cyy, cxy = cov
         angle = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
-        px, py = pts[:, 0].astype(np.float64), pts[:, 1].astype(np.float64)
+        px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
         best, best_score = None, -1.0
         for ax, ay in ((np.cos(angle), np.sin(angle)), (-np.sin(angle), np.cos(angle))):  # long axis first
             part, score = _engine.two_means(px, py, bright, ax, ay, 20)
             if score > best_score * _CONTRAST:  # the long axis's slices unless the other is clearly better
                 best, best_score = part, score
         return best, best_score
+    pts = pts.astype(np.float32)  # OpenCV's k-means takes float32 (the pixel centres are exact in it)
     crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
     axis = np.linalg.eigh(np.cov(pts.T))[1][:, -1]
     rank = np.empty(len(pts), np.int64)
@@ -671,10 +675,6 @@ def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tup
     start = np.minimum((rank * k) // len(pts), k - 1).astype(np.int32)
     _, part, _ = cv2.kmeans(pts, k, start.reshape(-1, 1), crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
     return part.ravel(), float("nan")
-
-
-#: the short axis's two parts are taken when they differ this many times more in brightness
-_CONTRAST = 2.0
 
 
 def _all_subject(rgb, background, o, p, q, n: int = 12) -> bool:

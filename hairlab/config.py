@@ -85,9 +85,10 @@ class DetectConfig:
     #: default detector: a pixel is of a dye within this many standard deviations of its colour (6 found 0.2
     #: points more stripes at full HD, but lost strands in the windy 960x540 capture: 8 it is)
     color_distance: float = 8.0
-    #: default detector: a region this many times a typical stripe's area holds several (0: never split;
-    #: 1.6 gave the best recall over three full-HD captures, benchmarks/detect_accuracy.py)
-    split_factor: float = 1.6
+    #: default detector: a region this many times the upper quartile of its frame's region areas holds
+    #: several stripes (0: never split; 1.3 gave the best recall over three full-HD and two 960x540
+    #: captures, benchmarks/detect_accuracy.py)
+    split_factor: float = 1.3
     #: default detector: regions are found at half resolution (and measured at full) in a camera whose
     #: named stripes cover at least this many pixels (0: always at full resolution)
     coarse_area: float = 400.0

@@ -540,7 +540,9 @@ def _default_arrays(rgb, background, o, model, roi):
         keep = (mo[6] > 0) & (stats[1:, cv2.CC_STAT_AREA] >= o.min_area)
         measured.append((k, lab, like, stats, keep, mo))
     areas = np.concatenate([mo[6][keep] for *_, keep, mo in measured])
-    typical = float(np.median(areas)) if len(areas) else 0.0
+    # a stripe's size: the median region, and, for "several stripes", the upper quartile (the
+    # fragments of hidden stripes pull the median down, most where much is hidden)
+    typical, upper = (float(v) for v in np.percentile(areas, [50, 75])) if len(areas) else (0.0, 0.0)
     cols = []
     for k, lab, like, stats, keep, (s, mx, my, cxx, cyy, cxy, cnt) in measured:
         ids = np.flatnonzero(keep) + 1
@@ -549,7 +551,7 @@ def _default_arrays(rgb, background, o, model, roi):
         c_xx, c_yy, c_xy = cxx[keep], cyy[keep], cxy[keep]
         if typical > 0 and o.split_factor > 0:
             x, y, area, conf, c_xx, c_yy, c_xy = _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, c_xx, c_yy,
-                                                               c_xy, typical, o.split_factor)
+                                                               c_xy, typical, upper, o.split_factor)
             x, y, area, conf, c_xx, c_yy, c_xy = _merge_fragments(x, y, area, conf, c_xx, c_yy, c_xy, typical,
                                                                    lambda p, q: _all_subject(rgb, background, o, p, q))
         ang, elong = _shape(c_xx, c_yy, c_xy)
@@ -565,11 +567,11 @@ def _columns(cols: list[list], gone: set) -> tuple:
                  for c, col in enumerate(cols))
 
 
-#: a region 1.15 to `split_factor` times a typical stripe's area, filling less of its convex hull
-#: than this, is two overlapping stripes (crossing)
+#: a region over 1.15 times a typical stripe's area (up to the size rule, :func:`_split_merged`),
+#: filling less of its convex hull than this, is two overlapping stripes (crossing)
 SOLIDITY = 0.85
-#: a region of at least `_SHADE_PIXELS` pixels, 1.05 to `split_factor` times a typical stripe's
-#: area, whose two parts differ in brightness by more than `_TWO_SHADES`, is two stripes side by
+#: a region of at least `_SHADE_PIXELS` pixels, over 1.05 times a typical stripe's area (up to
+#: the size rule), whose two parts differ in brightness by more than `_TWO_SHADES`, is two stripes side by
 #: side (:func:`_best_partition`); smaller regions are too few pixels, mostly edges, to tell.
 #: Chosen on three full-HD captures (recall of stripes at least half visible).
 _SHADE_PIXELS = 400
@@ -579,12 +581,13 @@ _TWO_SHADES = 0.03
 _CONTRAST = 2.0
 
 
-def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typical, factor):
+def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typical, upper, factor):
     """Regions that hold several stripes of one dye, parted into them (:func:`_best_partition`).
 
-    A region over `factor` times a typical stripe's area holds about area / typical stripes; one
-    a little larger than a stripe holds two if it is far from convex (`SOLIDITY`), or, if large,
-    its two parts differ in brightness (`_TWO_SHADES`).
+    A region over `factor` times the `upper` quartile of the frame's region areas holds about
+    area / `typical` (the median) stripes. One up to that size but a little larger than a
+    typical stripe holds two if it is far from convex (`SOLIDITY`), or, if large, its two parts
+    differ in brightness (`_TWO_SHADES`); else it is one stripe near the camera.
     """
     H_, W_ = lab.shape
 
@@ -612,10 +615,10 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
         return area[i] / (cv2.contourArea(hull) + cv2.arcLength(hull, True) / 2 + 1)  # pixel centres -> area
 
     parts = {int(i): partition(i, int(np.clip(np.rint(area[i] / typical), 2, 4)))
-             for i in np.flatnonzero(area > factor * typical)}
+             for i in np.flatnonzero(area > factor * upper)}
     # a little larger than one stripe, and far from convex, or in two parts of two brightnesses:
     # two stripes of one dye overlapping (crossing, or side by side)
-    for i in np.flatnonzero((area > 1.05 * typical) & (area <= factor * typical)):
+    for i in np.flatnonzero((area > 1.05 * typical) & (area <= factor * upper)):
         if area[i] > 1.15 * typical and solidity(i) < SOLIDITY:
             parts[int(i)] = partition(i, 2)
         elif area[i] >= _SHADE_PIXELS:

@@ -227,6 +227,27 @@ def test_default_parts_stripes_side_by_side_by_their_shades():
     assert len(small) == 2 and near(small, 42.5, 43.5) < 0.5 and near(small, 56.5, 43.5) < 0.5
 
 
+def test_default_sizes_stripes_by_the_upper_quartile_not_the_fragments():
+    """Fragments of hidden stripes pull a frame's median region down; a near stripe 1.7 times
+    that median, of one shade, stays one point, and two stripes end to end are still two."""
+    img = np.full((180, 420, 3), 235, np.uint8)
+    red = (200, 30, 30)
+    for i in range(7):  # fragments, 15 x 20 = 300 px
+        _rect(img, 10 + 40 * i, 10, 25 + 40 * i, 30, red)
+    for i in range(5):  # lone stripes, 20 x 32 = 640 px
+        _rect(img, 10 + 40 * i, 60, 30 + 40 * i, 92, red)
+    _rect(img, 250, 60, 275, 92, red)     # a near stripe, 25 x 32 = 800 px
+    _rect(img, 320, 60, 340, 92, red)     # two stripes end to end, one over the other's end: 20 x 56 px
+    _rect(img, 320, 84, 340, 116, red)
+    d = detect_frame(img)
+    near = lambda df, x, y: np.hypot(df.x - x, df.y - y).min()  # noqa: E731
+    assert len(d) == 7 + 5 + 1 + 2
+    one = d[(d.x > 240) & (d.x < 290) & (d.y > 50)]
+    assert len(one) == 1 and near(one, 262, 75.5) < 0.5
+    pair = d[d.x > 310]
+    assert len(pair) == 2 and near(pair, 329.5, 75.5) < 2.5 and near(pair, 329.5, 99.5) < 2.5
+
+
 def test_colour_model_follows_the_camera_not_the_ratio_rule():
     from hairlab.detect import ColorModel, learn_color_model
 

@@ -5,7 +5,9 @@ the first frames of every camera (colour models learnt from the capture's first-
 labels, as ``hairlab detect`` does) and prints, against the projected true stripe centres:
 
 - recall: share of stripes at least half visible with a detection of their dye within
-  ``--tolerance`` px (10 px is about half a stripe's length at 1920x1080);
+  ``--tolerance`` px (a stripe is some 38 x 24 px at 1920x1080), matched
+  one-to-one, these stripes before the less visible ones
+  (:func:`hairlab.evaluate.compare_detections`);
 - false: share of detections with no stripe of their dye visible within twice that;
 - median error (px) of the centroids of fully visible stripes;
 - the time per frame (decode included).

@@ -86,8 +86,8 @@ class DetectConfig:
     #: points more stripes at full HD, but lost strands in the windy 960x540 capture: 8 it is)
     color_distance: float = 8.0
     #: default detector: a region this many times the upper quartile of its frame's region areas holds
-    #: several stripes (0: never split; 1.3 gave the best recall over three full-HD and two 960x540
-    #: captures, benchmarks/detect_accuracy.py)
+    #: several stripes (0: never split; of 1.2, 1.3 and 1.4, 1.3 gave the best recall over five full-HD and
+    #: two 960x540 captures, benchmarks/detect_accuracy.py)
     split_factor: float = 1.3
     #: default detector: regions are found at half resolution (and measured at full) in a camera whose
     #: named stripes cover at least this many pixels (0: always at full resolution)

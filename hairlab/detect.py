@@ -576,6 +576,11 @@ SOLIDITY = 0.85
 #: Chosen on three full-HD captures (recall of stripes at least half visible).
 _SHADE_PIXELS = 400
 _TWO_SHADES = 0.03
+#: a region large for its frame (the size rule) that fills this much of its minimum-area rectangle,
+#: is at least `_ELONGATED` times longer than wide and is of one shade (judged in regions of
+#: `_SHADE_PIXELS` and more) is one near stripe, not two. Chosen on five full-HD captures.
+_RECTANGLE = 0.88
+_ELONGATED = 1.35
 #: such a region's parts are taken across its short axis when they differ this many times more in
 #: brightness than the parts across its long axis
 _CONTRAST = 2.0
@@ -585,7 +590,8 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
     """Regions that hold several stripes of one dye, parted into them (:func:`_best_partition`).
 
     A region over `factor` times the `upper` quartile of the frame's region areas holds about
-    area / `typical` (the median) stripes. One up to that size but a little larger than a
+    area / `typical` (the median) stripes, unless it is an elongated rectangle of one shade
+    about two typical stripes large (`_RECTANGLE`). One up to that size but a little larger than a
     typical stripe holds two if it is far from convex (`SOLIDITY`), or, if large, its two parts
     differ in brightness (`_TWO_SHADES`); else it is one stripe near the camera.
     """
@@ -614,8 +620,22 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
         hull = cv2.convexHull(outline(i))
         return area[i] / (cv2.contourArea(hull) + cv2.arcLength(hull, True) / 2 + 1)  # pixel centres -> area
 
-    parts = {int(i): partition(i, int(np.clip(np.rint(area[i] / typical), 2, 4)))
-             for i in np.flatnonzero(area > factor * upper)}
+    def rectangular(i):  # share of its minimum-area rectangle the region fills
+        (_, _), (w, h), _ = cv2.minAreaRect(outline(i))
+        return area[i] / ((w + 1) * (h + 1))  # pixel centres -> area
+
+    elong = _shape(cxx, cyy, cxy)[1]
+    parts = {}
+    for i in np.flatnonzero(area > factor * upper):
+        k = int(np.clip(np.rint(area[i] / typical), 2, 4))
+        p = partition(i, k)
+        # a large, elongated rectangle of one shade is one stripe near the camera: a stripe is a
+        # band across its strand, longer than the strand is wide; two of one dye overlapping
+        # seldom make one rectangle, and two side by side make a squarer one (the contrast is NaN,
+        # not measured, in small regions: they keep the size rule)
+        if k == 2 and p[3] <= _TWO_SHADES and elong[i] >= _ELONGATED and rectangular(i) >= _RECTANGLE:
+            continue
+        parts[int(i)] = p
     # a little larger than one stripe, and far from convex, or in two parts of two brightnesses:
     # two stripes of one dye overlapping (crossing, or side by side)
     for i in np.flatnonzero((area > 1.05 * typical) & (area <= factor * upper)):

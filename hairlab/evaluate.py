@@ -119,7 +119,10 @@ def compare_detections(detections: pd.DataFrame, truth2d: pd.DataFrame, *, strip
     """How well a detector finds the stripes of a synthetic capture.
 
     Detections and projected true stripe centres are matched one-to-one per camera,
-    frame and dye within `tolerance` pixels (:func:`oracle_tracks`).
+    frame and dye within `tolerance` pixels (:func:`oracle_tracks`): first the stripes at
+    least `min_visible` visible, then the less visible ones to the detections left. A
+    detection on a visible stripe is that stripe's, not that of one hidden behind it whose
+    centre happens to lie nearer.
 
     Returns
     -------
@@ -135,8 +138,15 @@ def compare_detections(detections: pd.DataFrame, truth2d: pd.DataFrame, *, strip
     """
     from scipy.spatial import cKDTree
 
-    tracks = oracle_tracks(detections, truth2d, stripe_colors=stripe_colors, tolerance=tolerance)
     key = ["camera", "frame", "strand", "stripe"]
+    where = ["camera", "frame", "x", "y"]
+    first = oracle_tracks(detections, truth2d[truth2d.visible >= min_visible], stripe_colors=stripe_colors,
+                          tolerance=tolerance)
+    left = detections.merge(first[where], on=where, how="left", indicator=True)
+    left = left[left["_merge"] == "left_only"].drop(columns="_merge")
+    rest = oracle_tracks(left, truth2d[truth2d.visible < min_visible], stripe_colors=stripe_colors,
+                         tolerance=tolerance)
+    tracks = pd.concat([first, rest], ignore_index=True) if len(rest) else first
     t = truth2d[truth2d.in_frame].merge(tracks[key + ["x", "y"]], on=key, how="left", suffixes=("_t", ""))
     seen = t.visible >= min_visible
     found = t.x.notna()

@@ -134,6 +134,13 @@ def test_compare_detections_scores_recall_false_and_error(small_capture):
     half = compare_detections(det.iloc[::2], truth, stripe_colors=colors)
     assert abs(half["recall"] - 0.5) < 0.01 and half["false"] == 0.0
 
+    # a detection on a visible stripe is that stripe's, though one hidden behind it lies nearer
+    pair = pd.DataFrame({"camera": "cam0", "frame": 0, "strand": ["a", "b"], "stripe": 0, "x": [100.0, 103.0],
+                         "y": 50.0, "visible": [1.0, 0.02], "in_frame": True})
+    one = pd.DataFrame({"camera": ["cam0"], "frame": [0], "x": [102.5], "y": [50.0], "area": [50], "color": ["red"]})
+    r = compare_detections(one, pair, stripe_colors={"a": ["red"], "b": ["red"]}, tolerance=5)
+    assert r["recall"] == 1.0 and r["unmatched"] == 0.0 and abs(r["median_px"] - 2.5) < 1e-9
+
 
 def test_region_of_interest_gives_the_full_frame_regions(small_capture):
     from hairlab.video import VideoReader
@@ -229,23 +236,38 @@ def test_default_parts_stripes_side_by_side_by_their_shades():
 
 def test_default_sizes_stripes_by_the_upper_quartile_not_the_fragments():
     """Fragments of hidden stripes pull a frame's median region down; a near stripe 1.7 times
-    that median, of one shade, stays one point, and two stripes end to end are still two."""
+    that median, of one shade, stays one point, as does a near rectangle twice as large, and two
+    stripes of two strands end to end are still two."""
     img = np.full((180, 420, 3), 235, np.uint8)
     red = (200, 30, 30)
-    for i in range(7):  # fragments, 15 x 20 = 300 px
+    for i in range(8):  # fragments, 15 x 20 = 300 px
         _rect(img, 10 + 40 * i, 10, 25 + 40 * i, 30, red)
     for i in range(5):  # lone stripes, 20 x 32 = 640 px
         _rect(img, 10 + 40 * i, 60, 30 + 40 * i, 92, red)
     _rect(img, 250, 60, 275, 92, red)     # a near stripe, 25 x 32 = 800 px
-    _rect(img, 320, 60, 340, 92, red)     # two stripes end to end, one over the other's end: 20 x 56 px
-    _rect(img, 320, 84, 340, 116, red)
+    _rect(img, 320, 60, 340, 92, red)     # two stripes end to end, one over the other's end, side by
+    _rect(img, 326, 84, 346, 116, red)    # side by 6 px: 1072 px, not a rectangle
+    _rect(img, 250, 120, 290, 148, red)   # a nearer stripe, 40 x 28 = 1120 px
     d = detect_frame(img)
     near = lambda df, x, y: np.hypot(df.x - x, df.y - y).min()  # noqa: E731
-    assert len(d) == 7 + 5 + 1 + 2
-    one = d[(d.x > 240) & (d.x < 290) & (d.y > 50)]
-    assert len(one) == 1 and near(one, 262, 75.5) < 0.5
+    assert len(d) == 8 + 5 + 2 + 2
+    one = d[(d.x > 240) & (d.x < 300) & (d.y > 50)]
+    assert len(one) == 2 and near(one, 262, 75.5) < 0.5 and near(one, 269.5, 133.5) < 0.5
     pair = d[d.x > 310]
-    assert len(pair) == 2 and near(pair, 329.5, 75.5) < 2.5 and near(pair, 329.5, 99.5) < 2.5
+    assert len(pair) == 2 and near(pair, 329.5, 75.5) < 2.5 and near(pair, 335.5, 99.5) < 2.5
+
+    # a near stripe, long along its strand, is one; two side by side, of one shade, make a
+    # squarer rectangle and are two
+    img = np.full((120, 300, 3), 235, np.uint8)
+    for x0 in (10, 40, 70, 100):  # lone stripes, 20 x 32 = 640 px
+        _rect(img, x0, 10, x0 + 20, 42, red)
+        _rect(img, x0, 70, x0 + 20, 102, red)
+    _rect(img, 150, 10, 174, 58, red)   # 24 x 48 = 1152 px
+    _rect(img, 200, 60, 220, 92, red)   # two 20 x 32 side by side: 40 x 32
+    _rect(img, 220, 60, 240, 92, red)
+    d = detect_frame(img)
+    assert len(d) == 8 + 1 + 2
+    assert near(d, 161.5, 33.5) < 0.5 and near(d, 209.5, 75.5) < 1 and near(d, 229.5, 75.5) < 1
 
 
 def test_colour_model_follows_the_camera_not_the_ratio_rule():

@@ -631,9 +631,9 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
         p = partition(i, k)
         # a large, elongated rectangle of one shade is one stripe near the camera: a stripe is a
         # band across its strand, longer than the strand is wide; two of one dye overlapping
-        # seldom make one rectangle, and two side by side make a squarer one (the contrast is NaN,
-        # not measured, in small regions: they keep the size rule)
-        if k == 2 and p[3] <= _TWO_SHADES and elong[i] >= _ELONGATED and rectangular(i) >= _RECTANGLE:
+        # seldom make one rectangle, and two side by side make a squarer one
+        if (k == 2 and area[i] >= _SHADE_PIXELS and p[3] <= _TWO_SHADES and elong[i] >= _ELONGATED
+                and rectangular(i) >= _RECTANGLE):
             continue
         parts[int(i)] = p
     # a little larger than one stripe, and far from convex, or in two parts of two brightnesses:

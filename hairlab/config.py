@@ -62,6 +62,8 @@ class LabelsConfig:
     first_frame: str = "labels/first_frame.csv"
     #: the user's fixes of tracking failures (optional file): camera,frame,strand,stripe,x,y,lost
     corrections: str = "labels/corrections.csv"
+    #: stripes the user marked as not visible in a camera's first frame (optional file): camera,strand,stripe
+    not_visible: str = "labels/not_visible.csv"
     #: a click snaps to the nearest detection of the stripe's dye within this many pixels
     snap_tolerance: float = 12.0
 

@@ -122,6 +122,11 @@ class Session:
     def corrections_path(self) -> Path:
         return self.path(self.config.labels.corrections)
 
+    @property
+    def not_visible_path(self) -> Path:
+        """``labels/not_visible.csv``: the stripes the user says a camera cannot see (napari naming)."""
+        return self.path(self.config.labels.not_visible)
+
     def corrections(self) -> pd.DataFrame:
         """The user's corrections, validated (:data:`~hairlab.tables.CORRECTIONS`); empty without the file.
 

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = [
-    "DETECTIONS", "DETECTION_SHAPE", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS", "REVIEW", "CORRECTIONS",
+    "DETECTIONS", "DETECTION_SHAPE", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS", "CARDS", "REVIEW", "CORRECTIONS", "NOT_VISIBLE",
     "STRAND_KINDS",
     "DYES", "TRACK_STATUS", "POINT_STATUS", "empty", "conform",
 ]
@@ -50,6 +50,8 @@ CORRECTIONS = {
     "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",
     "x": "float64", "y": "float64", "lost": "bool",
 }
+#: the stripes the user says a camera cannot see in the first frame (labels/not_visible.csv)
+NOT_VISIBLE = {"camera": "str", "strand": "str", "stripe": "int64"}
 POINTS3D = {
     "frame": "int64", "strand": "str", "stripe": "int64",
     "x": "float64", "y": "float64", "z": "float64",

@@ -741,6 +741,34 @@ class MultiviewTracker:
         last = self._run_from(f0, until_same_after=f1)
         return self.tracks(frames=range(f0, last + 1))
 
+    def set_corrections(self, corrections: pd.DataFrame) -> pd.DataFrame:
+        """Make `corrections` the whole set of corrections and retrack what differs from the last set.
+
+        Unlike :meth:`correct`, which only adds, this also takes corrections back (an undo):
+        frames whose corrections were added, moved or removed are retracked, from the
+        earliest of them until a frame after the last comes out as it was before.
+
+        Returns
+        -------
+        pandas.DataFrame
+            :data:`~hairlab.tables.TRACKS2D` rows of the frames that were retracked (none if
+            nothing changed).
+        """
+        before = {f: {(ci, m): xy for ci, m, xy in lst} for f, lst in self.corr.items()}
+        self.corr = {}
+        self._add_corrections(corrections)
+        after = {f: {(ci, m): xy for ci, m, xy in lst} for f, lst in self.corr.items()}
+
+        def same(a: dict, b: dict) -> bool:
+            return a.keys() == b.keys() and all(np.array_equal(a[k], b[k], equal_nan=True) for k in a)
+
+        changed = [f for f in set(before) | set(after) if not same(before.get(f, {}), after.get(f, {}))]
+        if not changed:
+            return empty(TRACKS2D)
+        f0, f1 = min(changed), max(changed)
+        last = self._run_from(f0, until_same_after=f1)
+        return self.tracks(frames=range(f0, last + 1))
+
     def tracks(self, frames=None) -> pd.DataFrame:
         """:data:`~hairlab.tables.TRACKS2D` of `frames` (default: every tracked frame)."""
         frames = np.arange(self.start, self.n_frames) if frames is None else np.asarray(list(frames), dtype=int)

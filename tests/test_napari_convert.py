@@ -2,85 +2,119 @@
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from hairlab.tables import LABELS, TRACKS2D, conform
 from napari_hairlab._reader import get_reader, read_session
-from napari_hairlab.convert import (DYE_COLORS, labels_to_points, point_colors, points_to_labels, points_to_tracks,
-                                    tracks_layer_to_tracks, tracks_to_points, tracks_to_tracks_layer)
+from napari_hairlab.convert import (DYE_COLORS, Layout, labels_to_points, point_colors, point_symbols,
+                                    points_to_labels, points_to_tracks, thin_labels, tracks_layer_to_tracks,
+                                    tracks_to_points, tracks_to_tracks_layer)
+
+LAYOUT = Layout.grid(["a", "b", "c"], [(100, 200)] * 3, columns=2)
 
 
-def test_round_trip_swaps_axes_only_here():
+def test_layout_places_cameras_in_a_grid_and_finds_them_again():
+    assert LAYOUT.offsets.tolist() == [[0, 0], [0, 208], [104, 0]]  # 4 % gaps, rounded up to 8 px
+    assert LAYOUT.shape == (204, 408)
+    cam, x, y = LAYOUT.locate([50.0, 50.0, 150.0, 102.0, -1.0], [10.0, 250.0, 199.5, 10.0, 0.0])
+    assert cam.tolist() == [0, 1, 2, -1, -1]  # -1: the gap between rows, and outside
+    np.testing.assert_allclose(x[:3], [10.0, 42.0, 199.5])
+    np.testing.assert_allclose(y[:3], [50.0, 50.0, 46.0])
+    r, c = LAYOUT.to_mosaic(["b", "c"], [42.0, 199.5], [50.0, 46.0])
+    assert r.tolist() == [50.0, 150.0] and c.tolist() == [250.0, 199.5]
+    back = Layout.from_dict(LAYOUT.to_dict())
+    assert back.cameras == LAYOUT.cameras and (back.offsets == LAYOUT.offsets).all()
+
+
+def test_round_trip_swaps_axes_and_cameras_only_here():
     t = pd.DataFrame({"camera": ["a", "a", "b", "a"], "frame": [0, 1, 0, 2], "strand": ["s0", "s0", "s0", "s1"],
                       "stripe": [0, 0, 0, 3], "x": [10.5, 11.0, 3.0, np.nan], "y": [20.25, 21.0, 4.0, np.nan],
                       "status": ["labelled", "tracked", "labelled", "lost"], "confidence": [1.0, 0.8, 1.0, 0.0]})
-    data, feats = tracks_to_points(t, "a")
-    assert data.tolist() == [[0, 20.25, 10.5], [1, 21.0, 11.0]]  # (frame, y, x); the lost point is not drawn
-    back = points_to_tracks(data, feats, "a")
+    data, feats = tracks_to_points(t, LAYOUT)
+    # (frame, row, col) in the mosaic; camera b sits 208 px to the right; the lost point is not drawn
+    assert data.tolist() == [[0, 20.25, 10.5], [1, 21.0, 11.0], [0, 4.0, 211.0]]
+    back = points_to_tracks(data, feats, LAYOUT)
     assert list(back.columns) == list(TRACKS2D)
-    pd.testing.assert_frame_equal(back, t.iloc[:2].reset_index(drop=True).astype(back.dtypes.to_dict()))
-    assert len(points_to_tracks(np.empty((0, 3)), feats.iloc[:0], "a")) == 0
-
-
-def test_reader_gives_image_labels_and_points_per_camera(ran_capture, tmp_path):
-    assert get_reader(str(tmp_path)) is None
-    reader = get_reader(str(ran_capture["session"]))
-    layers = reader(str(ran_capture["session"]))
-    assert [kind for _, _, kind in layers] == ["image", "labels", "points", "points", "tracks"] * 8
-    assert [kw["name"] for _, kw, _ in layers[:5]] == ["cam0", "cam0 stripes", "cam0 labels", "cam0 points",
-                                                       "cam0 tracks"]
-    data, kwargs, _ = layers[3]
-    assert data.shape[1] == 3 and len(kwargs["face_color"]) == len(data)
-    assert kwargs["translate"] == layers[0][1]["translate"] == layers[1][1]["translate"]
-    assert read_session(str(ran_capture["session"] / "hairlab.toml"))[3][0].shape == data.shape
+    pd.testing.assert_frame_equal(back, conform(t.iloc[:3], TRACKS2D))
+    assert len(points_to_tracks(np.empty((0, 3)), feats.iloc[:0], LAYOUT)) == 0
 
 
 def test_labels_and_tracks_round_trip():
-    lab = pd.DataFrame({"camera": ["a", "b", "a"], "frame": [0, 0, 0], "strand": ["s1", "s0", "s0"],
-                        "stripe": [2, 0, 1], "x": [5.5, 1.0, 7.25], "y": [9.0, 2.0, 3.5]})
-    data, feats = labels_to_points(lab, "a")
-    assert data.tolist() == [[0, 9.0, 5.5], [0, 3.5, 7.25]]
-    pd.testing.assert_frame_equal(points_to_labels(data, feats, "a"),
-                                  conform(lab[lab.camera == "a"], LABELS))
-    assert len(points_to_labels(*labels_to_points(lab, "zz"), "zz")) == 0
+    lab = pd.DataFrame({"camera": ["a", "b", "a", "c"], "frame": [0, 0, 0, 0], "strand": ["s1", "s0", "s0", "s0"],
+                        "stripe": [2, 0, 1, 1], "x": [5.5, 1.0, 7.25, np.nan], "y": [9.0, 2.0, 3.5, np.nan]})
+    data, feats = labels_to_points(lab, LAYOUT)
+    assert data.tolist() == [[0, 9.0, 5.5], [0, 2.0, 209.0], [0, 3.5, 7.25]]  # no position: not drawn
+    pd.testing.assert_frame_equal(points_to_labels(data, feats, LAYOUT), conform(lab.iloc[:3], LABELS))
+    assert len(points_to_labels(*labels_to_points(lab.iloc[:0], LAYOUT), LAYOUT)) == 0
 
-    t = pd.DataFrame({"camera": "a", "frame": [1, 0, 0, 1], "strand": ["s0", "s0", "s1", "s1"],
-                      "stripe": [0, 0, 0, 0], "x": [1.0, 2.0, 3.0, np.nan], "y": [4.0, 5.0, 6.0, np.nan],
-                      "status": ["tracked", "labelled", "labelled", "lost"], "confidence": [0.9, 1, 1, 0]})
+    t = pd.DataFrame({"camera": ["a", "a", "a", "a", "b"], "frame": [1, 0, 0, 1, 0],
+                      "strand": ["s0", "s0", "s1", "s1", "s0"], "stripe": 0, "x": [1.0, 2.0, 3.0, np.nan, 4.0],
+                      "y": [4.0, 5.0, 6.0, np.nan, 7.0], "status": ["tracked", "labelled", "labelled", "lost", "tracked"],
+                      "confidence": [0.9, 1, 1, 0, 0.7]})
     order = [("s0", 0), ("s1", 0)]
-    tdata, tfeats = tracks_to_tracks_layer(t, "a", order)
-    assert tdata.tolist() == [[0, 0, 5.0, 2.0], [0, 1, 4.0, 1.0], [1, 0, 6.0, 3.0]]  # (id, frame, y, x)
-    back = tracks_layer_to_tracks(tdata, tfeats, "a")
-    want = conform(t.iloc[[1, 0, 2]], TRACKS2D)
-    pd.testing.assert_frame_equal(back, want)
+    tdata, tfeats = tracks_to_tracks_layer(t, LAYOUT, order)
+    # (track id, frame, row, col): ids count cameras x points
+    assert tdata.tolist() == [[0, 0, 5.0, 2.0], [0, 1, 4.0, 1.0], [1, 0, 6.0, 3.0], [2, 0, 7.0, 212.0]]
+    pd.testing.assert_frame_equal(tracks_layer_to_tracks(tdata, tfeats, LAYOUT), conform(t.iloc[[1, 0, 2, 4]], TRACKS2D))
 
 
-def test_point_colours_say_who_put_it_there():
+def test_marks_show_on_their_own_dye_and_say_who_put_them_there():
     colors = {"s0": ["red", "green", "blue", "red"]}
     f = pd.DataFrame({"strand": "s0", "stripe": [0, 1, 2, 3], "status": ["labelled", "tracked", "predicted", "tracked"],
                       "confidence": [1.0, 0.9, 0.0, 0.1]})
     face, border = point_colors(f, colors)
     np.testing.assert_allclose(face[0], DYE_COLORS["red"])
-    assert face[2, 3] == 0 and face[[0, 1, 3], 3].min() == 1  # predicted: hollow
-    np.testing.assert_allclose(border[3], (1.0, 0.9, 0.0, 1.0))  # low confidence: a yellow ring
-    np.testing.assert_allclose(border[0], (1, 1, 1, 1))  # the user's: white
-    np.testing.assert_allclose(border[1], DYE_COLORS["green"])
+    assert face[2, 3] == 0 and face[[0, 1, 3], 3].min() == 1  # predicted: hollow, ringed in its dye
+    np.testing.assert_allclose(border[2], DYE_COLORS["blue"])
+    np.testing.assert_allclose(border[3], (1.0, 0.55, 0.0, 1.0))  # low confidence: an orange ring
+    for i in (0, 1):  # a dark outline, unlike any dye and the white backdrop
+        assert border[i, :3].max() < 0.1 and np.abs(border[i] - face[i])[:3].max() > 0.75
+    assert point_symbols(f).tolist() == ["diamond", "disc", "disc", "disc"]  # the user's: a diamond
+
+
+def test_names_are_thinned_so_none_overlap():
+    rng = np.random.default_rng(0)
+    rows, cols = rng.uniform(0, 300, 400), rng.uniform(0, 300, 400)
+    pri = rng.uniform(0, 1, 400)
+    pri[7] = 10.0
+    keep = thin_labels(rows, cols, pri, width=40.0, height=12.0)
+    assert keep[7]  # the most important is always drawn
+    r, c = rows[keep], cols[keep]
+    overlap = (np.abs(r[:, None] - r[None]) < 12.0) & (np.abs(c[:, None] - c[None]) < 40.0)
+    assert overlap.sum() == keep.sum()  # only with themselves
+    assert keep.sum() >= 0.8 * (300 / 40) * (300 / 12) / 2  # and the canvas is not left empty
+    assert thin_labels(rows, cols, pri, width=0.01, height=0.01).all()  # far apart at a high zoom: every name
+    assert not thin_labels(np.zeros(0), np.zeros(0), np.zeros(0), width=1.0, height=1.0).size
+
+
+def test_reader_gives_one_layer_per_kind_for_all_cameras(ran_capture, tmp_path):
+    from napari_hairlab._lazy import Mosaic
+
+    assert get_reader(str(tmp_path)) is None
+    layers = get_reader(str(ran_capture["session"]))(str(ran_capture["session"]))
+    assert [kw["name"] for _, kw, _ in layers] == ["cameras", "stripes", "tracks", "names", "points"]
+    assert [kind for _, _, kind in layers] == ["image", "labels", "tracks", "points", "points"]
+    image = layers[0][0]
+    assert all(isinstance(level, Mosaic) for level in image) and image[0].factor == 1
+    data, kwargs, _ = layers[4]
+    assert data.shape[1] == 3 and len(kwargs["face_color"]) == len(data)
+    assert set(kwargs["features"].camera) == set(layers[0][1]["metadata"]["layout"]["cameras"])
+    assert read_session(str(ran_capture["session"] / "hairlab.toml"))[4][0].shape == data.shape
 
 
 def test_writer_gives_hairlab_csv(tmp_path):
     from hairlab.io import read_csv
     from napari_hairlab._writer import write_points
 
-    data = np.array([[0, 9.0, 5.5], [0, 3.5, 7.25]])
-    feats = pd.DataFrame({"strand": ["s1", "s0"], "stripe": [2, 1]})
-    out = write_points(str(tmp_path / "cam0_labels.csv"), data, {"metadata": {"camera": "cam0", "kind": "labels"},
-                                                                 "features": feats})
+    data = np.array([[0, 9.0, 5.5], [0, 3.5, 215.25]])
+    feats = pd.DataFrame({"camera": ["a", "b"], "strand": ["s1", "s0"], "stripe": [2, 1]})
+    meta = {"layout": LAYOUT.to_dict()}
+    out = write_points(str(tmp_path / "names.csv"), data, {"metadata": {**meta, "kind": "names"}, "features": feats})
     back = read_csv(out[0], list(LABELS))
-    assert back.camera.tolist() == ["cam0", "cam0"] and back.x.tolist() == [5.5, 7.25] and back.y.tolist() == [9, 3.5]
+    assert back.camera.tolist() == ["a", "b"] and back.x.tolist() == [5.5, 7.25] and back.y.tolist() == [9, 3.5]
     tracked = feats.assign(status=["tracked", "corrected"], confidence=[0.5, 1.0])
-    out = write_points(str(tmp_path / "cam0_points.csv"), data, {"metadata": {"camera": "cam0", "kind": "points"},
-                                                                 "features": tracked})
+    out = write_points(str(tmp_path / "points.csv"), data, {"metadata": {**meta, "kind": "points"},
+                                                            "features": tracked})
     assert read_csv(out[0], list(TRACKS2D)).status.tolist() == ["tracked", "corrected"]
-    import pytest
-
     with pytest.raises(ValueError, match="only points layers of a hairlab session"):
         write_points(str(tmp_path / "x.csv"), data, {"metadata": {}, "features": pd.DataFrame()})

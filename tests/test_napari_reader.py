@@ -1,4 +1,4 @@
-"""The plugin's reader in a real viewer (virtual display): every camera, lazily, on one time slider."""
+"""The plugin's reader in a real viewer (virtual display): every camera in one lazy mosaic, one slider."""
 
 import numpy as np
 import pandas as pd
@@ -7,50 +7,50 @@ import pytest
 napari = pytest.importorskip("napari")
 
 
-def test_session_opens_as_a_grid_of_lazy_cameras(make_napari_viewer, ran_capture, tmp_path):
+def test_session_opens_as_one_mosaic_of_lazy_cameras(make_napari_viewer, ran_capture, tmp_path):
     from hairlab.detect import dye_labels
     from hairlab.session import Session
     from hairlab.video import VideoReader
-    from napari_hairlab._lazy import StripeLabels, VideoArray
+    from napari_hairlab._layers import layers_of, layout_of, zoom_to_camera
 
     s = Session(ran_capture["session"])
     viewer = make_napari_viewer()
     viewer.open(str(ran_capture["session"]), plugin="napari-hairlab")
     cams = s.config.cameras
-    assert len(viewer.layers) == 5 * len(cams)  # video, stripes, names, tracked points, trajectories
-    images = [l for l in viewer.layers if isinstance(l.data, VideoArray)]
-    labels = [l for l in viewer.layers if isinstance(l.data, StripeLabels)]
-    points = [l for l in viewer.layers if l.name.endswith(" points")]
-    names = [l for l in viewer.layers if l.name.endswith(" labels")]
-    tracks = [l for l in viewer.layers if l.name.endswith(" tracks")]
-    assert [l.name for l in images] == cams and len(labels) == len(points) == len(names) == len(tracks) == len(cams)
-    lab = s.labels()
-    assert sum(len(l.data) for l in names) == len(lab)
-    assert all(type(l).__name__ == "Tracks" for l in tracks)
+    layers = layers_of(viewer)
+    assert set(layers) == {"video", "stripes", "tracks", "names", "points"}  # five layers for eight cameras
+    video, stripes, points = layers["video"], layers["stripes"], layers["points"]
+    assert video.multiscale and stripes.multiscale and len(video.data) >= 1
+    lay = layout_of(viewer)
+    assert lay.cameras == tuple(cams) and len({tuple(o) for o in lay.offsets}) == len(cams)
     t2 = pd.read_parquet(s.output("tracks2d"))
-    cam2_seen = t2[(t2.camera == "cam2") & t2.x.notna()]
-    assert len(tracks[cams.index("cam2")].data) == len(cam2_seen)
-    assert set(tracks[cams.index("cam2")].features.dye) <= {0.0, 1.0, 2.0}
-    # nothing decoded up front beyond what is on screen
-    assert all(len(l.data._cache) <= 2 for l in images)
-    # one slider for all; cameras side by side
+    assert len(points.data) == t2.x.notna().sum() and set(points.features.camera) == set(cams)
+    assert len(layers["names"].data) == len(s.labels())
+    assert set(layers["tracks"].features.dye) <= {0.0, 1.0, 2.0}
+    # one slider for all, starting at 0; frame-accurate where napari looks
     assert viewer.dims.range[0].stop == s.n_frames - 1
-    offsets = {tuple(np.round(l.translate[1:])) for l in images}
-    assert len(offsets) == len(cams)
+    full = video.data[0]
     viewer.dims.set_current_step(0, 7)
     with VideoReader(s.video_path("cam2")) as r:
         want = r.read(7)
-    cam2 = images[cams.index("cam2")]
-    np.testing.assert_array_equal(cam2.data[7], want)  # frame-accurate
-    np.testing.assert_array_equal(labels[cams.index("cam2")].data[7],
-                                  dye_labels(want, background=labels[cams.index("cam2")].data.background,
-                                             options=s.config.detect,
-                                             color_model=labels[cams.index("cam2")].data.color_model))
-    assert labels[cams.index("cam2")].data.color_model is not None  # as detection learnt it
-    p = points[cams.index("cam2")]
-    assert {"strand", "stripe", "status", "confidence"} <= set(p.features.columns)
-    hollow = p.features.status.to_numpy() == "predicted"
-    assert (p.face_color[hollow, 3] == 0).all() and (p.face_color[~hollow, 3] > 0).all()
+    i = cams.index("cam2")
+    (ty, tx), (h, w) = lay.offsets[i], lay.sizes[i]
+    np.testing.assert_array_equal(full[7, ty:ty + h, tx:tx + w], want)
+    src = stripes.data[0].sources[i]
+    np.testing.assert_array_equal(stripes.data[0][7, ty:ty + h, tx:tx + w],
+                                  dye_labels(want, background=src.background, options=s.config.detect,
+                                             color_model=src.color_model))
+    assert src.color_model is not None  # as detection learnt it
+    # zoomed on one camera, only that camera is decoded for a new frame
+    zoom_to_camera(viewer, "cam5")
+    for level in video.data:
+        level._tiles.clear()
+    decoded = [len(src._cache) for src in full.sources]
+    viewer.dims.set_current_step(0, 9)
+    grew = [len(src._cache) - n for src, n in zip(full.sources, decoded)]
+    assert grew[cams.index("cam5")] >= 1 and sum(grew) <= 2  # cam5 (and a neighbour the view touches)
+    hollow = points.features.status.to_numpy() == "predicted"
+    assert (points.face_color[hollow, 3] == 0).all() and (points.face_color[~hollow, 3] > 0).all()
     shot = viewer.screenshot(str(tmp_path / "viewer.png"), canvas_only=True)
     assert shot.std() > 10  # the videos are drawn
 
@@ -69,3 +69,26 @@ def test_lazy_video_reads_forward_without_seeking(small_capture):
     np.testing.assert_array_equal(v[2:4, 10:20, 5], np.stack([frames[2], frames[3]])[:, 10:20, 5])
     with pytest.raises(TypeError):
         np.asarray(v)
+
+
+def test_mosaic_levels_compose_only_what_is_asked(small_capture):
+    from napari_hairlab._lazy import Mosaic, VideoArray, mosaic_levels
+    from napari_hairlab.convert import Layout
+
+    paths = [small_capture["session"] / "videos" / f"cam{i}.mp4" for i in range(3)]
+    videos = [VideoArray(p) for p in paths]
+    lay = Layout.grid(["a", "b", "c"], [v.shape[1:3] for v in videos], columns=2)
+    full = Mosaic(videos, lay.offsets, lay.shape, fill=60)
+    assert full.shape == (videos[0].shape[0], *lay.shape, 3)
+    box = full[4, 10:50, lay.offsets[1, 1] - 5:lay.offsets[1, 1] + 20]
+    np.testing.assert_array_equal(box[:, :5], 60)  # the gap
+    np.testing.assert_array_equal(box[:, 5:], videos[1][4][10:50, :20])
+    assert len(videos[2]._cache) == 0  # camera c was not in the box: not decoded
+    crop = full[:, 10:50, 0:30]  # napari crops first, then picks the frame
+    np.testing.assert_array_equal(crop[4], videos[0][4][10:50, :30])
+    levels = mosaic_levels(videos, lay.offsets, lay.shape, smallest=500)
+    assert [m.factor for m in levels] == [1, 2] and levels[1].shape[1:3] == (-(-lay.shape[0] // 2), -(-lay.shape[1] // 2))
+    small = levels[1][4]
+    assert small.shape == levels[1].shape[1:] and abs(float(small[:90, :160].mean()) - float(videos[0][4].mean())) < 3
+    with pytest.raises(TypeError):
+        np.asarray(full)

@@ -235,6 +235,28 @@ def test_a_correction_holds_and_is_retracked_like_a_full_run(tracked_small, smal
     pd.testing.assert_frame_equal(full.reset_index(drop=True), after.reset_index(drop=True))
 
 
+def test_set_corrections_takes_a_correction_back_as_if_it_never_was(tracked_small):
+    from hairlab.track import make_tracker
+
+    s, det, kw = tracked_small
+    trk = make_tracker(det, s.labels(), **kw)
+    trk.run()
+    before = trk.tracks()
+    ok = before[(before.status == "tracked") & (before.frame == 6)].iloc[3]
+    moved = pd.DataFrame([{"camera": ok.camera, "frame": 6, "strand": ok.strand, "stripe": int(ok.stripe),
+                           "x": ok.x + 6.0, "y": ok.y, "lost": False},
+                          {"camera": ok.camera, "frame": 8, "strand": ok.strand, "stripe": int(ok.stripe),
+                           "x": np.nan, "y": np.nan, "lost": True}])
+    changed = trk.set_corrections(moved)
+    assert changed.frame.min() == 6 and (trk.tracks().status == "corrected").sum() == 2
+    assert not len(trk.set_corrections(moved))  # the same set again: nothing to redo
+    trk.set_corrections(moved.iloc[:1])  # the second is taken back
+    assert (trk.tracks().status == "corrected").sum() == 1
+    changed = trk.set_corrections(moved.iloc[:0])  # and the first (an undo)
+    assert changed.frame.min() == 6
+    pd.testing.assert_frame_equal(trk.tracks(), before)
+
+
 def test_a_lost_correction_and_the_nearest_tracker(tracked_small):
     s, det, kw = tracked_small
     labels = s.labels()

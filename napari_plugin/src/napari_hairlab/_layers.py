@@ -1,7 +1,10 @@
-"""Keep the viewer's layers in step with a :class:`~._state.SessionState` (and find things in them).
+"""Keep the viewer's layers in step with a :class:`~._state.SessionState`, and find things in them.
 
 Layers are updated in place (data, features, colours), so the user's layer settings
-(visibility, opacity, zoom) survive a retrack.
+(visibility, opacity, zoom) survive a retrack. Names are drawn by a small ``labels``
+layer that holds only the names that can be read at the current zoom and frame
+(:func:`~napari_hairlab.convert.thin_labels`), refreshed when the view, the frame or
+the edits change.
 """
 
 from __future__ import annotations
@@ -10,154 +13,331 @@ import warnings
 import weakref
 
 import numpy as np
+import pandas as pd
 
-from ._lazy import full_resolution
-from ._reader import labels_kwargs, labels_layer, points_kwargs, points_layer, tracks_kwargs, tracks_layer
-from .convert import labels_to_points, tracks_to_points, tracks_to_tracks_layer
+from ._reader import meta, names_kwargs, names_layer, points_kwargs, points_layer, tracks_kwargs, tracks_layer
+from .convert import Layout, LOW_CONFIDENCE, labels_to_points, thin_labels, tracks_to_points, tracks_to_tracks_layer
 
-__all__ = ["camera_layers", "camera_at", "world_point", "refresh_labels", "refresh_tracks", "find_point"]
+__all__ = ["layers_of", "layout_of", "camera_at", "world_point", "refresh_names", "refresh_tracks",
+           "find_point", "follow_state", "ensure_marks", "tracks_payload", "update_text", "show_selection", "show_proposals", "zoom_to_camera",
+           "zoom_to_grid", "to_screen", "UI"]
 
-def camera_layers(viewer) -> dict[str, dict[str, object]]:
-    """camera -> {kind: layer} for the layers the reader (or these functions) made."""
-    out: dict[str, dict[str, object]] = {}
+#: per viewer: what the names' priorities depend on (selection, hover, recent edits, proposals)
+UI: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+_TEXT = {"string": "{label}", "size": 9, "color": (0.05, 0.05, 0.05, 1.0), "anchor": "upper_left",
+         "translation": (0, -3, 5)}
+#: a name's box on screen (px): about six characters of the text above
+TEXT_BOX = (54.0, 13.0)
+
+
+def ui(viewer) -> dict:
+    got = UI.get(viewer)
+    if got is None:
+        got = UI[viewer] = {"selected": [], "hover": None, "recent": [], "proposals": None, "texts": True}
+    return got
+
+
+def layers_of(viewer) -> dict[str, object]:
+    """kind -> layer for the layers the reader (or these functions) made."""
+    return {layer.metadata["kind"]: layer for layer in viewer.layers
+            if layer.metadata.get("hairlab_session") and layer.metadata.get("kind")}
+
+
+def layout_of(viewer) -> Layout | None:
     for layer in viewer.layers:
-        cam, kind = layer.metadata.get("camera"), layer.metadata.get("kind")
-        if cam and kind:
-            out.setdefault(cam, {})[kind] = layer
-    return out
-
-
-def camera_at(viewer, position) -> tuple[str, float, float] | None:
-    """The camera under a world `position` (frame, y, x) and the pixel (x, y) there; None if on no camera."""
-    for cam, layers in camera_layers(viewer).items():
-        video = layers.get("video")
-        if video is None:
-            continue
-        d = np.asarray(video.world_to_data(position), float)
-        h, w = full_resolution(video).shape[1:3]
-        if 0 <= d[-2] < h and 0 <= d[-1] < w:
-            return cam, float(d[-1]), float(d[-2])
+        if "layout" in layer.metadata:
+            return Layout.from_dict(layer.metadata["layout"])
     return None
 
 
+def camera_at(viewer, position) -> tuple[str, float, float] | None:
+    """The camera under a world `position` (frame, row, col) and the pixel (x, y) there; None if on no camera."""
+    lay = layout_of(viewer)
+    if lay is None:
+        return None
+    cam, x, y = lay.locate(position[-2], position[-1])
+    return (lay.cameras[int(cam[0])], float(x[0]), float(y[0])) if cam[0] >= 0 else None
+
+
 def world_point(viewer, camera: str, x: float, y: float, frame: int) -> np.ndarray:
-    """World (frame, y, x) of pixel (`x`, `y`) of `camera`."""
-    video = camera_layers(viewer)[camera]["video"]
-    return np.asarray(video.data_to_world((frame, y, x)), float)
+    """World (frame, row, col) of pixel (`x`, `y`) of `camera`."""
+    r, c = layout_of(viewer).to_mosaic([camera], [x], [y])
+    return np.array([float(frame), r[0], c[0]])
 
 
 def _set_points(layer, data, kwargs) -> None:
     # data first (it resizes features), then the features and colours that go with it
-    layer.data = data
-    layer.features = kwargs["features"]
-    if len(data):
-        layer.face_color = kwargs["face_color"]
-        layer.border_color = kwargs["border_color"]
+    with layer.events.blocker_all():
+        layer.data = data
+        layer.features = kwargs["features"]
+        if len(data):
+            layer.face_color = kwargs["face_color"]
+            layer.border_color = kwargs["border_color"]
+            layer.symbol = kwargs["symbol"]
     layer.refresh()
 
 
-def refresh_labels(viewer, state) -> None:
-    """Each camera's ``labels`` layer shows the state's first-frame names."""
-    for cam, layers in camera_layers(viewer).items():
-        layer = layers.get("labels")
-        data, feats = labels_to_points(state.labels, cam)
-        kw = labels_kwargs(feats, state.colors)
-        if layer is None:
-            viewer.add_points(data, **labels_layer(cam, state.root, layers["video"].translate, feats, state.colors))
-        else:
-            _set_points(layer, data, kw)
+def _add(viewer, data, kwargs, kind: str):
+    # above the cameras and their stripes, below the marks the widgets add
+    layer = viewer.add_points(data, **kwargs) if kind != "tracks" else viewer.add_tracks(data, **kwargs)
+    order = ["video", "stripes", "tracks", "names", "points", "proposals", "labels", "selection"]
+    want = sorted(range(len(viewer.layers)), key=lambda i: order.index(viewer.layers[i].metadata.get("kind"))
+                  if viewer.layers[i].metadata.get("kind") in order else len(order))
+    if want != list(range(len(viewer.layers))):
+        viewer.layers.move_multiple(want, 0)
+    return layer
 
 
-def refresh_tracks(viewer, state, *, guard=None) -> None:
-    """Each camera's ``points`` and ``tracks`` layers show the state's tracks (made if missing).
+def refresh_names(viewer, state) -> None:
+    """The ``names`` layer shows the state's first-frame names."""
+    lay = layout_of(viewer)
+    data, feats = labels_to_points(state.labels, lay)
+    layer = layers_of(viewer).get("names")
+    if layer is None:
+        _add(viewer, data, names_layer(state.root, lay, feats, state.colors), "names")
+    else:
+        _set_points(layer, data, names_kwargs(feats, state.colors))
 
-    `guard`: a context manager entered while layer data is replaced (so edit handlers ignore it).
+
+def tracks_payload(tracks, layout: Layout, points, stripe_colors) -> dict:
+    """What the ``points`` and ``tracks`` layers need to show `tracks`: pure conversions, so a worker
+    thread can make them and the UI thread only hands them over."""
+    data, feats = tracks_to_points(tracks, layout)
+    tdata, tfeats = tracks_to_tracks_layer(tracks, layout, points)
+    return {"points": (data, feats, points_kwargs(feats, stripe_colors)),
+            "tracks": (tdata, tfeats, tracks_kwargs(tfeats, stripe_colors)["features"])}
+
+
+def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda fn: fn()) -> None:
+    """The ``points`` and ``tracks`` layers show the state's tracks (made if missing).
+
+    `payload`: from :func:`tracks_payload` (made here if not given); `later(fn)` runs the
+    trajectories' update at the next turn of the event loop, so no turn does both.
     """
-    import contextlib
-
     if state.tracks is None:
         return
-    guard = guard or contextlib.nullcontext
-    for cam, layers in camera_layers(viewer).items():
-        video = layers.get("video")
-        if video is None:
-            continue
-        data, feats = tracks_to_points(state.tracks, cam)
-        kw = points_kwargs(feats, state.colors)
-        with guard():
-            if "points" in layers:
-                _set_points(layers["points"], data, kw)
-            else:
-                if "labels" in layers:  # the tracked points show the names from now on
-                    layers["labels"].visible = False
-                viewer.add_points(data, **points_layer(cam, state.root, video.translate, feats, state.colors))
-        tdata, tfeats = tracks_to_tracks_layer(state.tracks, cam, state.points)
-        if not len(tdata):
-            continue
-        if "tracks" in layers:
-            t = layers["tracks"]
-            with warnings.catch_warnings():  # new data drops the features for a moment: napari warns
-                warnings.simplefilter("ignore", UserWarning)
-                t.data = tdata
-            t.features = tracks_kwargs(tfeats, state.colors)["features"]
-            t.color_by = "dye"
-        else:
-            viewer.add_tracks(tdata, **tracks_layer(cam, state.root, video.translate, tfeats, state.colors))
+    lay, have = layout_of(viewer), layers_of(viewer)
+    payload = payload or tracks_payload(state.tracks, lay, state.points, state.colors)
+    data, feats, kw = payload["points"]
+    if "points" in have:
+        _set_points(have["points"], data, kw)
+    else:
+        if "names" in have:  # the tracked points show the names from now on
+            have["names"].visible = False
+        _add(viewer, data, points_layer(state.root, lay, feats, state.colors), "points")
+    tdata, tfeats, tkw = payload["tracks"]
+    if not len(tdata):
+        return
+    if "tracks" not in have:
+        _add(viewer, tdata, tracks_layer(state.root, lay, tfeats, state.colors), "tracks")
+        return
+
+    def trajectories():
+        t = layers_of(viewer).get("tracks")
+        if t is None:
+            return
+        with warnings.catch_warnings():  # new data drops the features for a moment: napari warns
+            warnings.simplefilter("ignore", UserWarning)
+            t.data = tdata
+        t.features = tkw
+        t.color_by = "dye"
+
+    later(trajectories)
 
 
-def find_point(layer, frame: int, strand: str, stripe: int) -> int | None:
-    """Index of (`strand`, `stripe`) at `frame` in a ``points`` or ``labels`` layer; None if absent."""
+def find_point(layer, frame: int, camera: str, strand: str, stripe: int) -> int | None:
+    """Index of (`camera`, `strand`, `stripe`) at `frame` in a ``points`` or ``names`` layer; None if absent."""
     if not len(layer.data):
         return None
     f = layer.features
-    hit = np.flatnonzero((np.rint(layer.data[:, 0]) == frame) & (f.strand.astype(str).to_numpy() == strand)
-                         & (f.stripe.astype(int).to_numpy() == int(stripe)))
+    hit = np.flatnonzero((np.rint(layer.data[:, 0]) == frame) & (f.camera.astype(str).to_numpy() == camera)
+                         & (f.strand.astype(str).to_numpy() == strand) & (f.stripe.astype(int).to_numpy() == int(stripe)))
     return int(hit[0]) if len(hit) else None
 
 
-_FOLLOWING: "weakref.WeakSet" = weakref.WeakSet()
+# -- marks the widgets put on top ------------------------------------------------------------
+#: the marks' layers: a ring of one colour with a dark outline, so it shows on the backdrop and on every dye
+MARK_STYLE = {
+    "proposals": {"size": 17, "face_color": "magenta", "canvas_size_limits": (13, 26)},
+    "selection": {"size": 24, "face_color": "#ffd900", "canvas_size_limits": (20, 36)},
+}
 
-#: names are drawn only when a camera is at least this wide on screen (smaller, they are unreadable)
-TEXT_MIN_SCREEN_WIDTH = 420
+
+def ensure_marks(viewer) -> None:
+    """Make the layers of the marks (proposals, selection) and of the names' texts, if missing."""
+    have = layers_of(viewer)
+    lay = layout_of(viewer)
+    if lay is None:
+        return
+    root = next(iter(have.values())).metadata["hairlab_session"]
+    active = viewer.layers.selection.active
+    for kind, style in MARK_STYLE.items():
+        if kind not in have:
+            _add(viewer, np.empty((0, 3)), {"name": kind, "symbol": "ring", "border_width": 0.12,
+                                            "border_color": "#0d0d0d", **style,
+                                            "metadata": meta(root, kind, lay)}, kind)
+    if "labels" not in have:
+        _add(viewer, np.empty((0, 3)), {"name": "names (text)", "size": 1, "face_color": "transparent",
+                                        "border_width": 0, "text": _TEXT,
+                                        "features": pd.DataFrame({"label": pd.Series(dtype=str)}),
+                                        "metadata": meta(root, "labels", lay)}, "labels")
+    if active is not None:  # adding a layer makes it the active one: keep the user's
+        viewer.layers.selection.active = active
 
 
+def _set_marks(viewer, kind: str, data: np.ndarray) -> None:
+    layer = layers_of(viewer)[kind]
+    if len(data) or len(layer.data):
+        layer.data = data.reshape(-1, 3)
+
+
+def show_selection(viewer, items: list[tuple[str, int, float, float]]) -> None:
+    """Ring the selected points ((camera, frame, x, y) each) in yellow."""
+    u = ui(viewer)
+    u["selected_xy"] = [world_point(viewer, c, x, y, f) for c, f, x, y in items if np.isfinite([x, y]).all()]
+    _set_marks(viewer, "selection", np.array(u["selected_xy"]))
+
+
+def show_proposals(viewer, rows: pd.DataFrame | None) -> None:
+    """Show proposed names (LABELS rows; NaN x, y are "not visible") as magenta rings, or none."""
+    ui(viewer)["proposals"] = rows
+    seen = rows[rows.x.notna()] if rows is not None and len(rows) else None
+    if seen is None or not len(seen):
+        data = np.empty((0, 3))
+    else:
+        r, c = layout_of(viewer).to_mosaic(seen.camera.to_numpy(), seen.x.to_numpy(float), seen.y.to_numpy(float))
+        data = np.c_[seen.frame.to_numpy(float), r, c]
+    _set_marks(viewer, "proposals", data)
+
+
+# -- names that can be read --------------------------------------------------------------------
 def _view(viewer):
     scene = getattr(viewer, "scene", None)  # napari >= 0.9
     return scene.camera if scene is not None else viewer.camera
 
 
+def _candidates(viewer, frame: int) -> pd.DataFrame:
+    """The points whose names could be drawn at `frame`: camera, strand, stripe, row, col, priority."""
+    u, have = ui(viewer), layers_of(viewer)
+    parts = []
+    src = have.get("points") if "points" in have and have["points"].visible else have.get("names")
+    if src is not None and len(src.data):
+        at = np.rint(src.data[:, 0]) == frame
+        f = src.features[at]
+        pr = np.where(f.stripe.to_numpy() == 0, 50.0, 0.0) - f.stripe.to_numpy()  # roots name their strands
+        if "confidence" in f:
+            pr = pr + np.where((f.status.to_numpy() == "tracked") & (f.confidence.to_numpy() < LOW_CONFIDENCE),
+                               300.0, 0.0)
+        parts.append(pd.DataFrame({"camera": f.camera.to_numpy(), "strand": f.strand.to_numpy(),
+                                   "stripe": f.stripe.to_numpy(), "row": src.data[at, 1], "col": src.data[at, 2],
+                                   "priority": pr, "suffix": ""}))
+    prop = u.get("proposals")
+    if prop is not None and len(prop):
+        p = prop[prop.x.notna() & (prop.frame == frame)]
+        if len(p):
+            r, c = layout_of(viewer).to_mosaic(p.camera.to_numpy(), p.x.to_numpy(float), p.y.to_numpy(float))
+            parts.append(pd.DataFrame({"camera": p.camera.to_numpy(), "strand": p.strand.to_numpy(),
+                                       "stripe": p.stripe.to_numpy(), "row": r, "col": c, "priority": 400.0,
+                                       "suffix": "?"}))
+    if not parts:
+        return pd.DataFrame(columns=["camera", "strand", "stripe", "row", "col", "priority", "suffix"])
+    out = pd.concat(parts, ignore_index=True)
+    recent = set(u.get("recent", []))
+    if recent:
+        out.loc[[k in recent for k in zip(out.camera, out.strand, out.stripe)], "priority"] += 200.0
+    for key, bonus in ((u.get("hover"), 500.0),):
+        if key is not None:
+            out.loc[(out.camera == key[0]) & (out.strand == key[1]) & (out.stripe == key[2]), "priority"] += bonus
+    for xy in u.get("selected_xy", []):
+        if int(round(xy[0])) == frame:
+            out.loc[np.hypot(out.row - xy[1], out.col - xy[2]) < 1.0, "priority"] += 1000.0
+    return out
+
+
 def update_text(viewer) -> None:
-    """Show the names of the camera at the centre of the view, when it is large enough to read them.
-
-    Drawing text is the dearest part of a redraw, and text over a camera shown a few
-    hundred pixels wide is unreadable: the other cameras go without.
-    """
-    cam_model = _view(viewer)
-    cy, cx = np.asarray(cam_model.center, float)[-2:]
-    for cam, layers in camera_layers(viewer).items():
-        video = layers.get("video")
-        if video is None:
-            continue
-        h, w = full_resolution(video).shape[1:3]
-        ty, tx = np.asarray(video.translate, float)[-2:]
-        central = ty <= cy < ty + h and tx <= cx < tx + w
-        readable = cam_model.zoom * w >= TEXT_MIN_SCREEN_WIDTH
-        tracked = "points" in layers
-        for kind in ("points", "labels"):
-            layer = layers.get(kind)
-            if layer is not None:
-                want = central and readable and (kind == "points" or not tracked)
-                if layer.text.visible != want:
-                    layer.text.visible = want
-
-
-def follow_view(viewer) -> None:
-    """Keep :func:`update_text` in step with the view (once per viewer)."""
-    if viewer in _FOLLOWING:
+    """Draw the names that can be read at this zoom and frame, most important first, none overlapping."""
+    have = layers_of(viewer)
+    if not have or layout_of(viewer) is None:
         return
-    _FOLLOWING.add(viewer)
-    cam_model = _view(viewer)
-    cam_model.events.zoom.connect(lambda e: update_text(viewer))
-    cam_model.events.center.connect(lambda e: update_text(viewer))
-    viewer.layers.events.inserted.connect(lambda e: update_text(viewer))
-    update_text(viewer)
+    u = ui(viewer)
+    frame = int(viewer.dims.current_step[0]) if viewer.dims.ndim else 0
+    cand = _candidates(viewer, frame) if u["texts"] else _candidates(viewer, frame).iloc[:0]
+    zoom = float(_view(viewer).zoom)
+    keep = thin_labels(cand.row.to_numpy(float), cand.col.to_numpy(float), cand.priority.to_numpy(float),
+                       width=TEXT_BOX[0] / zoom, height=TEXT_BOX[1] / zoom)
+    shown = cand[keep]
+    layer = have.get("labels")
+    if layer is None:
+        return
+    data = np.c_[np.full(len(shown), float(frame)), shown.row.to_numpy(float), shown.col.to_numpy(float)]
+    labels = [f"{s}:{j}{x}" for s, j, x in zip(shown.strand, shown.stripe, shown.suffix)]
+    with layer.events.blocker_all():
+        layer.data = data.reshape(-1, 3)
+        layer.features = pd.DataFrame({"label": pd.Series(labels, dtype=str)})
+    layer.text.refresh(layer.features)
+    layer.refresh()
+
+
+def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
+    """Keep the layers in step with `state`, and the names with the view (once per viewer and state).
+
+    `later(fn, key=...)`: runs `fn` soon, once per `key` however often it is asked within one
+    turn of the event loop (the names are redrawn once per action, not once per change).
+    """
+    ref = weakref.ref(viewer)
+
+    def texts(*_):
+        if ref() is not None:
+            later(lambda: update_text(ref()) if ref() is not None else None, key="texts")
+
+    def on(fn):
+        def run(*a):
+            if ref() is not None:
+                fn(ref(), *a)
+                texts()
+        return run
+
+    ensure_marks(viewer)
+    state.labels_changed.connect(on(lambda v: refresh_names(v, state)))
+    state.tracks_changed.connect(on(lambda v, frames, payload=None: refresh_tracks(v, state, payload, later=later)))
+    layers_of(viewer)["proposals"].events.data.connect(texts)
+    _view(viewer).events.zoom.connect(texts)
+    viewer.dims.events.current_step.connect(texts)
+
+
+# -- views -------------------------------------------------------------------------------------
+def _canvas_size(viewer) -> tuple[float, float]:
+    """Height, width of the canvas in screen pixels."""
+    canvas = getattr(viewer, "canvas", None)  # napari >= 0.9
+    size = canvas.size if canvas is not None else getattr(viewer, "_canvas_size", (600, 800))
+    return float(size[0]), float(size[1])
+
+
+def to_screen(viewer, rows, cols) -> tuple[np.ndarray, np.ndarray]:
+    """Canvas pixels (x right, y down) of world positions (`rows`, `cols`) in the 2D view."""
+    cam = _view(viewer)
+    h, w = _canvas_size(viewer)
+    cy, cx = np.asarray(cam.center, float)[-2:]
+    return (np.asarray(cols, float) - cx) * cam.zoom + w / 2, (np.asarray(rows, float) - cy) * cam.zoom + h / 2
+
+
+def zoom_to_camera(viewer, camera: str | list[str]) -> None:
+    """Fill the canvas with one camera (or the box round several)."""
+    lay = layout_of(viewer)
+    i = lay.index([camera] if isinstance(camera, str) else camera)
+    lo, hi = lay.offsets[i].min(axis=0), (lay.offsets[i] + lay.sizes[i]).max(axis=0)
+    (h, w), (ch, cw) = hi - lo, _canvas_size(viewer)
+    cam = _view(viewer)
+    cam.center = tuple((lo + hi) / 2)
+    cam.zoom = 0.98 * min(ch / h, cw / w)
+
+
+def zoom_to_grid(viewer) -> None:
+    """Every camera in view."""
+    lay = layout_of(viewer)
+    h, w = lay.shape
+    ch, cw = _canvas_size(viewer)
+    cam = _view(viewer)
+    cam.center = (h / 2, w / 2)
+    cam.zoom = 0.97 * min(ch / h, cw / w)

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 from collections import OrderedDict
 
+import cv2
 import numpy as np
 
 from hairlab.config import DetectConfig
 from hairlab.detect import background_plate, dye_labels
 from hairlab.video import VideoReader
 
-__all__ = ["VideoArray", "StripeLabels", "full_resolution"]
+__all__ = ["VideoArray", "StripeLabels", "Mosaic", "mosaic_levels", "full_resolution"]
 
 
 class _FrameSource:
@@ -125,6 +126,136 @@ class StripeLabels(_FrameSource):
     def _make(self, index: int) -> np.ndarray:
         return dye_labels(self.video.frame(index), background=self.background, options=self.options,
                           color_model=self.color_model)
+
+
+class Mosaic:
+    """Every camera's frame of one kind side by side, as one lazy (F, H, W[, 3]) array at 1/`factor` scale.
+
+    napari shows all cameras as one layer per kind (one slice, one texture, one
+    thumbnail instead of one per camera), and as a multiscale pyramid of these:
+    at grid zoom it asks for the small levels, zoomed in for the visible part of the
+    full one. Only the cameras a request overlaps are decoded (or detected).
+
+    Parameters
+    ----------
+    sources : list of _FrameSource
+        Per camera, its frames at full resolution ((F, h, w[, 3]) each).
+    offsets : (C, 2) int array
+        Row, column of each camera's top-left corner in the full-resolution mosaic;
+        multiples of `factor`.
+    shape : (int, int)
+        Height, width of the full-resolution mosaic.
+    factor : int
+        Downsampling of this level (1 = full resolution).
+    fill : int
+        Value between the cameras.
+    cache : int
+        Downsampled camera frames kept.
+    """
+
+    def __init__(self, sources, offsets, shape, *, factor: int = 1, fill: int = 0, cache: int = 64):
+        self.sources, self.factor, self.fill = list(sources), int(factor), fill
+        self.offsets = np.asarray(offsets, int) // self.factor
+        first = self.sources[0]
+        self.dtype = first.dtype
+        tail = tuple(first.shape[3:])
+        h, w = (-(-int(v) // self.factor) for v in shape)
+        self.shape = (first.shape[0], h, w, *tail)
+        self.ndim = len(self.shape)
+        self._tiles: OrderedDict = OrderedDict()
+        self._cache_size = cache
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    @property
+    def size(self) -> int:
+        return int(np.prod(self.shape))
+
+    def tile(self, camera: int, frame: int) -> np.ndarray:
+        """Camera `camera`'s frame `frame` at this level's scale (cached)."""
+        key = (camera, int(frame))
+        if key in self._tiles:
+            self._tiles.move_to_end(key)
+            return self._tiles[key]
+        img = self.sources[camera].frame(frame)
+        if self.factor > 1:
+            f = self.factor
+            if img.ndim == 3:  # a picture: average, as a screen would show it
+                img = cv2.resize(img, (-(-img.shape[1] // f), -(-img.shape[0] // f)), interpolation=cv2.INTER_AREA)
+            else:  # region codes: no averaging of codes
+                img = np.ascontiguousarray(img[::f, ::f])
+        self._tiles[key] = img
+        while len(self._tiles) > self._cache_size:
+            self._tiles.popitem(last=False)
+        return img
+
+    def compose(self, frame: int, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
+        """The mosaic of `frame` in the box `rows` x `cols` (step 1)."""
+        y0, y1, _ = rows.indices(self.shape[1])
+        x0, x1, _ = cols.indices(self.shape[2])
+        out = np.full((max(y1 - y0, 0), max(x1 - x0, 0), *self.shape[3:]), self.fill, self.dtype)
+        for c, (ty, tx) in enumerate(self.offsets):
+            th, tw = (-(-int(v) // self.factor) for v in self.sources[c].shape[1:3])
+            a0, a1, b0, b1 = max(y0, ty), min(y1, ty + th), max(x0, tx), min(x1, tx + tw)
+            if a0 < a1 and b0 < b1:  # only the cameras the box shows are decoded
+                out[a0 - y0:a1 - y0, b0 - x0:b1 - x0] = self.tile(c, frame)[a0 - ty:a1 - ty, b0 - tx:b1 - tx]
+        return out
+
+    def __getitem__(self, key):
+        key = key if isinstance(key, tuple) else (key,)
+        key = key + (slice(None),) * (self.ndim - len(key))
+        first, rows, cols, rest = key[0], key[1], key[2], key[3:]
+        if isinstance(first, (int, np.integer)) and isinstance(rows, slice) and isinstance(cols, slice) \
+                and rows.step in (None, 1) and cols.step in (None, 1):
+            return self.compose(int(first), rows, cols)[(slice(None), slice(None), *rest)]
+        if isinstance(first, slice) and first == slice(None) and not any(_cuts(r) for r in rest):
+            return _Crop(self, rows, cols)  # napari crops to the view first, then picks the frame
+        frames = [int(first)] if isinstance(first, (int, np.integer)) else \
+            (range(*first.indices(self.shape[0])) if isinstance(first, slice) else np.asarray(first).ravel())
+        stack = np.stack([self.compose(f) for f in frames]) if len(frames) else \
+            np.empty((0, *self.shape[1:]), self.dtype)
+        return stack[(slice(None), rows, cols, *rest)][0 if isinstance(first, (int, np.integer)) else slice(None)]
+
+    def __array__(self, dtype=None, copy=None):
+        raise TypeError("a lazily composed mosaic has no whole-array form; index it by frame")
+
+
+def _cuts(s) -> bool:
+    return not (isinstance(s, slice) and s == slice(None))
+
+
+class _Crop:
+    """A box of a :class:`Mosaic`, still lazy in time: indexing a frame composes just that box."""
+
+    def __init__(self, mosaic: Mosaic, rows: slice, cols: slice):
+        self.mosaic = mosaic
+        y0, y1, _ = rows.indices(mosaic.shape[1])
+        x0, x1, _ = cols.indices(mosaic.shape[2])
+        self.rows, self.cols = slice(y0, max(y0, y1)), slice(x0, max(x0, x1))
+        self.dtype = mosaic.dtype
+        self.shape = (mosaic.shape[0], self.rows.stop - y0, self.cols.stop - x0, *mosaic.shape[3:])
+        self.ndim = len(self.shape)
+
+    def __getitem__(self, key):
+        key = key if isinstance(key, tuple) else (key,)
+        key = key + (slice(None),) * (self.ndim - len(key))
+        first = key[0]
+        if isinstance(first, (int, np.integer)):
+            return self.mosaic.compose(int(first), self.rows, self.cols)[key[1:]]
+        frames = range(*first.indices(self.shape[0])) if isinstance(first, slice) else np.asarray(first).ravel()
+        return np.stack([self.mosaic.compose(int(f), self.rows, self.cols) for f in frames])[(slice(None), *key[1:])]
+
+    def __array__(self, dtype=None, copy=None):
+        raise TypeError("a lazily composed mosaic has no whole-array form; index it by frame")
+
+
+def mosaic_levels(sources, offsets, shape, *, fill: int = 0, smallest: int = 2048) -> list[Mosaic]:
+    """A multiscale pyramid of :class:`Mosaic` levels (factors 1, 2, 4, ...) down to `smallest` px wide."""
+    levels = [Mosaic(sources, offsets, shape, fill=fill)]
+    while levels[-1].shape[2] > smallest and levels[-1].factor < 8:
+        levels.append(Mosaic(sources, offsets, shape, factor=levels[-1].factor * 2, fill=fill))
+    return levels
 
 
 def full_resolution(layer):

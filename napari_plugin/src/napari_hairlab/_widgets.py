@@ -1,19 +1,19 @@
-"""Thin widgets that wire napari to hairlab's API; the logic stays in hairlab.
+"""Thin Qt widgets and key bindings over the plugin's model; the logic stays in hairlab and :mod:`._state`.
 
-- :class:`NamingWidget`: choose a strand and stripe (or follow "next unnamed"), click it in any
-  camera; the click snaps to a detected stripe of its dye.
-- :class:`ReviewWidget`: the ranked review list (``output/review.csv``); "Next problem" jumps to
-  that camera and frame and selects the point.
-- :class:`CorrectionWidget`: drag a tracked point, or mark it lost; hairlab retracks from there
-  (:meth:`hairlab.track.MultiviewTracker.correct`) off the UI thread and the layers update.
+- :class:`Controller` (one per viewer): what the mouse and the keys do on the canvas, in
+  whichever camera the cursor is: click to name (and see the rest of the strand
+  proposed), drag a point to correct it, select, undo; runs retracking in a worker.
+- :class:`NamingWidget`: the naming target, the two cameras named, per camera named +
+  not visible against the total.
+- :class:`ReviewWidget`: the ranked review list (``output/review.csv``).
+- :class:`CorrectionWidget`: mark lost, retrack progress.
 - :class:`PipelineWidget`: run detect / track / triangulate / review / strands / export in a
   worker thread with a progress bar.
-- :class:`SaveWidget`: write ``labels/first_frame.csv`` and ``labels/corrections.csv`` (every
-  edit is also autosaved to ``labels/.autosave/``).
-- :class:`View3DWidget`: hairlab's pyvista 3D view at the current frame, in its own process.
-- :class:`HairlabWidget`: all of them as tabs of one dock.
+- :class:`SaveWidget`, :class:`View3DWidget`, :class:`HelpWidget` (keys and marks).
+- :class:`HairlabWidget`: all of them as tabs of one dock, with one status line.
 
-All widgets of a viewer share one :class:`~napari_hairlab._state.SessionState`.
+Keys are napari actions (``napari-hairlab:...``, listed and rebindable in
+*Preferences > Shortcuts*), see :data:`KEYS`.
 """
 
 from __future__ import annotations
@@ -21,186 +21,838 @@ from __future__ import annotations
 import subprocess
 import sys
 import time
+import weakref
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 from qtpy.QtCore import QObject, QTimer, Signal
 from qtpy.QtWidgets import (QAbstractItemView, QCheckBox, QComboBox, QHBoxLayout, QHeaderView, QLabel, QListWidget,
-                            QProgressBar, QPushButton, QSpinBox, QTableWidget, QTableWidgetItem, QTabWidget,
-                            QVBoxLayout, QWidget)
+                            QProgressBar, QPushButton, QTableWidget, QTableWidgetItem, QTabWidget, QVBoxLayout,
+                            QWidget)
 
-from hairlab.labels import next_unnamed, snap_click, unnamed
+from hairlab.errors import HairlabError
+from hairlab.labels import next_unnamed
 
 from ._lazy import full_resolution
-from ._layers import camera_at, camera_layers, find_point, world_point
-from ._state import session_of, state_for
+from ._layers import (camera_at, follow_state, layers_of, layout_of, show_proposals, show_selection,
+                      tracks_payload, ui, update_text, world_point, zoom_to_camera, zoom_to_grid)
+from ._state import drop_position, session_of, state_for
+from .convert import MARKS
 
-__all__ = ["NamingWidget", "ReviewWidget", "CorrectionWidget", "PipelineWidget", "SaveWidget", "View3DWidget",
-           "HairlabWidget", "session_of"]
+__all__ = ["Controller", "NamingWidget", "ReviewWidget", "CorrectionWidget", "PipelineWidget", "SaveWidget",
+           "View3DWidget", "HelpWidget", "HairlabWidget", "KEYS", "session_of", "controller_for"]
 
 _NO_SESSION = "open a hairlab session first (File > Open Folder, or File > Open Sample > hairlab)"
+#: a press that moves less than this (screen px) is a click
+CLICK_PX = 4.0
+#: a press this close (screen px) to a point grabs it
+PICK_PX = 10.0
+
+#: action -> (default key, what it does); napari actions "napari-hairlab:<action>"
+KEYS = {
+    "undo": ("Ctrl+Z", "undo the last edit (naming, removing, not visible, moving, lost)"),
+    "redo": ("Ctrl+Shift+Z", "redo it"),
+    "accept": ("Enter", "accept the proposed names"),
+    "discard": ("Escape", "discard the proposed names / clear the selection"),
+    "next_problem": ("N", "next problem of the review list"),
+    "previous_problem": ("Shift+N", "previous problem"),
+    "mark_lost": ("L", "mark the selected point lost in this frame"),
+    "not_visible": ("H", "not visible here: the point under the cursor (or the target) in this camera"),
+    "delete": ("Delete", "remove the selected name, or mark the selected tracked point lost (also Backspace)"),
+    "next_frame": (".", "next frame"),
+    "previous_frame": (",", "previous frame"),
+    "next_unnamed": ("U", "next unnamed point in the camera under the cursor"),
+    "zoom": ("F", "zoom to the camera under the cursor; again: back to the grid"),
+    "toggle_names": ("T", "show or hide the names"),
+    "save": ("Ctrl+S", "save names and corrections"),
+}
+
+_CONTROLLERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
+def controller_for(viewer) -> "Controller":
+    """The viewer's one :class:`Controller` (made on first use)."""
+    c = _CONTROLLERS.get(viewer)
+    if c is None:
+        c = _CONTROLLERS[viewer] = Controller(viewer)
+    return c
+
+
+def _register_actions() -> None:
+    """Register the keys once per process as napari actions on the viewer (rebindable by the user)."""
+    from napari.components import ViewerModel
+    from napari.utils.action_manager import action_manager
+
+    for name, (key, what) in KEYS.items():
+        full = f"napari-hairlab:{name}"
+        if full in action_manager._actions:
+            continue
+
+        def command(viewer, name=name):
+            c = _CONTROLLERS.get(viewer)
+            if c is not None:
+                c.act(name)
+
+        action_manager.register_action(full, command, what, ViewerModel)
+        action_manager.bind_shortcut(full, key)
+    for key in ("Backspace",):
+        action_manager.bind_shortcut("napari-hairlab:delete", key)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0] if text else type(exc).__name__
+
+
+class Controller(QObject):
+    """What the mouse and keys do on the canvas of one viewer; widgets show its state.
+
+    Holds the UI state that is not the session's: the selected point, the naming target,
+    the proposed names waiting for Enter, the retrack worker.
+    """
+
+    message = Signal(str)     # one line for the dock's status
+    changed = Signal()        # target, selection, proposals or progress changed
+    busy = Signal(bool)       # a retrack runs
+
+    def __init__(self, viewer):
+        super().__init__()
+        self.viewer = viewer
+        self.state = None
+        self.naming = False
+        self.target: tuple[str, int] | None = None
+        self.pair: list[str] = []
+        self.selected: dict | None = None   # camera, frame, strand, stripe, x, y, kind
+        self.proposals: pd.DataFrame | None = None
+        self.review_index = -1
+        self.worker = None
+        self._retrack_again = False
+        self._zoomed: str | None = None
+        self._proposer = None
+        self._soon: dict = {}
+        _register_actions()
+        viewer.mouse_drag_callbacks.append(self._on_drag)
+        viewer.mouse_move_callbacks.append(self._on_move)
+        viewer.layers.events.inserted.connect(lambda *_: self.bind())
+        self.bind()
+
+    # -- session ---------------------------------------------------------------------------
+    def bind(self):
+        st = state_for(self.viewer)
+        if st is None or st is self.state:
+            return self.state
+        self.state = st
+        follow_state(self.viewer, st, later=self.later)
+        st.corrections_changed.connect(self._schedule_retrack)
+        st.labels_changed.connect(self.changed.emit)
+        st.history_changed.connect(self.changed.emit)
+        named = [c for c in st.cameras if st.progress(c)[0]]
+        self.pair = (named + [c for c in st.cameras if c not in named])[:2]
+        self.target = next_unnamed(st.labels, st.colors, self.pair[0]) if self.pair else None
+        for layer in self.viewer.layers:
+            self._own_delete(layer)
+        self.viewer.dims.axis_labels = ("frame", *self.viewer.dims.axis_labels[1:])
+        if st.tracks is not None and st.tracks_outdated():
+            self.say("the tracks on disk are older than your corrections: retracking")
+            self._schedule_retrack()
+        self.changed.emit()
+        return st
+
+    def _own_delete(self, layer) -> None:
+        # Delete on one of our points layers is an edit of the session, never of the layer alone
+        if layer.metadata.get("hairlab_session") and hasattr(layer, "bind_key"):
+            for key in ("Delete", "Backspace"):
+                layer.bind_key(key, lambda _layer: self.act("delete"), overwrite=True)
+
+    def say(self, text: str) -> None:
+        self.message.emit(text)
+
+    def later(self, fn, key=None) -> None:
+        """Run `fn` at a coming turn of the event loop, once per `key` however often it was asked for until
+        then (the names are redrawn once per action; heavy layer updates get a turn each)."""
+        key = key if key is not None else id(fn)
+        if key not in self._soon:
+            QTimer.singleShot(0, lambda: self._run_soon(key))
+        self._soon[key] = fn
+
+    def _run_soon(self, key) -> None:
+        fn = self._soon.pop(key, None)
+        if fn is not None:
+            fn()
+
+    def frame(self) -> int:
+        return int(self.viewer.dims.current_step[0]) if self.viewer.dims.ndim else 0
+
+    # -- keys ------------------------------------------------------------------------------
+    def act(self, name: str):
+        """Do what key `name` of :data:`KEYS` does (also what the dock's buttons call)."""
+        if self.bind() is None:
+            self.say(_NO_SESSION)
+            return None
+        return getattr(self, f"do_{name}")()
+
+    def do_undo(self):
+        what = self.state.undo()
+        self.say(f"undid: {what}" if what else "nothing to undo")
+        return what
+
+    def do_redo(self):
+        what = self.state.redo()
+        self.say(f"redid: {what}" if what else "nothing to redo")
+        return what
+
+    def do_save(self):
+        paths = self.state.save()
+        self.say(f"saved {', '.join(p.name for p in paths)}")
+        return paths
+
+    def do_next_frame(self):
+        self.viewer.dims.set_current_step(0, min(self.frame() + 1, self.state.session.n_frames - 1))
+
+    def do_previous_frame(self):
+        self.viewer.dims.set_current_step(0, max(self.frame() - 1, 0))
+
+    def do_toggle_names(self):
+        u = ui(self.viewer)
+        u["texts"] = not u["texts"]
+        update_text(self.viewer)
+        self.say("names shown" if u["texts"] else "names hidden (T shows them)")
+
+    def _camera_under_cursor(self) -> str | None:
+        where = camera_at(self.viewer, self.viewer.cursor.position)
+        return where[0] if where else None
+
+    def do_zoom(self):
+        cam = self._camera_under_cursor() or (self.selected or {}).get("camera")
+        if self._zoomed is not None or cam is None:
+            zoom_to_grid(self.viewer)
+            self._zoomed = None
+        else:
+            zoom_to_camera(self.viewer, cam)
+            self._zoomed = cam
+
+    def do_next_unnamed(self):
+        cam = self._camera_under_cursor() or (self.pair[0] if self.pair else None)
+        if cam is None:
+            return None
+        nxt = next_unnamed(self._named_or_hidden(cam), self.state.colors, cam, after=self.target)
+        self.set_target(nxt)
+        self.say(f"next unnamed in {cam}: {nxt[0]}:{nxt[1]}" if nxt else f"every point of {cam} is done")
+        return nxt
+
+    def _named_or_hidden(self, camera: str) -> pd.DataFrame:
+        """Names and "not visible" marks of `camera` as one LABELS-like table (for next_unnamed)."""
+        st = self.state
+        nv = st.not_visible[st.not_visible.camera == camera].assign(frame=0, x=np.nan, y=np.nan)
+        return pd.concat([st.labels[st.labels.camera == camera], nv[list(st.labels.columns)]], ignore_index=True)
+
+    def set_target(self, target) -> None:
+        self.target = (str(target[0]), int(target[1])) if target else None
+        self.changed.emit()
+
+    # -- naming ----------------------------------------------------------------------------
+    def set_naming(self, on: bool) -> None:
+        self.naming = bool(on)
+        if on and self.bind() is not None:
+            self.viewer.dims.set_current_step(0, self.state.naming_frame())
+            self._pan_zoom_everywhere()
+            if self.pair:  # the two cameras named, side by side
+                zoom_to_camera(self.viewer, self.pair)
+                self._zoomed = self.pair[0]
+            self.say(f"frame {self.state.naming_frame()}: click {self._target_text()} in any camera; hairlab "
+                     "proposes the rest of the strand, Enter accepts")
+        self.changed.emit()
+
+    def _pan_zoom_everywhere(self) -> None:
+        layers = layers_of(self.viewer)
+        active = layers.get("points") or layers.get("names")
+        if active is not None:
+            self.viewer.layers.selection.active = active
+        for layer in layers.values():
+            if hasattr(layer, "mode"):
+                layer.mode = "pan_zoom"
+
+    def _target_text(self) -> str:
+        if not self.target:
+            return "a stripe"
+        s, j = self.target
+        return f"{s}:{j} ({self.state.colors[s][j]})"
+
+    def click(self, position, *, exact: bool = False):
+        """Name the target at world `position` (frame, row, col) and propose the rest of its strand.
+
+        The click answers at once (the point is ringed, the status says what it is); the
+        proposal is made in a worker thread and shown when ready (:attr:`proposing`).
+        """
+        st = self.bind()
+        if st is None:
+            self.say(_NO_SESSION)
+            return None
+        where = camera_at(self.viewer, position)
+        if where is None:
+            self.say("click inside one of the cameras")
+            return None
+        if self.proposing:
+            self.say("still proposing the last strand's names: a moment")
+            return None
+        cam, x, y = where
+        frame = int(round(position[0]))
+        if self.proposals is not None and frame == st.naming_frame():
+            if self._add_to_proposal(cam, frame, x, y):
+                return cam, x, y
+            self.do_accept()  # a click elsewhere goes on to the next strand: these names stand
+        if frame != st.naming_frame():
+            self.say(f"names are given in frame {st.naming_frame()}, where tracking starts; this is frame {frame} "
+                     "(press , to go back)")
+            return None
+        if not self.target:
+            self.say(f"every point of {cam} is named or marked not visible")
+            return None
+        strand, stripe = self.target
+        if st.detections() is None:  # nothing to propose from yet: the click names just this point
+            image = full_resolution(layers_of(self.viewer)["video"]).sources[st.cameras.index(cam)].frame(frame)
+            sx, sy, snapped = (x, y, False) if exact else st.snap(cam, frame, x, y, strand, stripe, image=image)
+            st.name(cam, frame, sx, sy, strand, stripe, exact=True)
+            self._remember(cam, strand, stripe)
+            self.say(f"{cam}: {strand}:{stripe} named at ({sx:.1f}, {sy:.1f}), {self._how(snapped, strand, stripe)}")
+            self._advance(cam)
+            return cam, sx, sy
+        sx, sy, snapped = (x, y, False) if exact else st.snap(cam, frame, x, y, strand, stripe)
+        show_selection(self.viewer, [(cam, frame, sx, sy)])
+        self.say(f"{cam}: {strand}:{stripe} {self._how(snapped, strand, stripe)}; proposing the rest of {strand}…")
+        self._start_proposal(cam, frame, sx, sy, strand, stripe)
+        return cam, sx, sy
+
+    @property
+    def proposing(self) -> bool:
+        """True while a worker makes the proposed names of the last click."""
+        return self._proposer is not None
+
+    def _how(self, snapped: bool, strand: str, stripe: int) -> str:
+        dye = self.state.colors[strand][stripe]
+        return f"({dye}) on the stripe" if snapped else \
+            f"({dye}): no {dye} stripe within {self.state.config.labels.snap_tolerance:g} px, kept where clicked"
+
+    def _start_proposal(self, cam, frame, x, y, strand, stripe) -> None:
+        from napari.qt.threading import create_worker
+
+        st = self.state
+        det = st.detections()
+        det, labels, calib = det[det.frame == frame], st.labels, st.session.calibration
+
+        def job():
+            return stripe, self._propose(det, labels, calib, cam, frame, x, y, strand, stripe)
+
+        self._proposer = create_worker(job)
+        self._proposer.returned.connect(lambda out: self._proposed(cam, strand, out))
+        self._proposer.errored.connect(lambda exc: (self.say(f"no proposal: {_one_line(exc)}"), self._proposal_done()))
+        self._proposer.start()
+
+    def _proposal_done(self) -> None:
+        self._proposer = None
+
+    def _proposed(self, cam, strand, out) -> None:
+        stripe, rows = out
+        self._proposal_done()
+        self._remember(cam, strand, stripe)
+        self.proposals = rows
+        show_proposals(self.viewer, rows)
+        show_selection(self.viewer, [])
+        n = int(rows.x.notna().sum())
+        self.say(f"{strand}:{stripe} and {n - 1} more names of {strand} proposed in {' and '.join(self.pair_for(cam))}"
+                 ": Enter (or a click on the next strand) accepts; drag a ring to fix it, H over it: not visible, "
+                 "a click on an unringed stripe of it adds it; Esc discards")
+        self.changed.emit()
+
+    def _add_to_proposal(self, cam: str, frame: int, x: float, y: float) -> bool:
+        """A click on a stripe the proposal left unnamed in `cam` names it; False if the click is not about it."""
+        from hairlab.labels import stripe_at_click
+
+        props = self.proposals
+        mine = props[props.camera == cam]
+        if not len(mine):
+            return False
+        strand = str(mine.strand.iloc[0])
+        hit = stripe_at_click(x, y, mine, self.state.frame_detections(cam, frame), dyes=self.state.colors[strand],
+                              tolerance=self.state.config.labels.snap_tolerance, reach=0.8)
+        if hit is None:
+            return False
+        j, sx, sy = hit
+        props.loc[(props.camera == cam) & (props.stripe == j), ["x", "y"]] = [sx, sy]
+        show_proposals(self.viewer, props)
+        self.say(f"added {strand}:{j} in {cam} to the proposed names; Enter accepts them")
+        return True
+
+    def pair_for(self, camera: str) -> list[str]:
+        """The cameras a click in `camera` names: it and the other camera of the pair."""
+        other = [c for c in self.pair if c != camera]
+        return [camera] + other[:1]
+
+    def _propose(self, det, labels, calibration, cam, frame, x, y, strand, stripe) -> pd.DataFrame:
+        """The clicked point and the rest of its strand in the naming cameras (LABELS rows, NaN: not visible).
+
+        Runs in a worker: it reads only what it is given and the session's fixed settings.
+        """
+        from hairlab.labels import propose_strand
+
+        st = self.state
+        rows = propose_strand(det, calibration, stripe_colors=st.colors, strand=strand, stripe=stripe, camera=cam,
+                              x=x, y=y, spacing=st.config.hair.stripe_spacing, labels=labels, frame=frame,
+                              tolerance=0.5)
+        keep = self.pair_for(cam)
+        rows = rows[rows.camera.isin(keep)].copy()
+        clicked = (rows.camera == cam) & (rows.stripe == stripe)
+        rows.loc[clicked, ["x", "y"]] = [x, y]  # the user's click, as snapped: always theirs
+        rows["frame"] = frame
+        # what the user already decided stays as it is
+        decided = {c: st.status(c) for c in keep}
+        fresh = np.array([(s, int(j)) not in decided[c] for c, s, j in zip(rows.camera, rows.strand, rows.stripe)],
+                         bool)
+        return rows[fresh | clicked.to_numpy()].reset_index(drop=True)
+
+    def do_accept(self):
+        props = self.proposals
+        if props is None or not len(props):
+            self.say("no proposed names to accept (click a stripe first)")
+            return None
+        n, hidden = int(props.x.notna().sum()), int(props.x.isna().sum())
+        strand = props.strand.iloc[0]
+        cams = ", ".join(pd.unique(props.camera))
+        self.state.name_many(props, what=f"name {strand} in {cams} ({n} names, {hidden} not visible)")
+        for r in props.itertuples():
+            self._remember(r.camera, r.strand, r.stripe)
+        self._clear_proposals()
+        if self.target is None or self.target[0] == strand:  # a target the user chose meanwhile stays
+            self._advance(props.camera.iloc[0])
+        self.say(f"named {strand} in {cams}: {n} names, {hidden} not visible; next: {self._target_text()}")
+        return n
+
+    def do_discard(self):
+        if self.proposals is not None:
+            self._clear_proposals()
+            self.say("discarded the proposed names")
+        else:
+            self.select(None)
+
+    def _clear_proposals(self):
+        self.proposals = None
+        show_proposals(self.viewer, None)
+        self.changed.emit()
+
+    def _advance(self, cam: str) -> None:
+        """The target goes to the next point left to do: another strand's root first."""
+        self.set_target(self._next_target(cam, self.target))
+
+    def _next_target(self, cam: str, current, proposed: pd.DataFrame | None = None):
+        st = self.state
+        todo = [p for c in self.pair_for(cam) for p in _left(st, c)]
+        if proposed is not None:  # as if these were accepted
+            todo = [p for p in todo if p[0] != proposed.strand.iloc[0]]
+        roots = [p for p in todo if p[1] == 0 and p[0] != (current or ("", 0))[0]]
+        return roots[0] if roots else (todo[0] if todo else None)
+
+    def upcoming(self):
+        """What the next click names: the target, or, with names proposed, the target after them (the dock
+        says so)."""
+        if self.proposals is None or not len(self.proposals):
+            return self.target
+        if self.target is not None and self.target[0] != self.proposals.strand.iloc[0]:
+            return self.target
+        return self._next_target(self.proposals.camera.iloc[0], self.target, self.proposals)
+
+    def _remember(self, camera, strand, stripe) -> None:
+        recent = ui(self.viewer)["recent"]
+        recent.append((camera, strand, int(stripe)))
+        del recent[:-24]
+
+    def do_not_visible(self):
+        hover = self._pick(self.viewer.cursor.position, kinds=("proposals",))
+        if hover is not None and self.proposals is not None:
+            i = hover["index"]
+            self.proposals.loc[i, ["x", "y"]] = np.nan
+            show_proposals(self.viewer, self.proposals)
+            r = self.proposals.loc[i]
+            self.say(f"{r.strand}:{r.stripe} proposed as not visible in {r.camera}")
+            return r
+        cam = self._camera_under_cursor() or (self.selected or {}).get("camera")
+        point = (self.selected["strand"], self.selected["stripe"]) if self.selected and \
+            self.selected.get("kind") == "names" else self.target
+        if cam is None or point is None:
+            self.say("put the cursor over a camera to mark the target not visible there")
+            return None
+        self.state.mark_not_visible(cam, *point)
+        self._remember(cam, *point)
+        self.say(f"{point[0]}:{point[1]} not visible in {cam}")
+        if point == self.target:
+            self._advance(cam)
+        return point
+
+    # -- selection, corrections ------------------------------------------------------------
+    def _candidates(self, kinds):
+        """(kind, layer, indices) of the points at the current frame in the layers of `kinds` that are shown."""
+        have = layers_of(self.viewer)
+        f = self.frame()
+        for kind in kinds:
+            layer = have.get(kind)
+            if layer is None or not layer.visible or not len(layer.data):
+                continue
+            yield kind, layer, np.flatnonzero(np.rint(layer.data[:, 0]) == f)
+
+    def _pick(self, position, *, kinds=("proposals", "points", "names")) -> dict | None:
+        """The point nearest `position` within :data:`PICK_PX` on screen; of the selected strand first."""
+        from ._layers import _view
+
+        zoom = float(_view(self.viewer).zoom)
+        best = None
+        for kind, layer, idx in self._candidates(kinds):
+            if not len(idx):
+                continue
+            d = np.hypot(layer.data[idx, 1] - position[-2], layer.data[idx, 2] - position[-1]) * zoom
+            # the proposals layer holds the proposed rows that have a position, in order
+            feats = self.proposals[self.proposals.x.notna()] if kind == "proposals" else layer.features
+            strand = feats.strand.astype(str).to_numpy()
+            mine = (strand[idx] == self.selected["strand"]) if self.selected else np.zeros(len(idx), bool)
+            cost = d - np.where(mine, PICK_PX, 0.0)  # of two points under the cursor, the selected strand's wins
+            k = int(np.argmin(cost))
+            if d[k] <= PICK_PX and (best is None or cost[k] < best[0]):
+                best = (cost[k], kind, layer, int(idx[k]))
+        if best is None:
+            return None
+        _, kind, layer, i = best
+        if kind == "proposals":
+            rows = self.proposals[self.proposals.x.notna()]
+            r = rows.iloc[i]
+            return {"kind": kind, "index": rows.index[i], "camera": r.camera, "frame": int(r.frame),
+                    "strand": r.strand, "stripe": int(r.stripe), "x": float(r.x), "y": float(r.y)}
+        f = layer.features.iloc[i]
+        cam, x, y = camera_at(self.viewer, layer.data[i])
+        return {"kind": kind, "index": i, "camera": str(f.camera), "frame": int(round(layer.data[i, 0])),
+                "strand": str(f.strand), "stripe": int(f.stripe), "x": x, "y": y,
+                "status": str(f.status) if "status" in f else "labelled"}
+
+    def select(self, item: dict | None) -> None:
+        self.selected = item
+        show_selection(self.viewer, [] if item is None else
+                       [(item["camera"], item["frame"], item["x"], item["y"])])
+        self.later(lambda: update_text(self.viewer), key="texts")  # the selected point's name comes first
+        if item is not None:
+            self.say(f"selected {item['strand']}:{item['stripe']} in {item['camera']} frame {item['frame']}"
+                     + (f" ({item['status']})" if item.get("status") else ""))
+        self.changed.emit()
+
+    def drag(self, item: dict, drop_xy: tuple[float, float], *, exact: bool = False):
+        """Apply a drag of `item` (from :meth:`_pick`) to pixel `drop_xy` of its camera."""
+        st = self.state
+        dets = st.frame_detections(item["camera"], item["frame"])
+        x, y, how = drop_position((item["x"], item["y"]), drop_xy, dets,
+                                  color=st.colors[item["strand"]][item["stripe"]],
+                                  tolerance=st.config.labels.snap_tolerance, exact=exact)
+        name = f"{item['strand']}:{item['stripe']} in {item['camera']}"
+        if item["kind"] == "proposals":
+            self.proposals.loc[item["index"], ["x", "y"]] = [x, y]
+            show_proposals(self.viewer, self.proposals)
+            self.say(f"proposed {name} moved {how}")
+        elif item["kind"] == "names" or (item.get("status") == "labelled" and item["frame"] == st.naming_frame()):
+            st.name(item["camera"], item["frame"], x, y, item["strand"], item["stripe"], exact=True)
+            self.say(f"name {name} moved {how}")
+        else:
+            st.correct([{"camera": item["camera"], "frame": item["frame"], "strand": item["strand"],
+                         "stripe": item["stripe"], "x": x, "y": y, "lost": False}])
+            self.say(f"corrected {name} frame {item['frame']}: {how}; retracking")
+        self._remember(item["camera"], item["strand"], item["stripe"])
+        self.select({**item, "x": x, "y": y, "kind": "proposals" if item["kind"] == "proposals" else item["kind"]})
+        return x, y, how
+
+    def do_mark_lost(self):
+        it = self.selected
+        if it is None or it["kind"] != "points":
+            self.say("select a tracked point first (click it), then L marks it lost")
+            return None
+        self.state.correct([{"camera": it["camera"], "frame": it["frame"], "strand": it["strand"],
+                             "stripe": it["stripe"], "lost": True}])
+        self.say(f"{it['strand']}:{it['stripe']} lost in {it['camera']} frame {it['frame']}; retracking")
+        self.select(None)
+        return it
+
+    def do_delete(self):
+        hover = self._pick(self.viewer.cursor.position, kinds=("proposals",)) if self.proposals is not None else None
+        it = hover or self.selected
+        if it is None:
+            self.say("select a point first (click it)")
+            return None
+        if it["kind"] == "proposals":
+            self.proposals.loc[it["index"], ["x", "y"]] = np.nan
+            show_proposals(self.viewer, self.proposals)
+            self.say(f"{it['strand']}:{it['stripe']} proposed as not visible in {it['camera']}")
+        elif it["kind"] == "names" or (it.get("status") == "labelled" and it["frame"] == self.state.naming_frame()):
+            self.state.unname(it["camera"], it["strand"], it["stripe"])
+            self.say(f"removed the name {it['strand']}:{it['stripe']} in {it['camera']} (Ctrl+Z brings it back)")
+        else:
+            return self.do_mark_lost()
+        self.select(None)
+        return it
+
+    # -- mouse -----------------------------------------------------------------------------
+    def _on_move(self, viewer, event):
+        """Hover: the point under the cursor gets its name drawn first, and a press on it drags it."""
+        if self.state is None or getattr(event, "type", "") != "mouse_move" or event.buttons:
+            return
+        hit = self._pick(event.position)
+        key = (hit["camera"], hit["strand"], hit["stripe"]) if hit else None
+        u = ui(viewer)
+        if u.get("hover") != key:
+            u["hover"] = key
+            self.later(lambda: update_text(viewer), key="texts")
+        from ._layers import _view
+
+        pan = hit is None  # over a point the mouse drags the point, not the view
+        if _view(viewer).mouse_pan != pan:
+            _view(viewer).mouse_pan = pan
+
+    def _on_drag(self, viewer, event):
+        if self.bind() is None or getattr(event, "button", 1) not in (1, None):
+            return
+        exact = "Shift" in {getattr(m, "name", str(m)) for m in getattr(event, "modifiers", ())}
+        start_px = np.asarray(event.pos, float)
+        start = tuple(event.position)
+        hit = self._pick(start)
+        moved = False
+        yield
+        while event.type == "mouse_move":
+            moved = moved or np.hypot(*(np.asarray(event.pos, float) - start_px)) > CLICK_PX
+            if moved and hit is not None:  # the ring follows the cursor; the edit happens on release
+                show_selection(viewer, [(hit["camera"], hit["frame"], *self._pixel_in(hit["camera"], event.position))])
+            yield
+        end = tuple(event.position)
+        moved = moved or np.hypot(*(np.asarray(event.pos, float) - start_px)) > CLICK_PX
+        if moved:
+            if hit is not None:
+                self.drag(hit, self._pixel_in(hit["camera"], end), exact=exact)
+        elif self.naming:
+            self.click(end, exact=exact)  # naming: a click names (H and Delete act on the ring under the cursor)
+        else:
+            self.select(hit)
+
+    def _pixel_in(self, camera: str, position) -> tuple[float, float]:
+        """Pixel (x, y) of world `position` in `camera`'s own image (even outside it)."""
+        lay = layout_of(self.viewer)
+        i = int(lay.index([camera])[0])
+        return float(position[-1] - lay.offsets[i, 1]), float(position[-2] - lay.offsets[i, 0])
+
+    # -- review ----------------------------------------------------------------------------
+    def do_next_problem(self):
+        return self.go_to_problem(self.review_index + 1)
+
+    def do_previous_problem(self):
+        return self.go_to_problem(self.review_index - 1)
+
+    def go_to_problem(self, i: int) -> dict | None:
+        """Show review row `i`: its frame, its camera filling the canvas round the point, the point selected."""
+        rev = self.state.review
+        if not 0 <= i < len(rev):
+            self.say("no more problems in the list" if len(rev) else
+                     "nothing to review (run track, triangulate and review)")
+            return None
+        self.review_index = i
+        r = rev.iloc[i]
+        cam, frame = str(r.camera), int(r.frame)
+        self.viewer.dims.set_current_step(0, frame)
+        zoom_to_camera(self.viewer, cam)
+        self._zoomed = cam
+        item = {"kind": "points", "camera": cam, "frame": frame, "strand": str(r.strand), "stripe": int(r.stripe),
+                "x": float(r.x), "y": float(r.y), "status": "tracked"}
+        layer = layers_of(self.viewer).get("points")
+        if layer is not None:
+            from ._layers import find_point
+
+            j = find_point(layer, frame, cam, item["strand"], item["stripe"])
+            if j is not None:
+                x, y = self._pixel_in(cam, layer.data[j])
+                item.update(index=j, status=str(layer.features.status.iloc[j]), x=x, y=y)
+        if np.isfinite([item["x"], item["y"]]).all():
+            from ._layers import _view
+
+            _view(self.viewer).center = tuple(world_point(self.viewer, cam, item["x"], item["y"], frame)[1:])
+        self.select(item)
+        self.say(f"{i + 1}/{len(rev)}: {cam} frame {frame}, {r.strand}:{r.stripe}: {r.reason} (score {r.score:.1f}); "
+                 "drag it onto its stripe, or L: lost")
+        self.changed.emit()
+        return {"camera": cam, "frame": frame, "strand": str(r.strand), "stripe": int(r.stripe)}
+
+    # -- retracking ------------------------------------------------------------------------
+    def _schedule_retrack(self) -> None:
+        st = self.state
+        if st is None or st.tracks is None or st.detections() is None:
+            return
+        if self.worker is not None:
+            self._retrack_again = True
+            return
+        from napari.qt.threading import create_worker
+
+        t0 = time.perf_counter()
+        self.busy.emit(True)
+        lay = layout_of(self.viewer)
+
+        def job(corrections):
+            tracks, frames = st.retrack(corrections)
+            return tracks, frames, tracks_payload(tracks, lay, st.points, st.colors)
+
+        self.worker = create_worker(job, st.corrections)
+        self.worker.returned.connect(lambda out: self._retracked(out, t0))
+        self.worker.errored.connect(self._retrack_failed)
+        self.worker.start()
+
+    def _retracked(self, out, t0) -> None:
+        tracks, frames, payload = out
+        self.state.set_tracks(tracks, frames, payload)
+        span = "all frames" if frames is None else (f"frames {frames.start}-{frames.stop - 1}" if len(frames)
+                                                    else "nothing changed")
+        self.say(f"retracked {span} in {(time.perf_counter() - t0) * 1000:.0f} ms and saved the tracks; "
+                 "triangulation is now stale (Run)")
+        self._worker_done()
+
+    def _retrack_failed(self, exc) -> None:
+        self.say(f"retracking failed: {_one_line(exc)}")
+        self._worker_done()
+
+    def _worker_done(self) -> None:
+        self.worker = None
+        self.busy.emit(False)
+        if self._retrack_again:
+            self._retrack_again = False
+            self._schedule_retrack()
+
+
+def _left(state, camera: str) -> list[tuple[str, int]]:
+    """Points of `camera` neither named nor marked not visible, in strand order."""
+    done = state.status(camera)
+    return [p for p in state.points if p not in done]
+
+
+# -- widgets -----------------------------------------------------------------------------------
 class _SessionWidget(QWidget):
-    """A widget bound to the viewer's session state once a session's layers are in the viewer."""
+    """A widget over the viewer's :class:`Controller`."""
 
     def __init__(self, napari_viewer):
         super().__init__()
         self.viewer = napari_viewer
-        self.state = None
-        self.status = QLabel(_NO_SESSION)
+        self.ctl = controller_for(napari_viewer)
+        self.status = QLabel(_NO_SESSION if self.ctl.state is None else "")
         self.status.setWordWrap(True)
-        napari_viewer.layers.events.inserted.connect(self._maybe_bind)
+        self.ctl.message.connect(self.status.setText)
+        self._dirty = False
+        self.ctl.changed.connect(self._refresh_soon)
 
-    def _maybe_bind(self, *_):
-        st = state_for(self.viewer)
-        if st is not None and st is not self.state:
-            self.state = st
-            self.status.setText("")
-            self.bind(st)
-        return self.state
+    @property
+    def state(self):
+        return self.ctl.bind()
 
-    def bind(self, state) -> None:  # subclasses connect to the state here
+    def _refresh_soon(self) -> None:
+        # one refresh per turn of the event loop, after the edit that asked for it
+        if not self._dirty:
+            self._dirty = True
+            QTimer.singleShot(0, self._refresh_now)
+
+    def _refresh_now(self) -> None:
+        self._dirty = False
+        self._refresh()
+
+    def _refresh(self) -> None:  # subclasses show the controller's state here
         pass
 
+    def _button(self, text: str, action: str) -> QPushButton:
+        key = KEYS[action][0]
+        b = QPushButton(f"{text}  [{key}]")
+        b.setToolTip(KEYS[action][1])
+        b.clicked.connect(lambda: (self.ctl.act(action), self._focus_canvas()))
+        return b
 
-# -- naming ------------------------------------------------------------------------------------
+    def _focus_canvas(self) -> None:
+        # keys reach napari's key bindings from the canvas: give it the focus back after a button
+        qt = getattr(self.viewer.window, "_qt_viewer", None)
+        if qt is not None:
+            qt.canvas.native.setFocus()
+
+
 class NamingWidget(_SessionWidget):
-    """Name first-frame points by clicking them in any camera."""
+    """Name first-frame points: click a stripe, check the proposed rest of its strand, Enter."""
 
     def __init__(self, napari_viewer):
         super().__init__(napari_viewer)
         self.active = QPushButton("Name points by clicking")
         self.active.setCheckable(True)
-        self.active.toggled.connect(self._on_toggled)
-        self.strand = QComboBox()
-        self.stripe = QSpinBox()
-        self.auto_next = QCheckBox("then go to the next unnamed point")
-        self.auto_next.setChecked(True)
-        self.camera = QComboBox()
-        self.camera.currentTextChanged.connect(self._show_unnamed)
-        self.cameras = QLabel("")
+        self.active.toggled.connect(self.ctl.set_naming)
+        self.target = QLabel("")
+        self.target.setWordWrap(True)
+        self.cam_a, self.cam_b = QComboBox(), QComboBox()
+        for c in (self.cam_a, self.cam_b):
+            c.currentTextChanged.connect(self._pair_changed)
+        self.counts = QLabel("")
+        self.counts.setWordWrap(True)
         self.todo = QListWidget()
-        self.todo.itemClicked.connect(lambda item: self.set_target(*_parse_point(item.text())))
-        self.remove = QPushButton("Remove this name in this camera")
-        self.remove.clicked.connect(self.remove_name)
-        row = QHBoxLayout()
-        row.addWidget(QLabel("strand"))
-        row.addWidget(self.strand)
-        row.addWidget(QLabel("stripe"))
-        row.addWidget(self.stripe)
-        cam_row = QHBoxLayout()
-        cam_row.addWidget(QLabel("unnamed in"))
-        cam_row.addWidget(self.camera)
+        self.todo.itemClicked.connect(lambda item: self.ctl.set_target(_parse_point(item.text())))
+        pair = QHBoxLayout()
+        pair.addWidget(QLabel("name in"))
+        pair.addWidget(self.cam_a)
+        pair.addWidget(QLabel("and"))
+        pair.addWidget(self.cam_b)
+        hint = QLabel("Click the target stripe in either camera: hairlab proposes the rest of its strand in both "
+                      "(magenta rings). Enter accepts; drag a ring to fix it; H over a ring: not visible there.")
+        hint.setWordWrap(True)
         layout = QVBoxLayout(self)
-        for w in (self.active,):
-            layout.addWidget(w)
-        layout.addLayout(row)
-        layout.addWidget(self.auto_next)
-        layout.addWidget(self.cameras)
-        layout.addLayout(cam_row)
+        layout.addWidget(self.active)
+        layout.addWidget(hint)
+        layout.addLayout(pair)
+        layout.addWidget(self.target)
+        for pair in ((("Accept", "accept"), ("Not visible", "not_visible")), (("Undo", "undo"), ("Redo", "redo"))):
+            row = QHBoxLayout()
+            for text, action in pair:
+                row.addWidget(self._button(text, action))
+            layout.addLayout(row)
+        layout.addWidget(self.counts)
+        layout.addWidget(QLabel("left to do in the first camera (click one to make it the target):"))
         layout.addWidget(self.todo)
-        layout.addWidget(self.remove)
         layout.addWidget(self.status)
-        napari_viewer.mouse_drag_callbacks.append(self._on_mouse)
-        self._maybe_bind()
-
-    def bind(self, state) -> None:
-        self.strand.clear()
-        self.strand.addItems(list(state.colors))
-        self.stripe.setRange(0, state.config.hair.stripes_per_strand - 1)
-        self.camera.clear()
-        self.camera.addItems(state.config.cameras)
-        state.labels_changed.connect(self._refresh)
+        self._filling = False
         self._refresh()
-        first = next_unnamed(state.labels, state.colors, state.config.cameras[0])
-        if first:
-            self.set_target(*first)
 
-    def target(self) -> tuple[str, int]:
-        return self.strand.currentText(), int(self.stripe.value())
-
-    def set_target(self, strand: str, stripe: int) -> None:
-        self.strand.setCurrentText(strand)
-        self.stripe.setValue(int(stripe))
-
-    def naming_frame(self) -> int:
-        """The frame names are given in: that of the names so far, else the first (tracking starts there)."""
-        lab = self.state.labels
-        return int(lab.frame.min()) if len(lab) else 0
-
-    def _on_toggled(self, on: bool) -> None:
-        if on and self._maybe_bind():
-            self.viewer.dims.set_current_step(0, self.naming_frame())
-            # clicks must reach us, not add points to a points layer
-            video = next((ls["video"] for ls in camera_layers(self.viewer).values() if "video" in ls), None)
-            if video is not None:
-                self.viewer.layers.selection.active = video
-                video.mode = "pan_zoom"
-            for layers in camera_layers(self.viewer).values():
-                if "labels" in layers:
-                    layers["labels"].visible = True
-            self.status.setText(f"frame {self.naming_frame()}: click a stripe in any camera to name it")
-
-    def _on_mouse(self, viewer, event):
-        if not self.active.isChecked() or getattr(event, "button", 1) not in (1, None):
-            return
-        start = np.asarray(event.pos, float)
-        yield
-        while event.type == "mouse_move":
-            yield
-        if np.hypot(*(np.asarray(event.pos, float) - start)) <= 4:  # a click, not a pan
-            self.click(event.position)
-
-    def click(self, position) -> tuple[str, float, float] | None:
-        """Name the current target at world `position` (frame, y, x); returns (camera, x, y) used."""
-        st = self._maybe_bind()
-        if st is None:
-            self.status.setText(_NO_SESSION)
-            return None
-        where = camera_at(self.viewer, position)
-        if where is None:
-            self.status.setText("click inside one of the cameras")
-            return None
-        cam, x, y = where
-        frame = int(self.viewer.dims.current_step[0])
-        if frame != self.naming_frame():
-            self.status.setText(f"names are given in frame {self.naming_frame()}, where tracking starts: go back "
-                                "to it (this is frame {frame})")
-            return None
-        strand, stripe = self.target()
-        image = None if st.detections() is not None else full_resolution(camera_layers(self.viewer)[cam]["video"])[frame]
-        sx, sy, snapped = st.name(cam, frame, x, y, strand, stripe, image=image)
-        dye = st.colors[strand][stripe]
-        how = "on the stripe" if snapped else (f"no {dye} stripe within {st.config.labels.snap_tolerance:g} px: "
-                                              "kept where clicked")
-        self.status.setText(f"{cam} frame {frame}: {strand}:{stripe} ({dye}) named at ({sx:.1f}, {sy:.1f}), {how}")
-        self.camera.setCurrentText(cam)
-        if self.auto_next.isChecked():
-            nxt = next_unnamed(st.labels, st.colors, cam, after=(strand, stripe))
-            if nxt:
-                self.set_target(*nxt)
-        return cam, sx, sy
-
-    def remove_name(self) -> None:
-        if self._maybe_bind() is None:
-            return
-        strand, stripe = self.target()
-        self.state.unname(self.camera.currentText(), strand, stripe)
+    def _pair_changed(self, *_):
+        if not self._filling and self.ctl.state is not None:
+            self.ctl.pair = [self.cam_a.currentText(), self.cam_b.currentText()]
+            self._refresh()
 
     def _refresh(self) -> None:
-        st = self.state
-        n = len(st.points)
-        counts = [f"{c}: {n - len(unnamed(st.labels, st.colors, c))}/{n}" for c in st.config.cameras]
-        self.cameras.setText("named  " + "   ".join(counts))
-        self._show_unnamed(self.camera.currentText())
-
-    def _show_unnamed(self, cam: str) -> None:
-        if self.state is None or not cam:
+        st = self.ctl.state
+        if st is None:
             return
-        self.todo.clear()
-        self.todo.addItems([f"{s}:{j} ({self.state.colors[s][j]})" for s, j in unnamed(self.state.labels,
-                                                                                       self.state.colors, cam)])
+        self._filling = True
+        for box, cam in ((self.cam_a, 0), (self.cam_b, 1)):
+            if box.count() != len(st.cameras):
+                box.clear()
+                box.addItems(st.cameras)
+            if len(self.ctl.pair) > cam:
+                box.setCurrentText(self.ctl.pair[cam])
+        self._filling = False
+        up = self.ctl.upcoming()
+        text = f"target: <b>{self.ctl._target_text()}</b>" if self.ctl.target else "target: none, every point is done"
+        if up is not None and up != self.ctl.target:
+            text += f"; a click on another strand accepts the proposed names and names <b>{up[0]}:{up[1]}</b>"
+        self.target.setText(text)
+        lines = []
+        for c in st.cameras:
+            named, hidden, total = st.progress(c)
+            if named or hidden or c in self.ctl.pair:
+                done = " ✓" if named + hidden == total else ""
+                lines.append(f"{c}: {named} named + {hidden} not visible = {named + hidden}/{total}{done}")
+        complete = st.complete_cameras()
+        lines.append(f"<b>{' and '.join(complete[:2])} complete: Run track</b>" if len(complete) >= 2 else
+                     f"{len(complete)} of the 2 cameras needed complete")
+        self.counts.setText("<br>".join(lines))
+        first = self.ctl.pair[0] if self.ctl.pair else None
+        if first:
+            self.todo.clear()
+            self.todo.addItems([f"{s}:{j} ({st.colors[s][j]})" for s, j in _left(st, first)])
 
 
 def _parse_point(text: str) -> tuple[str, int]:
@@ -208,9 +860,8 @@ def _parse_point(text: str) -> tuple[str, int]:
     return s, int(rest.split()[0])
 
 
-# -- review ------------------------------------------------------------------------------------
 class ReviewWidget(_SessionWidget):
-    """The ranked review list; "Next problem" goes to the camera and frame and selects the point."""
+    """The ranked review list; N goes to the next problem: its frame, its camera, the point selected."""
 
     COLUMNS = ("camera", "frame", "point", "reason", "score")
 
@@ -224,22 +875,32 @@ class ReviewWidget(_SessionWidget):
         self.table.verticalHeader().setVisible(False)
         self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeToContents)
         self.table.horizontalHeader().setStretchLastSection(True)
-        self.next = QPushButton("Next problem")
-        self.next.clicked.connect(self.next_problem)
-        self.current = -1
+        row = QHBoxLayout()
+        row.addWidget(self._button("Previous", "previous_problem"))
+        row.addWidget(self._button("Next problem", "next_problem"))
         layout = QVBoxLayout(self)
-        layout.addWidget(self.next)
+        layout.addLayout(row)
         layout.addWidget(self.table)
         layout.addWidget(self.status)
-        self._maybe_bind()
+        self._bound = None
+        self._refresh()
 
-    def bind(self, state) -> None:
-        state.review_changed.connect(self._fill)
-        self._fill()
+    @property
+    def current(self) -> int:
+        return self.ctl.review_index
+
+    def _refresh(self) -> None:
+        st = self.ctl.state
+        if st is not None and st is not self._bound:
+            self._bound = st
+            st.review_changed.connect(self._fill)
+            self._fill()
+        if self.ctl.review_index >= 0:
+            self.table.selectRow(self.ctl.review_index)
 
     def _fill(self) -> None:
-        rev = self.state.review
-        self.current = -1
+        rev = self.ctl.state.review
+        self.ctl.review_index = -1
         shown = rev.head(500)
         self.table.setRowCount(len(shown))
         for i, r in enumerate(shown.itertuples(index=False)):
@@ -250,167 +911,43 @@ class ReviewWidget(_SessionWidget):
                             "nothing to review (run track, triangulate and review)")
 
     def next_problem(self) -> dict | None:
-        return self.go_to(self.current + 1)
+        return self.ctl.act("next_problem")
 
     def go_to(self, i: int) -> dict | None:
-        """Show review row `i`: its frame, its camera centred, the point selected in that camera's layer."""
-        if self._maybe_bind() is None or not 0 <= i < min(len(self.state.review), self.table.rowCount()):
-            self.status.setText("no more problems in the list")
-            return None
-        self.current = i
-        r = self.state.review.iloc[i]
-        cam, frame = str(r.camera), int(r.frame)
-        self.viewer.dims.set_current_step(0, frame)
-        layers = camera_layers(self.viewer).get(cam, {})
-        pts = layers.get("points")
-        if pts is not None:
-            idx = find_point(pts, frame, str(r.strand), int(r.stripe))
-            self.viewer.layers.selection.active = pts
-            pts.mode = "select"
-            pts.selected_data = {idx} if idx is not None else set()
-        if np.isfinite(r.x) and np.isfinite(r.y):
-            w = world_point(self.viewer, cam, float(r.x), float(r.y), frame)
-            cam_model = getattr(self.viewer, "scene", None)
-            cam_model = cam_model.camera if cam_model is not None else self.viewer.camera
-            cam_model.center = tuple(w[1:])
-            video = layers.get("video")
-            if video is not None:  # at least one camera across the canvas
-                canvas_w = float(self.viewer._canvas_size[1]) if hasattr(self.viewer, "_canvas_size") else 800.0
-                cam_model.zoom = max(cam_model.zoom, 1.5 * canvas_w / full_resolution(video).shape[2])
-        self.table.selectRow(i)
-        self.status.setText(f"{i + 1}/{len(self.state.review)}: {cam} frame {frame}, {r.strand}:{r.stripe}: "
-                            f"{r.reason} (score {r.score:.1f}); drag it onto the right stripe or mark it lost")
-        return {"camera": cam, "frame": frame, "strand": str(r.strand), "stripe": int(r.stripe)}
+        return self.ctl.go_to_problem(i) if self.ctl.bind() is not None else None
 
 
-# -- corrections -------------------------------------------------------------------------------
 class CorrectionWidget(_SessionWidget):
-    """Drag a tracked point onto its stripe, or mark it lost; hairlab retracks from there."""
+    """Drag a tracked point onto its stripe (Shift: exactly where dropped), or mark it lost; hairlab retracks."""
 
     def __init__(self, napari_viewer):
         super().__init__(napari_viewer)
-        self.lost = QPushButton("Mark selected points lost")
-        self.lost.clicked.connect(self.mark_lost)
-        self.retrack = QCheckBox("retrack after each correction")
-        self.retrack.setChecked(True)
+        how = QLabel("Drag any point in any camera: it lands on a stripe of its dye near the drop, or where you "
+                     "drop it (Shift: always exactly there). Click a point to select it; L marks it lost; "
+                     "Ctrl+Z undoes. Tracks are redone from the correction and saved.")
+        how.setWordWrap(True)
         self.busy = QProgressBar()
         self.busy.setRange(0, 1)
         self.busy.setTextVisible(False)
-        self.worker = None
-        self._queue: list = []
-        self._pending: dict = {}
-        self._hooked: set = set()
+        self.ctl.busy.connect(lambda on: self.busy.setRange(0, 0 if on else 1))
+        row = QHBoxLayout()
+        for text, action in (("Mark lost", "mark_lost"), ("Undo", "undo"), ("Redo", "redo")):
+            row.addWidget(self._button(text, action))
         layout = QVBoxLayout(self)
-        how = QLabel("Select a point in a camera's points layer (select mode) and drag it onto the right "
-                     "stripe; the drop snaps to the stripe.")
-        how.setWordWrap(True)
         layout.addWidget(how)
-        layout.addWidget(self.lost)
-        layout.addWidget(self.retrack)
+        layout.addLayout(row)
         layout.addWidget(self.busy)
         layout.addWidget(self.status)
         layout.addStretch(1)
-        napari_viewer.layers.events.inserted.connect(self._hook_layers)
-        self._maybe_bind()
 
-    def bind(self, state) -> None:
-        self._hook_layers()
+    @property
+    def worker(self):
+        return self.ctl.worker
 
-    def _hook_layers(self, *_):
-        for cam, layers in camera_layers(self.viewer).items():
-            pts = layers.get("points")
-            if pts is not None and id(pts) not in self._hooked:
-                self._hooked.add(id(pts))
-                pts.events.data.connect(lambda e, layer=pts: self._on_data(layer, e))
-
-    def _on_data(self, layer, event) -> None:
-        # napari's select mode emits "changed" once, when a drag ends
-        if self.state is None or self.state.updating or str(getattr(event, "action", "")) != "changed":
-            return
-        if len(event.data_indices) == len(layer.data) and len(layer.data) > 1:
-            return  # the whole layer was replaced, not a point dragged
-        self._pending.setdefault(id(layer), (layer, set()))[1].update(int(i) for i in event.data_indices)
-        QTimer.singleShot(0, lambda: self.flush(layer))  # after napari has finished its own handling
-
-    def flush(self, layer) -> list[dict]:
-        """Turn the points dragged in `layer` since the last flush into corrections."""
-        _, moved = self._pending.pop(id(layer), (layer, set()))
-        if not moved:
-            return []
-        st = self.state
-        cam = layer.metadata["camera"]
-        rows = []
-        for i in sorted(moved):
-            f, y, x = (float(v) for v in layer.data[i])
-            frame = int(round(f))
-            strand, stripe = str(layer.features.strand.iloc[i]), int(layer.features.stripe.iloc[i])
-            sx, sy, _ = snap_click(x, y, st.frame_detections(cam, frame), color=st.colors[strand][stripe],
-                                   tolerance=st.config.labels.snap_tolerance)
-            rows.append({"camera": cam, "frame": frame, "strand": strand, "stripe": stripe, "x": sx, "y": sy,
-                         "lost": False})
-        self.apply(rows)
-        return rows
-
-    def mark_lost(self) -> list[dict]:
-        """Mark the selected points of the active points layer lost at their frames."""
-        layer = self.viewer.layers.selection.active
-        if self._maybe_bind() is None or layer is None or layer.metadata.get("kind") != "points":
-            self.status.setText("select points in a camera's points layer first")
-            return []
-        rows = [{"camera": layer.metadata["camera"], "frame": int(round(layer.data[i, 0])),
-                 "strand": str(layer.features.strand.iloc[i]), "stripe": int(layer.features.stripe.iloc[i]),
-                 "lost": True} for i in sorted(layer.selected_data)]
-        if rows:
-            self.apply(rows)
-        return rows
-
-    def apply(self, rows: list[dict]) -> None:
-        """Record corrections (autosaved) and, if asked, retrack from them in a worker thread."""
-        new = self.state.add_corrections(rows)
-        what = ", ".join(f"{r['camera']} f{r['frame']} {r['strand']}:{r['stripe']}"
-                         + (" lost" if r.get("lost") else "") for r in rows)
-        self.status.setText(f"corrected {what}")
-        if not self.retrack.isChecked():
-            return
-        self._queue.append(new)
-        if self.worker is None:
-            self._start()
-
-    def _start(self) -> None:
-        from napari.qt.threading import create_worker
-
-        import pandas as pd
-
-        new = pd.concat(self._queue, ignore_index=True) if self.state.tracker is not None else None
-        self._queue = []
-        st, t0 = self.state, time.perf_counter()
-        self.busy.setRange(0, 0)  # busy
-        self.worker = create_worker(st.retrack, new)
-        self.worker.returned.connect(lambda out: self._done(out, t0))
-        self.worker.errored.connect(self._failed)
-        self.worker.start()
-
-    def _done(self, out, t0) -> None:
-        rows, frames = out
-        self.state.set_tracks(rows, frames)
-        took = time.perf_counter() - t0
-        span = "all frames" if frames is None else (f"frames {frames.start}-{frames.stop - 1}" if len(frames)
-                                                    else "nothing changed")
-        self.status.setText(f"{self.status.text()}; retracked {span} in {took * 1000:.0f} ms")
-        self._finish()
-
-    def _failed(self, exc) -> None:
-        self.status.setText(f"retracking failed: {exc}")
-        self._finish()
-
-    def _finish(self) -> None:
-        self.worker = None
-        self.busy.setRange(0, 1)
-        if self._queue:
-            self._start()
+    def mark_lost(self):
+        return self.ctl.act("mark_lost")
 
 
-# -- pipeline ----------------------------------------------------------------------------------
 class _Progress(QObject):
     """Carries progress from the worker thread to the UI thread (a queued Qt signal)."""
 
@@ -442,7 +979,7 @@ def models_stale(state) -> bool:
 
 
 class PipelineWidget(_SessionWidget):
-    """Run pipeline stages in a worker thread, with a progress bar; the layers reload when done."""
+    """Run pipeline stages in a worker thread, with a progress bar; the layers update when done."""
 
     def __init__(self, napari_viewer):
         super().__init__(napari_viewer)
@@ -456,20 +993,27 @@ class PipelineWidget(_SessionWidget):
         self.worker = None
         self._progress = _Progress()
         self._progress.step.connect(self._on_step)
-        row = QHBoxLayout()
-        for c in self.checks.values():
-            row.addWidget(c)
+        grid = QVBoxLayout()
+        for pair in (STAGES[:3], STAGES[3:]):
+            row = QHBoxLayout()
+            for s in pair:
+                row.addWidget(self.checks[s])
+            grid.addLayout(row)
         layout = QVBoxLayout(self)
-        layout.addLayout(row)
+        layout.addLayout(grid)
         layout.addWidget(self.run_button)
         layout.addWidget(self.bar)
         layout.addWidget(self.status)
         layout.addStretch(1)
-        self._maybe_bind()
+        self._bound = None
+        self._refresh()
 
-    def bind(self, state) -> None:
-        if state.detections() is None:
-            self.checks["detect"].setChecked(True)
+    def _refresh(self) -> None:
+        st = self.ctl.state
+        if st is not None and st is not self._bound:
+            self._bound = st
+            if st.detections() is None:
+                self.checks["detect"].setChecked(True)
 
     def stages(self) -> list[str]:
         return [s for s in STAGES if self.checks[s].isChecked()]
@@ -478,21 +1022,31 @@ class PipelineWidget(_SessionWidget):
         """Start the checked stages in a worker thread (saving the edits first, since tracking reads them)."""
         from napari.qt.threading import create_worker
 
-        st = self._maybe_bind()
-        if st is None or self.worker is not None:
+        st = self.ctl.bind()
+        if st is None:
+            self.status.setText(_NO_SESSION)
+            return None
+        if self.worker is not None:
             return None
         stages = self.stages()
         if not stages:
             self.status.setText("check at least one stage")
             return None
-        if "track" in stages and not st.saved:
+        needs_names = [s for s in stages if s != "detect"]
+        if needs_names and not len(st.labels):
+            self.status.setText("no names yet: name the first-frame points of two cameras (Name tab) before "
+                                f"{needs_names[0]}; detect runs without them")
+            return None
+        if needs_names and not st.saved:
             st.save()
         if "track" in stages and "detect" not in stages and models_stale(st):
             stages = ["detect", *stages]  # the default detector learns each camera's colours from the names
             self.checks["detect"].setChecked(True)
         self.run_button.setEnabled(False)
         self.bar.setValue(0)
-        self.worker = create_worker(run_stages, st.root, stages, self._progress.step.emit)
+        self._ran = stages
+        self.worker = create_worker(_run_and_load, st.root, stages, self._progress.step.emit,
+                                    layout_of(self.viewer), st.points, st.colors)
         self.worker.returned.connect(self._done)
         self.worker.errored.connect(self._failed)
         self.worker.start()
@@ -502,52 +1056,83 @@ class PipelineWidget(_SessionWidget):
         self.bar.setValue(int(round(100 * fraction)))
         self.status.setText("finished" if stage == "done" else f"running {stage}")
 
-    def _done(self, _=None) -> None:
+    def _done(self, loaded) -> None:
         self.worker = None
         self.run_button.setEnabled(True)
-        self.state.reload_outputs()
-        self.status.setText(f"finished: {', '.join(self.stages())}")
+        st = self.ctl.state
+        st.take_outputs(*loaded)
+        if "detect" in self._ran:
+            _new_color_models(self.viewer, st)
+        self.status.setText(f"finished: {', '.join(self._ran)}")
 
     def _failed(self, exc) -> None:
         self.worker = None
         self.run_button.setEnabled(True)
-        self.status.setText(f"failed: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}")
+        self.bar.setValue(0)
+        self.status.setText(f"failed: {_one_line(exc)}")
 
 
-# -- save --------------------------------------------------------------------------------------
+def _run_and_load(root, stages, report, layout, points, colors):
+    """Run `stages`, read back what the plugin shows and convert it for the layers (off the UI thread)."""
+    from hairlab.session import Session
+
+    from ._state import read_review, read_tracks
+
+    run_stages(root, stages, report)
+    s = Session(root)
+    tracks = read_tracks(s)
+    payload = tracks_payload(tracks, layout, points, colors) if tracks is not None else None
+    return tracks, read_review(s), payload
+
+
+def _new_color_models(viewer, state) -> None:
+    """The stripes layer shows the regions of the colour models detection just learnt."""
+    from ._reader import saved_color_models
+
+    layer = layers_of(viewer).get("stripes")
+    if layer is None:
+        return
+    models = saved_color_models(state.session)
+    for level in layer.data:
+        level._tiles.clear()
+        for cam, src in zip(state.cameras, level.sources):
+            src.color_model = models.get(cam)
+            src._cache.clear()
+    layer.refresh()
+
+
 class SaveWidget(_SessionWidget):
-    """Write the names and corrections to the session's files; shows whether everything is saved."""
+    """Write the names, "not visible" marks and corrections to the session's files."""
 
     def __init__(self, napari_viewer):
         super().__init__(napari_viewer)
-        self.button = QPushButton("Save names and corrections")
-        self.button.clicked.connect(self.save)
+        self.button = self._button("Save names and corrections", "save")
         layout = QVBoxLayout(self)
         layout.addWidget(self.button)
         layout.addWidget(self.status)
         layout.addStretch(1)
-        self._maybe_bind()
+        self._bound = None
+        self._refresh()
 
-    def bind(self, state) -> None:
-        state.saved_changed.connect(self._show)
-        self._show(state.saved)
-        if state.recovered:
-            self.status.setText(f"recovered unsaved edits from {state.autosave_dir}; Save keeps them")
+    def _refresh(self) -> None:
+        st = self.ctl.state
+        if st is not None and st is not self._bound:
+            self._bound = st
+            st.saved_changed.connect(self._show)
+            self._show(st.saved)
+            if st.recovered:
+                self.status.setText(f"recovered unsaved edits from {st.autosave_dir}; Save keeps them")
 
     def _show(self, saved: bool) -> None:
-        st = self.state
+        st = self.ctl.state
         self.status.setText(f"saved: {st.session.labels_path.name} ({len(st.labels)} names), "
                             f"{st.session.corrections_path.name} ({len(st.corrections)} corrections)" if saved else
-                            f"unsaved edits (autosaved in {st.autosave_dir.relative_to(st.root)})")
+                            f"unsaved edits (autosaved in {st.autosave_dir.relative_to(st.root)}); Ctrl+S saves")
 
     def save(self) -> list[Path]:
-        if self._maybe_bind() is None:
-            self.status.setText(_NO_SESSION)
-            return []
-        return self.state.save()
+        return self.ctl.act("save") or []
 
 
-# -- 3D view -----------------------------------------------------------------------------------
 def view3d_command(session: Path, frame: int, color_by: str = "dye") -> list[str]:
     """The ``hairlab view`` command that opens the 3D view of `session` at `frame`."""
     return [sys.executable, "-m", "hairlab.cli", "view", str(session), "--frame", str(int(frame)),
@@ -555,10 +1140,7 @@ def view3d_command(session: Path, frame: int, color_by: str = "dye") -> list[str
 
 
 class View3DWidget(QWidget):
-    """A button that opens hairlab's pyvista 3D view at napari's current frame.
-
-    The view runs in its own process (``hairlab view``), so napari never waits for it.
-    """
+    """A button that opens hairlab's pyvista 3D view at napari's current frame, in its own process."""
 
     def __init__(self, napari_viewer):
         super().__init__()
@@ -569,6 +1151,7 @@ class View3DWidget(QWidget):
         self.button = QPushButton("Open 3D view at this frame")
         self.button.clicked.connect(self.open_view)
         self.status = QLabel("")
+        self.status.setWordWrap(True)
         row = QHBoxLayout()
         row.addWidget(QLabel("colour by"))
         row.addWidget(self.color_by)
@@ -593,20 +1176,77 @@ class View3DWidget(QWidget):
         return cmd
 
 
+_SWATCH = {"tracked": "●", "yours": "◆", "low": "●", "predicted": "○", "proposed": "○", "selected": "◎"}
+_SWATCH_COLOR = {"tracked": "#d22", "yours": "#2a4", "low": "#f80", "predicted": "#36f", "proposed": "#f0f",
+                 "selected": "#fc0"}
+
+
+class HelpWidget(QWidget):
+    """The keys (as bound now) and what the marks on the points mean."""
+
+    def __init__(self, napari_viewer=None):
+        super().__init__()
+        from napari.utils.action_manager import action_manager
+
+        rows = "".join(f"<tr><td><b>{', '.join(str(k) for k in action_manager._shortcuts.get('napari-hairlab:' + a, [])) or KEYS[a][0]}"
+                       f"</b></td><td>{what}</td></tr>" for a, (_, what) in KEYS.items())
+        marks = "".join(f"<tr><td><span style='color:{_SWATCH_COLOR[k]}; font-size:16px'>{_SWATCH[k]}</span></td>"
+                        f"<td>{what} ({ring} ring)</td></tr>" for k, (what, _, ring) in MARKS.items())
+        text = QLabel(f"<p>Keys work with the cursor over the canvas; rebind them in Preferences &gt; Shortcuts "
+                      f"(napari-hairlab).</p><table>{rows}</table><p>Drag a point to move it; Shift+drag places it "
+                      f"exactly. Arrows also step frames.</p><p><b>Marks</b> (the fill is the dye)</p>"
+                      f"<table>{marks}</table>")
+        text.setWordWrap(True)
+        layout = QVBoxLayout(self)
+        layout.addWidget(text)
+        layout.addStretch(1)
+
+
 class HairlabWidget(QTabWidget):
-    """Every hairlab widget as a tab of one dock: Name, Review, Correct, Run, Save, 3D."""
+    """Every hairlab widget as a tab of one dock: Name, Review, Correct, Run, Save, 3D, Help."""
 
     def __init__(self, napari_viewer):
         super().__init__()
+        self.viewer = napari_viewer
+        self.ctl = controller_for(napari_viewer)
         self.naming = NamingWidget(napari_viewer)
         self.review = ReviewWidget(napari_viewer)
         self.correction = CorrectionWidget(napari_viewer)
         self.pipeline = PipelineWidget(napari_viewer)
         self.saving = SaveWidget(napari_viewer)
         self.view3d = View3DWidget(napari_viewer)
+        self.help = HelpWidget(napari_viewer)
         for w, title in ((self.naming, "Name"), (self.review, "Review"), (self.correction, "Correct"),
-                         (self.pipeline, "Run"), (self.saving, "Save"), (self.view3d, "3D")):
+                         (self.pipeline, "Run"), (self.saving, "Save"), (self.view3d, "3D"), (self.help, "Keys")):
             self.addTab(w, title)
-        self.setMinimumWidth(360)
-        self.setMaximumWidth(460)  # the cameras need the room
-        QTimer.singleShot(0, napari_viewer.reset_view)  # fit every camera into the canvas left beside the dock
+        self.setMinimumWidth(380)
+        self.setMaximumWidth(480)  # the cameras need the room
+        self._fitting = True  # until the user moves the view, every canvas resize refits the grid
+        napari_viewer.canvas.events.size.connect(self._refit)
+        QTimer.singleShot(0, self._first_view)
+
+    def _refit(self, *_):
+        if self._fitting and self.ctl.state is not None:
+            self._fit()
+
+    def _fit(self) -> None:
+        """The opening view: the two cameras being named side by side while naming, else every camera."""
+        if self.ctl.naming and self.ctl.pair:
+            zoom_to_camera(self.viewer, self.ctl.pair)
+        else:
+            zoom_to_grid(self.viewer)
+
+    def _first_view(self) -> None:
+        """Fit every camera into the canvas beside the dock, at frame 0; an unnamed session starts naming."""
+        st = self.ctl.bind()
+        if st is None:
+            return
+        self._fit()
+        self.viewer.dims.set_current_step(0, st.naming_frame())
+        QTimer.singleShot(1500, lambda: setattr(self, "_fitting", False))
+        self.ctl._pan_zoom_everywhere()
+        if not len(st.labels) and st.tracks is None:
+            self.setCurrentWidget(self.naming)
+            self.naming.active.setChecked(True)
+            self.ctl.say("new session: click stripe 0 of a strand in any camera; hairlab proposes the rest, Enter "
+                         "accepts (Keys tab: every key)")

@@ -1,146 +1,293 @@
 """hairlab tables <-> napari layer data, as pure functions with inverses.
 
-napari orders point coordinates (frame, row, column) = (frame, y, x); hairlab
-uses x = column, y = row. That swap happens here and nowhere else.
+The plugin shows every camera side by side in one mosaic, one layer per kind
+(:class:`Layout` says where each camera sits). napari orders point coordinates
+(frame, row, column) = (frame, y, x) in mosaic pixels; hairlab uses x = column,
+y = row of each camera's own image. Both changes happen here and nowhere else.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
 
 from hairlab.tables import DYES, LABELS, TRACKS2D, conform, empty
 
-__all__ = ["tracks_to_points", "points_to_tracks", "labels_to_points", "points_to_labels",
-           "tracks_to_tracks_layer", "tracks_layer_to_tracks", "face_colors", "point_colors", "dye_codes", "DYE_COLORS"]
+__all__ = ["Layout", "tracks_to_points", "points_to_tracks", "labels_to_points", "points_to_labels",
+           "tracks_to_tracks_layer", "tracks_layer_to_tracks", "face_colors", "point_colors", "point_symbols",
+           "dye_codes", "thin_labels", "DYE_COLORS", "MARKS"]
 
-#: face colour per dye (RGBA), and for lost points
+#: face colour per dye (RGBA)
 DYE_COLORS = {"red": (0.95, 0.15, 0.15, 1.0), "green": (0.1, 0.85, 0.25, 1.0), "blue": (0.2, 0.4, 1.0, 1.0)}
-_FEATURES = ["strand", "stripe", "status", "confidence"]
+_FEATURES = ["camera", "strand", "stripe", "status", "confidence"]
 
 
-def tracks_to_points(tracks2d: pd.DataFrame, camera: str) -> tuple[np.ndarray, pd.DataFrame]:
-    """One camera's TRACKS2D rows as napari Points data.
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Where each camera sits in the mosaic: a grid, cameras row by row, a small gap between.
+
+    Parameters
+    ----------
+    cameras : tuple of str
+    offsets : (C, 2) int array
+        Row, column of each camera's top-left pixel in the mosaic.
+    sizes : (C, 2) int array
+        Height, width of each camera's image.
+    """
+
+    cameras: tuple
+    offsets: np.ndarray
+    sizes: np.ndarray
+
+    #: offsets are multiples of this, so every level of the mosaic pyramid has whole-pixel offsets
+    ALIGN = 8
+
+    @classmethod
+    def grid(cls, cameras, sizes, *, columns: int | None = None, gap: float = 0.04) -> "Layout":
+        """Cameras of `sizes` ((C, 2) height, width) row by row in a near-16:9 grid."""
+        sizes = np.asarray(sizes, int).reshape(-1, 2)
+        h, w = sizes.max(axis=0)
+        n = len(sizes)
+        cols = columns or int(np.ceil(np.sqrt(n * 16 / 9 * h / w)))
+        cols = max(1, min(cols, n))
+        step = np.ceil(np.array([h, w]) * (1 + gap) / cls.ALIGN).astype(int) * cls.ALIGN
+        i = np.arange(n)
+        return cls(tuple(cameras), np.c_[i // cols, i % cols] * step, sizes)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """Height, width of the whole mosaic."""
+        end = (self.offsets + self.sizes).max(axis=0) if len(self.sizes) else np.zeros(2, int)
+        return int(end[0]), int(end[1])
+
+    def index(self, cameras) -> np.ndarray:
+        """(N,) int: the position of each of `cameras` (names) in :attr:`cameras`."""
+        pos = {c: i for i, c in enumerate(self.cameras)}
+        return np.array([pos[c] for c in np.asarray(cameras, dtype=object).ravel()], dtype=int)
+
+    def to_mosaic(self, cameras, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Mosaic (row, column) of pixels (`x`, `y`) of `cameras` (arrays of one length)."""
+        off = self.offsets[self.index(cameras)].reshape(-1, 2)
+        return np.asarray(y, float) + off[:, 0], np.asarray(x, float) + off[:, 1]
+
+    def locate(self, row, col) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera index (-1 where on none) and pixel x, y there, of mosaic positions (`row`, `col`)."""
+        row, col = np.atleast_1d(np.asarray(row, float)), np.atleast_1d(np.asarray(col, float))
+        ry, rx = row[:, None] - self.offsets[:, 0], col[:, None] - self.offsets[:, 1]
+        inside = (ry >= 0) & (rx >= 0) & (ry < self.sizes[:, 0]) & (rx < self.sizes[:, 1])
+        cam = np.where(inside.any(axis=1), inside.argmax(axis=1), -1)
+        k = np.clip(cam, 0, None)
+        return cam, rx[np.arange(len(cam)), k], ry[np.arange(len(cam)), k]
+
+    def to_dict(self) -> dict:
+        return {"cameras": list(self.cameras), "offsets": self.offsets.tolist(), "sizes": self.sizes.tolist()}
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "Layout":
+        return cls(tuple(d["cameras"]), np.asarray(d["offsets"], int).reshape(-1, 2),
+                   np.asarray(d["sizes"], int).reshape(-1, 2))
+
+
+def _xy_rows(table: pd.DataFrame, layout: Layout) -> tuple[pd.DataFrame, np.ndarray]:
+    """Rows of `table` with a position in a camera of `layout`, and their (frame, row, col) data."""
+    t = table[table.x.notna() & table.y.notna() & table.camera.isin(layout.cameras)] if len(table) else table
+    if not len(t):
+        return t, np.empty((0, 3))
+    r, c = layout.to_mosaic(t.camera.to_numpy(), t.x.to_numpy(float), t.y.to_numpy(float))
+    return t, np.column_stack([t.frame.to_numpy(float), r, c])
+
+
+def _from_data(data, features: pd.DataFrame, layout: Layout) -> pd.DataFrame:
+    """camera, frame, x, y of mosaic (frame, row, col) `data` whose camera is in `features`."""
+    data = np.asarray(data, dtype=float).reshape(-1, 3)
+    cams = features.camera.astype(str).to_numpy()
+    off = layout.offsets[layout.index(cams)].reshape(-1, 2) if len(cams) else np.zeros((0, 2))
+    return pd.DataFrame({"camera": cams, "frame": np.rint(data[:, 0]).astype(np.int64),
+                         "x": data[:, 2] - off[:, 1], "y": data[:, 1] - off[:, 0]})
+
+
+def tracks_to_points(tracks2d: pd.DataFrame, layout: Layout) -> tuple[np.ndarray, pd.DataFrame]:
+    """TRACKS2D rows of every camera as napari Points data in the mosaic.
 
     Returns
     -------
     data : (N, 3) array
-        (frame, y, x) per point; lost points (NaN x, y) are left out.
+        (frame, row, col) per point in mosaic pixels; lost points (NaN x, y) are left out.
     features : pandas.DataFrame
-        strand, stripe, status, confidence per point.
+        camera, strand, stripe, status, confidence per point.
     """
-    t = tracks2d[(tracks2d.camera == camera) & tracks2d.x.notna() & tracks2d.y.notna()]
+    t, data = _xy_rows(tracks2d, layout)
     if "confidence" not in t.columns:  # tables written before the column existed
         t = t.assign(confidence=1.0)
-    data = np.column_stack([t.frame.to_numpy(float), t.y.to_numpy(float), t.x.to_numpy(float)]) \
-        if len(t) else np.empty((0, 3))
     return data, t[_FEATURES].reset_index(drop=True)
 
 
-def points_to_tracks(data: np.ndarray, features: pd.DataFrame, camera: str) -> pd.DataFrame:
+def points_to_tracks(data: np.ndarray, features: pd.DataFrame, layout: Layout) -> pd.DataFrame:
     """Inverse of :func:`tracks_to_points`: napari Points data back to TRACKS2D rows."""
-    data = np.asarray(data, dtype=float).reshape(-1, 3)
-    if not len(data):
+    if not len(np.asarray(data).reshape(-1, 3)):
         return empty(TRACKS2D)
-    df = pd.DataFrame({"camera": camera, "frame": np.rint(data[:, 0]).astype(np.int64),
-                       "strand": features.strand.to_numpy(), "stripe": features.stripe.to_numpy(),
-                       "x": data[:, 2], "y": data[:, 1], "status": features.status.to_numpy(),
-                       "confidence": features.confidence.to_numpy() if "confidence" in features else 1.0})
+    df = _from_data(data, features, layout).assign(
+        strand=features.strand.astype(str).to_numpy(), stripe=features.stripe.to_numpy(),
+        status=features.status.to_numpy(),
+        confidence=features.confidence.to_numpy() if "confidence" in features else 1.0)
     return conform(df, TRACKS2D)
 
 
-#: below this confidence a tracked point gets a yellow ring (worth a look)
+def labels_to_points(labels: pd.DataFrame, layout: Layout) -> tuple[np.ndarray, pd.DataFrame]:
+    """First-frame names (:data:`~hairlab.tables.LABELS`) of every camera as napari Points data.
+
+    Names without a position (the user's "not visible here") are left out.
+
+    Returns
+    -------
+    data : (N, 3) array
+        (frame, row, col) per name in mosaic pixels.
+    features : pandas.DataFrame
+        camera, strand, stripe per name.
+    """
+    lab, data = _xy_rows(labels, layout)
+    if not len(lab):
+        return data, pd.DataFrame({"camera": pd.Series(dtype="str"), "strand": pd.Series(dtype="str"),
+                                   "stripe": pd.Series(dtype="int64")})
+    return data, pd.DataFrame({"camera": lab.camera.astype(str).to_numpy(), "strand": lab.strand.astype(str).to_numpy(),
+                               "stripe": lab.stripe.astype(np.int64).to_numpy()})
+
+
+def points_to_labels(data: np.ndarray, features: pd.DataFrame, layout: Layout) -> pd.DataFrame:
+    """Inverse of :func:`labels_to_points`: napari Points data back to LABELS rows."""
+    if not len(np.asarray(data).reshape(-1, 3)):
+        return empty(LABELS)
+    df = _from_data(data, features, layout).assign(strand=features.strand.astype(str).to_numpy(),
+                                                   stripe=features.stripe.to_numpy())
+    return conform(df, LABELS)
+
+
+def tracks_to_tracks_layer(tracks2d: pd.DataFrame, layout: Layout,
+                           points: list[tuple[str, int]]) -> tuple[np.ndarray, pd.DataFrame]:
+    """Every camera's trajectories as napari Tracks data in the mosaic.
+
+    Parameters
+    ----------
+    tracks2d : pandas.DataFrame
+        :data:`~hairlab.tables.TRACKS2D`.
+    layout : Layout
+    points : list of (strand, stripe)
+        Every point of the hair, in order: track id = camera index x len(points) + index here.
+
+    Returns
+    -------
+    data : (N, 4) array
+        (track id, frame, row, col), sorted by track then frame; lost points left out.
+    features : pandas.DataFrame
+        camera, strand, stripe, status, confidence per row.
+    """
+    data, feats = tracks_to_points(tracks2d, layout)
+    ids = {p: i for i, p in enumerate(points)}
+    pid = np.array([ids[(s, int(j))] for s, j in zip(feats.strand, feats.stripe)], dtype=int)
+    tid = (layout.index(feats.camera.to_numpy()) * len(points) + pid).astype(float) if len(feats) else np.zeros(0)
+    out = np.column_stack([tid, data]) if len(data) else np.empty((0, 4))
+    order = np.lexsort((out[:, 1], out[:, 0])) if len(out) else np.arange(0)
+    return out[order], feats.iloc[order].reset_index(drop=True)
+
+
+def tracks_layer_to_tracks(data: np.ndarray, features: pd.DataFrame, layout: Layout) -> pd.DataFrame:
+    """Inverse of :func:`tracks_to_tracks_layer`: napari Tracks data back to TRACKS2D rows."""
+    data = np.asarray(data, dtype=float).reshape(-1, 4)
+    return points_to_tracks(data[:, 1:], features, layout)
+
+
+#: below this confidence a tracked point gets an orange ring (worth a look)
 LOW_CONFIDENCE = 0.5
-_RING = {"corrected": (1.0, 1.0, 1.0, 1.0), "labelled": (1.0, 1.0, 1.0, 1.0), "low": (1.0, 0.9, 0.0, 1.0)}
+_OUTLINE = (0.05, 0.05, 0.05, 1.0)   # dark: shows on the white backdrop and on every dye
+_LOW = (1.0, 0.55, 0.0, 1.0)
+#: the marks, for the legend: (what, symbol, ring)
+MARKS = {
+    "tracked": ("a detection tracked to this point", "disc", "dark"),
+    "yours": ("your name or correction", "diamond", "dark"),
+    "low": ("tracked, but not sure (low confidence)", "disc", "orange"),
+    "predicted": ("no detection: where the 3D point projects", "ring", "the dye"),
+    "proposed": ("proposed name: Enter accepts", "ring", "magenta"),
+    "selected": ("selected", "ring", "yellow on black"),
+}
 
 
 def point_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> tuple[np.ndarray, np.ndarray]:
-    """(face, border) RGBA per tracked point: the dye; hollow where only predicted;
-    a white ring where the user put it (labelled, corrected), a yellow one where confidence is low."""
+    """(face, border) RGBA per tracked point: the dye inside a dark outline (visible on the backdrop and
+    on its own dye); hollow in the dye where only predicted; an orange ring where confidence is low."""
     face = face_colors(features, stripe_colors)
-    border = face.copy()
+    border = np.tile(_OUTLINE, (len(face), 1))
     if not len(features):
         return face, border
     status = features.status.to_numpy()
-    face[status == "predicted", 3] = 0.0  # hollow: no detection there, only where the 3D point projects
+    hollow = status == "predicted"  # no detection there, only where the 3D point projects
+    border[hollow] = face[hollow]
+    face[hollow, 3] = 0.0
     low = (status == "tracked") & (features.confidence.to_numpy(float) < LOW_CONFIDENCE)
-    border[low] = _RING["low"]
-    border[np.isin(status, ["corrected", "labelled"])] = _RING["corrected"]
+    border[low] = _LOW
     return face, border
+
+
+def point_symbols(features: pd.DataFrame) -> np.ndarray:
+    """(N,) symbol per point: a diamond where the user put it (labelled, corrected), else a disc."""
+    if "status" not in features:
+        return np.full(len(features), "diamond", dtype=object)
+    return np.where(np.isin(features.status.to_numpy(), ["corrected", "labelled"]), "diamond", "disc").astype(object)
 
 
 def face_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> np.ndarray:
     """(N, 4) RGBA per point: the stripe's dye."""
     if not len(features):
         return np.empty((0, 4))
-    dyes = [stripe_colors[s][int(j)] for s, j in zip(features.strand, features.stripe)]
-    assert set(dyes) <= set(DYES)
-    return np.array([DYE_COLORS[d] for d in dyes])
+    table = np.array([DYE_COLORS[d] for d in DYES])
+    return table[dye_codes(features, stripe_colors)]
 
 
 def dye_codes(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> np.ndarray:
     """(N,) int per point: 0 red, 1 green, 2 blue (the index in :data:`hairlab.tables.DYES`)."""
     code = {d: i for i, d in enumerate(DYES)}
-    return np.array([code[stripe_colors[s][int(j)]] for s, j in zip(features.strand, features.stripe)], dtype=int)
+    lut = {(s, j): code[d] for s, dyes in stripe_colors.items() for j, d in enumerate(dyes)}
+    return np.array([lut[(s, int(j))] for s, j in zip(features.strand, features.stripe)], dtype=int)
 
 
-def labels_to_points(labels: pd.DataFrame, camera: str) -> tuple[np.ndarray, pd.DataFrame]:
-    """One camera's first-frame names (:data:`~hairlab.tables.LABELS`) as napari Points data.
-
-    Returns
-    -------
-    data : (N, 3) array
-        (frame, y, x) per name.
-    features : pandas.DataFrame
-        strand, stripe per name.
-    """
-    lab = labels[labels.camera == camera] if len(labels) else labels
-    if not len(lab):
-        return np.empty((0, 3)), pd.DataFrame({"strand": pd.Series(dtype="str"), "stripe": pd.Series(dtype="int64")})
-    data = np.column_stack([lab.frame.to_numpy(float), lab.y.to_numpy(float), lab.x.to_numpy(float)])
-    return data, pd.DataFrame({"strand": lab.strand.astype(str).to_numpy(),
-                               "stripe": lab.stripe.astype(np.int64).to_numpy()})
-
-
-def points_to_labels(data: np.ndarray, features: pd.DataFrame, camera: str) -> pd.DataFrame:
-    """Inverse of :func:`labels_to_points`: napari Points data back to LABELS rows."""
-    data = np.asarray(data, dtype=float).reshape(-1, 3)
-    if not len(data):
-        return empty(LABELS)
-    df = pd.DataFrame({"camera": camera, "frame": np.rint(data[:, 0]).astype(np.int64),
-                       "strand": features.strand.astype(str).to_numpy(), "stripe": features.stripe.to_numpy(),
-                       "x": data[:, 2], "y": data[:, 1]})
-    return conform(df, LABELS)
-
-
-def tracks_to_tracks_layer(tracks2d: pd.DataFrame, camera: str,
-                           points: list[tuple[str, int]]) -> tuple[np.ndarray, pd.DataFrame]:
-    """One camera's trajectories as napari Tracks data.
+def thin_labels(rows: np.ndarray, cols: np.ndarray, priority: np.ndarray, *, width: float,
+                height: float) -> np.ndarray:
+    """Which names to draw so that no two overlap: the most important first (greedy).
 
     Parameters
     ----------
-    tracks2d : pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D`.
-    camera : str
-    points : list of (strand, stripe)
-        Every point of the hair, in order: track id = index in this list.
+    rows, cols : (N,) arrays
+        Where each name is anchored (world pixels).
+    priority : (N,) array
+        Higher first (the selected point, the hovered one, proposals, doubtful and
+        recently edited points, strand roots).
+    width, height : float
+        A name's box in world pixels (its size on screen divided by the zoom).
 
     Returns
     -------
-    data : (N, 4) array
-        (track id, frame, y, x), sorted by track then frame; lost points left out.
-    features : pandas.DataFrame
-        strand, stripe, status, confidence per row.
+    (N,) bool array
+        True for the names to draw.
+
+    Examples
+    --------
+    >>> thin_labels(np.array([0.0, 0.0, 0.0]), np.array([0.0, 5.0, 50.0]), np.array([1.0, 2.0, 0.0]),
+    ...             width=20.0, height=10.0).tolist()
+    [False, True, True]
     """
-    data, feats = tracks_to_points(tracks2d, camera)
-    ids = {p: i for i, p in enumerate(points)}
-    tid = np.array([ids[(s, int(j))] for s, j in zip(feats.strand, feats.stripe)], dtype=float)
-    out = np.column_stack([tid, data]) if len(data) else np.empty((0, 4))
-    order = np.lexsort((out[:, 1], out[:, 0])) if len(out) else np.arange(0)
-    return out[order], feats.iloc[order].reset_index(drop=True)
-
-
-def tracks_layer_to_tracks(data: np.ndarray, features: pd.DataFrame, camera: str) -> pd.DataFrame:
-    """Inverse of :func:`tracks_to_tracks_layer`: napari Tracks data back to TRACKS2D rows."""
-    data = np.asarray(data, dtype=float).reshape(-1, 4)
-    return points_to_tracks(data[:, 1:], features, camera)
+    n = len(rows)
+    keep = np.zeros(n, bool)
+    if not n or width <= 0 or height <= 0:
+        return keep
+    # boxes overlap only with boxes in the neighbouring cells of a width x height grid
+    cell = np.c_[np.floor(np.asarray(rows, float) / height), np.floor(np.asarray(cols, float) / width)].astype(int)
+    taken: dict[tuple[int, int], list[int]] = {}
+    for i in np.argsort(-np.asarray(priority, float), kind="stable"):
+        r, c = cell[i]
+        near = [k for dr in (-1, 0, 1) for dc in (-1, 0, 1) for k in taken.get((r + dr, c + dc), ())]
+        if near and ((np.abs(rows[near] - rows[i]) < height) & (np.abs(cols[near] - cols[i]) < width)).any():
+            continue
+        keep[i] = True
+        taken.setdefault((r, c), []).append(i)
+    return keep

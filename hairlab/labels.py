@@ -295,7 +295,8 @@ def stripe_at_click(x: float, y: float, proposed: pd.DataFrame, detections: pd.D
     adds it: the click snaps to the nearest detection (of any dye, within `tolerance`
     px), and names the unnamed stripe of that dye whose named neighbours in this camera
     put it nearest the click, within `reach` of their spacing. A click anywhere else is
-    not about this strand (None).
+    not about this strand (None): a stripe with no named neighbour on either side in
+    this camera is not guessed at.
 
     Parameters
     ----------
@@ -341,8 +342,8 @@ def stripe_at_click(x: float, y: float, proposed: pd.DataFrame, detections: pd.D
     for j in np.flatnonzero(~np.isfinite(named).all(axis=1)):
         if dyes[int(rows.stripe.iloc[j])] != dye:
             continue
-        where, step = _between(named, int(j))
+        where, step = _between(named, int(j))  # only where named neighbours say where it must be
         off = np.hypot(sx - where[0], sy - where[1]) if step > 0 else np.inf
         if off <= reach * step and (best is None or off < best[0]):
-            best = (off, int(rows.stripe.iloc[j]))
-    return (best[1], sx, sy) if best else None
+            best = (off, int(rows.stripe.iloc[j]), sx, sy)
+    return (best[1], best[2], best[3]) if best else None

@@ -12,6 +12,7 @@ def test_session_opens_as_one_mosaic_of_lazy_cameras(make_napari_viewer, ran_cap
     from hairlab.session import Session
     from hairlab.video import VideoReader
     from napari_hairlab._layers import layers_of, layout_of, zoom_to_camera
+    from napari_hairlab._lazy import Mosaic, full_resolution, levels
 
     s = Session(ran_capture["session"])
     viewer = make_napari_viewer()
@@ -20,7 +21,7 @@ def test_session_opens_as_one_mosaic_of_lazy_cameras(make_napari_viewer, ran_cap
     layers = layers_of(viewer)
     assert set(layers) == {"video", "stripes", "tracks", "names", "points"}  # five layers for eight cameras
     video, stripes, points = layers["video"], layers["stripes"], layers["points"]
-    assert video.multiscale and stripes.multiscale and len(video.data) >= 1
+    assert all(isinstance(m, Mosaic) for m in levels(video) + levels(stripes))  # lazy at every level
     lay = layout_of(viewer)
     assert lay.cameras == tuple(cams) and len({tuple(o) for o in lay.offsets}) == len(cams)
     t2 = pd.read_parquet(s.output("tracks2d"))
@@ -29,21 +30,21 @@ def test_session_opens_as_one_mosaic_of_lazy_cameras(make_napari_viewer, ran_cap
     assert set(layers["tracks"].features.dye) <= {0.0, 1.0, 2.0}
     # one slider for all, starting at 0; frame-accurate where napari looks
     assert viewer.dims.range[0].stop == s.n_frames - 1
-    full = video.data[0]
+    full = full_resolution(video)
     viewer.dims.set_current_step(0, 7)
     with VideoReader(s.video_path("cam2")) as r:
         want = r.read(7)
     i = cams.index("cam2")
     (ty, tx), (h, w) = lay.offsets[i], lay.sizes[i]
     np.testing.assert_array_equal(full[7, ty:ty + h, tx:tx + w], want)
-    src = stripes.data[0].sources[i]
-    np.testing.assert_array_equal(stripes.data[0][7, ty:ty + h, tx:tx + w],
+    src = full_resolution(stripes).sources[i]
+    np.testing.assert_array_equal(full_resolution(stripes)[7, ty:ty + h, tx:tx + w],
                                   dye_labels(want, background=src.background, options=s.config.detect,
                                              color_model=src.color_model))
     assert src.color_model is not None  # as detection learnt it
     # zoomed on one camera, only that camera is decoded for a new frame
     zoom_to_camera(viewer, "cam5")
-    for level in video.data:
+    for level in levels(video):
         level._tiles.clear()
     decoded = [len(src._cache) for src in full.sources]
     viewer.dims.set_current_step(0, 9)

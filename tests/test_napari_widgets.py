@@ -1,8 +1,10 @@
-"""The plugin's widgets driven as a user would, in a real viewer under a virtual display.
+"""The plugin driven as a user would, in a real viewer under a virtual display: real keys, real mouse events.
 
-Open a synthetic session that has only videos and calibration; detect; name the
-first-frame points of two cameras by clicking them; track; find a wrong point
-through the review list; drag it onto its stripe; save; rerun; check the files.
+Open a synthetic session that has only videos and calibration; Run without names (a
+one-line hint); detect; name two cameras the fast way (a click per strand, the rest
+proposed); track; walk the review list with N; drag points (a 5 px nudge is kept, any
+camera, whatever layer is active); mark lost, delete, undo and redo every kind of edit;
+reopen after a crash and see what was on screen.
 """
 
 import shutil
@@ -15,7 +17,7 @@ napari = pytest.importorskip("napari")
 
 from hairlab.synth import SynthOptions, synthesize  # noqa: E402
 
-TWO_VIEW = SynthOptions(frames=16, size=(640, 360), cameras=8, seed=11, label_cameras=("cam0", "cam1"))
+TWO_VIEW = SynthOptions(frames=12, size=(640, 360), cameras=8, seed=11, label_cameras=("cam0", "cam1"))
 
 
 @pytest.fixture(scope="module")
@@ -25,218 +27,243 @@ def two_view_capture(tmp_path_factory):
 
 @pytest.fixture
 def fresh_session(two_view_capture, tmp_path):
-    """The capture's session without names: the user is to make them. Returns (session, clicks, truth)."""
+    """The capture's session without names: the user is to make them. Returns (session, truth2d)."""
     dst = tmp_path / "session"
     shutil.copytree(two_view_capture["session"], dst)
-    clicks = pd.read_csv(dst / "labels" / "first_frame.csv")
     (dst / "labels" / "first_frame.csv").unlink()
-    truth = pd.read_parquet(two_view_capture["truth"] / "points2d.parquet")
-    return dst, clicks, truth
+    return dst, pd.read_parquet(two_view_capture["truth"] / "points2d.parquet")
 
 
-def _click(viewer, world):
-    from napari.utils._test_utils import read_only_mouse_event
-    from napari.utils.interactions import mouse_press_callbacks, mouse_release_callbacks
+@pytest.fixture(scope="module")
+def tracked(two_view_capture, tmp_path_factory):
+    """The capture run through detect, track, triangulate and review (names in cam0 and cam1)."""
+    from hairlab import pipeline
 
-    mouse_press_callbacks(viewer, read_only_mouse_event(type="mouse_press", position=tuple(world), pos=(10, 10),
-                                                        button=1))
-    mouse_release_callbacks(viewer, read_only_mouse_event(type="mouse_release", position=tuple(world),
-                                                          pos=(10, 10), button=1))
-
-
-def _drag(layer, start, end):
-    """A press on a point, a move, a release: napari's select-mode drag, as the canvas sends it."""
-    from napari.utils._test_utils import read_only_mouse_event
-    from napari.utils.interactions import mouse_move_callbacks, mouse_press_callbacks, mouse_release_callbacks
-
-    kw = {"dims_displayed": [1, 2], "view_direction": None}
-    mouse_press_callbacks(layer, read_only_mouse_event(type="mouse_press", position=tuple(start), **kw))
-    mid = (np.asarray(start) + np.asarray(end)) / 2
-    for p in (mid, end):
-        mouse_move_callbacks(layer, read_only_mouse_event(type="mouse_move", is_dragging=True, position=tuple(p),
-                                                          **kw))
-    mouse_release_callbacks(layer, read_only_mouse_event(type="mouse_release", position=tuple(end), **kw))
+    dst = tmp_path_factory.mktemp("tracked") / "session"
+    shutil.copytree(two_view_capture["session"], dst)
+    for stage in (pipeline.run_detect, pipeline.run_track, pipeline.run_triangulate, pipeline.run_review):
+        stage(dst)
+    return dst
 
 
-def _wait(qtbot, widget, timeout=120_000):
-    qtbot.waitUntil(lambda: widget.worker is None, timeout=timeout)
+def _alone(tracks, camera, frame, min_px=12.0, status="tracked"):
+    """Points of `camera` at `frame` of `status` with no other point within `min_px` (a click there is
+    unambiguous)."""
+    at = tracks[(tracks.camera == camera) & (tracks.frame == frame) & tracks.x.notna()]
+    d = np.hypot(at.x.to_numpy()[:, None] - at.x.to_numpy()[None], at.y.to_numpy()[:, None] - at.y.to_numpy()[None])
+    np.fill_diagonal(d, np.inf)
+    return at[(d.min(axis=1) > min_px) & (at.status == status).to_numpy()]
 
 
-def test_name_track_review_correct_save_rerun(make_napari_viewer, qtbot, fresh_session, tmp_path):
-    from hairlab.session import Session
-    from napari_hairlab._layers import camera_layers, find_point, world_point
+def _open(make_napari_viewer, root):
+    from napari_hairlab import _testing as T
     from napari_hairlab._widgets import HairlabWidget
 
-    root, clicks, truth = fresh_session
-    viewer = make_napari_viewer()
+    viewer = make_napari_viewer(show=True)
+    viewer.window.resize(1400, 900)
     viewer.open(str(root), plugin="napari-hairlab")
     dock = HairlabWidget(viewer)
     viewer.window.add_dock_widget(dock, name="hairlab")
-    naming, review, correct, pipe, save = dock.naming, dock.review, dock.correction, dock.pipeline, dock.saving
-    assert naming.state is not None and naming.state.root == Session(root).root
+    T.wait_until(lambda: False, 0.3)  # the first view settles (fitted, frame 0)
+    return viewer, dock
 
-    # 1. detect (no names needed for that)
-    assert pipe.stages()[0] == "detect"
-    for s in ("track", "triangulate", "review"):
-        pipe.checks[s].setChecked(False)
-    pipe.run()
-    _wait(qtbot, pipe)
-    assert pipe.bar.value() == 100 and (root / "output" / "detections.parquet").exists()
 
-    # 2. name the first-frame points of cam0 and cam1 by clicking near them (a few px off)
-    naming.active.setChecked(True)
-    rng = np.random.default_rng(0)
-    for r in clicks.itertuples():
-        naming.set_target(r.strand, r.stripe)  # picked from the "unnamed" list
-        off = rng.uniform(-3, 3, 2)
-        _click(viewer, world_point(viewer, r.camera, r.x + off[0], r.y + off[1], 0))
-    st = naming.state
-    assert len(st.labels) == len(clicks) and set(st.labels.camera) == {"cam0", "cam1"}
-    t0 = truth[truth.frame == 0].set_index(["camera", "strand", "stripe"])
-    named = st.labels.set_index(["camera", "strand", "stripe"])
-    err = np.hypot(*(named[["x", "y"]].to_numpy() - t0.loc[named.index, ["x", "y"]].to_numpy()).T)
-    assert np.median(err) < 0.5  # snapped onto the stripes, not where clicked
-    assert naming.todo.count() == len(st.points) - (clicks.camera == naming.camera.currentText()).sum()
-    assert len(camera_layers(viewer)["cam0"]["labels"].data) == (clicks.camera == "cam0").sum()
-    assert not st.saved and (root / "labels" / ".autosave" / "first_frame.csv").exists()  # autosaved
-    naming.active.setChecked(False)
+def test_a_new_session_is_named_the_fast_way_then_tracked(make_napari_viewer, fresh_session):
+    from napari_hairlab import _testing as T
+    from napari_hairlab._layers import layers_of
 
-    # 3. track, triangulate, review (saves the names first)
-    for s in ("track", "triangulate", "review"):
-        pipe.checks[s].setChecked(True)
+    root, truth = fresh_session
+    viewer, dock = _open(make_napari_viewer, root)
+    ctl, pipe = dock.ctl, dock.pipeline
+    # an unnamed session opens naming at frame 0, the Name tab forward, with a hint
+    assert ctl.naming and viewer.dims.current_step[0] == 0 and dock.currentWidget() is dock.naming
+    assert "click stripe 0 of a strand" in dock.naming.status.text()
+    # Run without names says what to do in one line (no traceback pop-up)
     pipe.checks["detect"].setChecked(False)
+    assert pipe.run() is None and pipe.status.text().startswith("no names yet")
+    # detect (it needs no names)
+    for s in pipe.checks:
+        pipe.checks[s].setChecked(s == "detect")
     pipe.run()
-    _wait(qtbot, pipe)
-    assert (root / "labels" / "first_frame.csv").exists() and st.saved
-    assert (root / "output" / "color_models.json").exists()  # detected again, with the colours of the names
-    assert {"points", "tracks"} <= set(camera_layers(viewer)["cam3"])  # named in cam3 too, by reprojection
-    assert len(st.review)
+    assert T.wait_until(lambda: pipe.worker is None, 300)
+    assert pipe.bar.value() == 100 and (root / "output" / "detections.parquet").exists()
+    # name cam0 and cam1: a click per strand, the rest proposed, wrong ones fixed
+    res = T.name_capture(viewer, ctl, truth, rng=np.random.default_rng(1))
+    st = ctl.state
+    assert res["actions"] <= 45 and res["names"] >= 80  # 13 strands x 6 stripes in two cameras (112 by hand)
+    assert res["names_right"] >= 0.95 * res["names"] and res["not_visible_right"] >= 0.9 * res["not_visible"]
+    assert res["complete"] == ["cam0", "cam1"] and "cam0 and cam1 complete" in dock.naming.counts.text()
+    assert not st.saved and (root / "labels" / ".autosave" / "first_frame.csv").exists()
+    # track, triangulate, review: saves the names first, detects again with the colours they give
+    for s in pipe.checks:
+        pipe.checks[s].setChecked(s in ("track", "triangulate", "review"))
+    with T.StallMeter() as m:
+        pipe.run()
+        m.run(lambda: pipe.worker is None, 300)
+        T.wait_until(lambda: False, 0.2)
+    assert st.saved and (root / "output" / "color_models.json").exists() and len(st.review)
+    assert {"points", "tracks"} <= set(layers_of(viewer))
+    assert set(layers_of(viewer)["points"].features.camera) >= {"cam0", "cam1", "cam3"}  # named everywhere
+    assert m.worst < 2.0  # the end of a Run updates layers in place (the benchmark holds the real figure)
 
-    # 4. the review list leads to a point that really is wrong (or, when tracking made no mistake
-    # among the problems it lists, to one the user moves onto another stripe of its dye all the same)
-    tr = truth.set_index(["camera", "frame", "strand", "stripe"])
-    colors = Session(root).config.hair.stripe_colors
-    found = fallback = None
-    for _ in range(30):
-        row = review.next_problem()
-        pts = camera_layers(viewer)[row["camera"]]["points"]
-        i = next(iter(pts.selected_data), None)
-        if i is None:
-            continue
-        assert viewer.dims.current_step[0] == row["frame"] and viewer.layers.selection.active is pts
-        f, y, x = pts.data[i]
-        want = tr.loc[(row["camera"], row["frame"], row["strand"], row["stripe"])]
-        same_frame = pts.data[:, 0] == f
-        others = np.hypot(pts.data[same_frame, 2] - x, pts.data[same_frame, 1] - y)
-        alone = (others < 3).sum() == 1  # a drag from here grabs this point, not one on top of it
-        if want.visible >= 0.5 and np.hypot(x - want.x, y - want.y) > 8 and alone:
-            found = (row, pts, i, want)
-            break
-        if fallback is None and alone:
-            dye = colors[row["strand"]][int(row["stripe"])]
-            near = truth[(truth.camera == row["camera"]) & (truth.frame == row["frame"]) & (truth.visible >= 0.9)
-                         & (truth.strand != row["strand"])]
-            near = near[[colors[a][int(b)] == dye for a, b in zip(near.strand, near.stripe)]]
-            d = np.hypot(near.x - x, near.y - y)
-            if len(near) and (d > 8).any():
-                fallback = (review.current, near[d > 8].loc[d[d > 8].idxmin()])
-    if found is None:
-        assert fallback is not None, "no problem in the review list to correct"
-        row = review.go_to(fallback[0])  # back to it: its frame, its point selected
-        pts = camera_layers(viewer)[row["camera"]]["points"]
-        found = (row, pts, next(iter(pts.selected_data)), fallback[1])
-    row, pts, i, want = found
 
-    # 5. drag it onto its stripe: a correction, snapped, retracked from there
-    start = pts.data_to_world(pts.data[i])
-    _drag(pts, start, pts.data_to_world((row["frame"], want.y + 1.5, want.x - 1.0)))
-    qtbot.waitUntil(lambda: len(st.corrections) == 1, timeout=5000)
-    _wait(qtbot, correct)
+def test_every_edit_undoes_with_the_keys(make_napari_viewer, tracked, tmp_path):
+    from napari_hairlab import _testing as T
+    from napari_hairlab._layers import layers_of, world_point, zoom_to_camera
+
+    root = tmp_path / "session"
+    shutil.copytree(tracked, root)
+    viewer, dock = _open(make_napari_viewer, root)
+    ctl = dock.ctl
+    st = ctl.state
+    before = st.tracks.set_index(["camera", "frame", "strand", "stripe"]).sort_index()
+    viewer.layers.selection.active = layers_of(viewer)["video"]  # no points layer active: drags work anyway
+    # 1. a 5 px drag in cam5 is kept where the user put it
+    viewer.dims.set_current_step(0, 6)
+    zoom_to_camera(viewer, "cam5")
+    viewer.scene.camera.zoom *= 2  # closer, to correct
+    T.wait_until(lambda: False, 0.2)
+    t = st.tracks
+    free = _alone(t, "cam5", 6)
+    r = free.iloc[0]
+    T.drag(viewer, world_point(viewer, "cam5", r.x, r.y, 6), world_point(viewer, "cam5", r.x + 5, r.y, 6))
+    assert T.wait_until(lambda: ctl.worker is None and len(st.corrections) == 1, 120)
     c = st.corrections.iloc[0]
-    assert (c.camera, c.frame, c.strand, c.stripe) == (row["camera"], row["frame"], row["strand"], row["stripe"])
-    assert np.hypot(c.x - want.x, c.y - want.y) < 1.0 and not c.lost
-    j = find_point(pts, row["frame"], row["strand"], row["stripe"])
-    assert pts.features.status.iloc[j] == "corrected"
-    np.testing.assert_allclose(pts.data[j, 1:], [c.y, c.x])
-    assert "retracked" in correct.status.text()
+    assert (c.camera, c.frame, c.strand, c.stripe) == ("cam5", 6, r.strand, r.stripe)
+    assert 4.0 < c.x - r.x < 6.0 and abs(c.y - r.y) < 1.0  # not snapped back onto the stripe it left
+    assert "where dropped" in dock.correction.status.text() or "retracked" in dock.correction.status.text()
+    disk = pd.read_parquet(root / "output" / "tracks2d.parquet").set_index(["camera", "frame", "strand", "stripe"])
+    assert disk.loc[("cam5", 6, r.strand, r.stripe), "status"] == "corrected"  # written with the edit
+    # 2. click selects, L marks lost; Ctrl+Z takes it back, Ctrl+Shift+Z again
+    q = free.iloc[1]
+    T.click(viewer, world_point(viewer, "cam5", q.x, q.y, 6))
+    assert ctl.selected["strand"] == q.strand and ctl.selected["stripe"] == q.stripe
+    T.key(viewer, "L")
+    assert T.wait_until(lambda: ctl.worker is None, 60) and st.corrections.lost.sum() == 1
+    T.key(viewer, "Ctrl+Z")
+    assert T.wait_until(lambda: ctl.worker is None, 60) and st.corrections.lost.sum() == 0
+    T.key(viewer, "Ctrl+Shift+Z")
+    assert T.wait_until(lambda: ctl.worker is None, 60) and st.corrections.lost.sum() == 1
+    # 3. Delete on a selected point is an edit of the session (lost), undoable
+    p = free.iloc[2]
+    T.click(viewer, world_point(viewer, "cam5", p.x, p.y, 6))
+    T.key(viewer, "Delete")
+    assert T.wait_until(lambda: ctl.worker is None, 60) and st.corrections.lost.sum() == 2
+    T.key(viewer, "Ctrl+Z")
+    # 4. names: at the naming frame, Delete on a name removes it, H marks the target not visible; both undo
+    viewer.dims.set_current_step(0, 0)
+    zoom_to_camera(viewer, "cam0")
+    viewer.scene.camera.zoom *= 2
+    T.wait_until(lambda: ctl.worker is None, 60)
+    n0 = len(st.labels)
+    lab = _alone(st.tracks, "cam0", 0, status="labelled").iloc[0]
+    T.click(viewer, world_point(viewer, "cam0", lab.x, lab.y, 0))
+    T.key(viewer, "Delete")
+    assert len(st.labels) == n0 - 1 and "Ctrl+Z brings it back" in dock.correction.status.text()
+    T.key(viewer, "Ctrl+Z")
+    assert len(st.labels) == n0
+    ctl.set_target(("s12", 5))
+    T.hover(viewer, world_point(viewer, "cam0", 5.0, 5.0, 0))
+    T.key(viewer, "H")
+    assert st.status("cam0").get(("s12", 5)) == "not visible"
+    T.key(viewer, "Ctrl+Z")
+    assert ("s12", 5) not in st.status("cam0") or st.status("cam0")[("s12", 5)] == "named"
+    # 5. undo the first drag too: the tracks are exactly what they were, on screen and on disk
+    while st.corrections.shape[0]:
+        T.key(viewer, "Ctrl+Z")
+        T.wait_until(lambda: ctl.worker is None, 60)
+    assert T.wait_until(lambda: ctl.worker is None, 60)
+    T.wait_until(lambda: False, 0.2)
+    now = st.tracks.set_index(["camera", "frame", "strand", "stripe"]).sort_index()
+    pd.testing.assert_frame_equal(now[["x", "y", "status"]], before[["x", "y", "status"]])
+    disk = pd.read_parquet(root / "output" / "tracks2d.parquet").set_index(["camera", "frame", "strand", "stripe"])
+    pd.testing.assert_frame_equal(disk.sort_index()[["x", "y", "status"]], before[["x", "y", "status"]])
+    # N walks the review list: its frame, its camera, the point selected
+    T.key(viewer, "N")
+    row = st.review.iloc[0]
+    assert viewer.dims.current_step[0] == row.frame and ctl.selected["camera"] == row.camera
+    T.key(viewer, "Ctrl+S")
+    assert st.saved and (root / "labels" / "corrections.csv").exists()
 
-    # 6. save
-    save.save()
-    saved = pd.read_csv(root / "labels" / "corrections.csv")
-    assert len(saved) == 1 and saved.strand[0] == row["strand"] and not (root / "labels" / ".autosave" /
-                                                                        "corrections.csv").exists()
-    assert len(pd.read_csv(root / "labels" / "first_frame.csv")) == len(clicks)
 
-    # 7. the rerun (hairlab's own pipeline) keeps the correction and agrees with what the plugin shows
+def test_a_reopen_after_a_crash_shows_the_retracked_state(make_napari_viewer, tracked, tmp_path):
+    from napari_hairlab import _testing as T
+    from napari_hairlab._layers import find_point, layers_of, world_point, zoom_to_camera
+
+    root = tmp_path / "session"
+    shutil.copytree(tracked, root)
+    viewer, dock = _open(make_napari_viewer, root)
+    ctl, st = dock.ctl, dock.ctl.state
+    viewer.dims.set_current_step(0, 5)
+    zoom_to_camera(viewer, "cam2")
+    T.wait_until(lambda: False, 0.2)
+    t = st.tracks
+    r = _alone(t, "cam2", 5).iloc[0]
+    T.drag(viewer, world_point(viewer, "cam2", r.x, r.y, 5), world_point(viewer, "cam2", r.x - 30, r.y + 20, 5),
+           shift=True)  # Shift: exactly where dropped
+    assert T.wait_until(lambda: ctl.worker is None and len(st.corrections) == 1, 120)
     shown = st.tracks.set_index(["camera", "frame", "strand", "stripe"]).sort_index()
-    pipe.checks["triangulate"].setChecked(False)
-    pipe.checks["review"].setChecked(False)
-    pipe.run()
-    _wait(qtbot, pipe)
-    rerun = pd.read_parquet(root / "output" / "tracks2d.parquet").set_index(
-        ["camera", "frame", "strand", "stripe"]).sort_index()
-    key = (row["camera"], row["frame"], row["strand"], row["stripe"])
-    assert rerun.loc[key, "status"] == "corrected"
-    np.testing.assert_allclose(rerun.loc[key, ["x", "y"]].to_numpy(float), [c.x, c.y])
-    pd.testing.assert_frame_equal(shown[["x", "y", "status"]], rerun[["x", "y", "status"]])
+    viewer.close()  # napari dies: nothing saved by hand
 
-    shot = viewer.screenshot(str(tmp_path / "plugin.png"), canvas_only=False)
-    assert shot.shape[1] > 800
+    viewer2, dock2 = _open(make_napari_viewer, root)
+    st2 = dock2.ctl.state
+    assert st2.recovered and len(st2.corrections) == 1
+    c = st2.corrections.iloc[0]
+    assert (c.x, c.y) == pytest.approx((r.x - 30, r.y + 20), abs=1.5)
+    again = st2.tracks.set_index(["camera", "frame", "strand", "stripe"]).sort_index()
+    pd.testing.assert_frame_equal(again[["x", "y", "status"]], shown[["x", "y", "status"]])
+    pts = layers_of(viewer2)["points"]
+    i = find_point(pts, 5, "cam2", r.strand, int(r.stripe))
+    assert pts.features.status.iloc[i] == "corrected"  # the screen shows the user's edit at once
 
 
-def test_edits_survive_a_crash(make_napari_viewer, fresh_session):
-    """Names autosave on every click; a new viewer on the session brings them back unsaved."""
-    from hairlab.pipeline import run_detect
-    from napari_hairlab._layers import camera_layers, world_point
-    from napari_hairlab._widgets import NamingWidget, SaveWidget
+def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
+    from napari_hairlab import _testing as T
+    from napari_hairlab._layers import TEXT_BOX, layers_of, to_screen, zoom_to_camera, zoom_to_grid
 
-    root, clicks, _ = fresh_session
-    run_detect(root)
-    viewer = make_napari_viewer()
-    viewer.open(str(root), plugin="napari-hairlab")
-    naming = NamingWidget(viewer)
-    naming.active.setChecked(True)
-    for r in clicks[clicks.camera == "cam1"].head(5).itertuples():
-        naming.set_target(r.strand, r.stripe)
-        _click(viewer, world_point(viewer, "cam1", r.x, r.y, 0))
-    assert not (root / "labels" / "first_frame.csv").exists()  # not saved ...
-    viewer.close()  # ... and the session "crashes" here
-
-    viewer2 = make_napari_viewer()
-    viewer2.open(str(root), plugin="napari-hairlab")
-    saving = SaveWidget(viewer2)
-    assert saving.state.recovered and len(saving.state.labels) == 5
-    assert "recovered" in saving.status.text()
-    assert len(camera_layers(viewer2)["cam1"]["labels"].data) == 5
-    saving.save()
-    assert len(pd.read_csv(root / "labels" / "first_frame.csv")) == 5
+    viewer, dock = _open(make_napari_viewer, tracked)
+    texts = layers_of(viewer)["labels"]
+    counts = {}
+    for name, view in (("grid", lambda: zoom_to_grid(viewer)), ("camera", lambda: zoom_to_camera(viewer, "cam3")),
+                       ("4x", lambda: setattr(viewer.scene.camera, "zoom", viewer.scene.camera.zoom * 4))):
+        view()
+        T.wait_until(lambda: False, 0.2)
+        x, y = to_screen(viewer, texts.data[:, 1], texts.data[:, 2])
+        overlap = (np.abs(x[:, None] - x[None]) < TEXT_BOX[0]) & (np.abs(y[:, None] - y[None]) < TEXT_BOX[1])
+        assert overlap.sum() == len(x)  # no two names on top of each other
+        counts[name] = len(x)
+        viewer.screenshot(str(tmp_path / f"{name}.png"), canvas_only=False)
+    assert counts["camera"] >= 10 and counts["camera"] >= counts["grid"]
+    T.key(viewer, "T")
+    T.wait_until(lambda: False, 0.1)
+    assert len(texts.data) == 0  # T hides the names
 
 
 def test_click_outside_the_cameras_and_without_a_session(make_napari_viewer, fresh_session):
-    from napari_hairlab._widgets import NamingWidget, ReviewWidget
+    from napari_hairlab._widgets import HairlabWidget, ReviewWidget
 
     viewer = make_napari_viewer()
-    naming = NamingWidget(viewer)
-    assert naming.click((0, 10, 10)) is None and "open a hairlab session" in naming.status.text()
+    dock = HairlabWidget(viewer)
+    assert dock.ctl.click((0, 10, 10)) is None and "open a hairlab session" in dock.naming.status.text()
     assert ReviewWidget(viewer).next_problem() is None
-    root, _, _ = fresh_session
+    root, _ = fresh_session
     viewer.open(str(root), plugin="napari-hairlab")
-    assert naming.state is not None  # bound when the session's layers arrived
-    assert naming.click((0, -500, -500)) is None and "inside one of the cameras" in naming.status.text()
+    assert dock.ctl.state is not None  # bound when the session's layers arrived
+    assert dock.ctl.click((0, -500, -500)) is None and "inside one of the cameras" in dock.naming.status.text()
 
 
 def test_sample_data_opens_a_tracked_two_view_session(make_napari_viewer, monkeypatch, tmp_path):
     import tempfile
 
-    from napari_hairlab._layers import camera_layers
+    from napari_hairlab._layers import layers_of
 
     monkeypatch.setattr(tempfile, "gettempdir", lambda: str(tmp_path))
     viewer = make_napari_viewer()
     viewer.open_sample("napari-hairlab", "session")
-    layers = camera_layers(viewer)
-    assert len(layers) == 8 and all({"video", "stripes", "labels", "points", "tracks"} <= set(v) for v in layers.values())
+    layers = layers_of(viewer)
+    assert {"video", "stripes", "names", "points", "tracks"} <= set(layers)
     root = tmp_path / "napari-hairlab-sample" / "session"
     names = pd.read_csv(root / "labels" / "first_frame.csv")
     assert set(names.camera) == {"cam0", "cam1"}
     assert (root / "output" / "review.csv").exists()
-    assert len(layers["cam5"]["points"].data) > 0  # named in cam5 by reprojection
+    assert (layers["points"].features.camera == "cam5").any()  # named in cam5 by reprojection

@@ -258,6 +258,11 @@ def mosaic_levels(sources, offsets, shape, *, fill: int = 0, smallest: int = 204
     return levels
 
 
+def levels(layer) -> list:
+    """The levels of a layer's data (one if it is not multiscale)."""
+    return list(layer.data) if getattr(layer, "multiscale", False) else [layer.data]
+
+
 def full_resolution(layer):
     """The full-resolution data of a layer, multiscale or not."""
     return layer.data[0] if getattr(layer, "multiscale", False) else layer.data

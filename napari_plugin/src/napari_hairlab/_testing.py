@@ -279,9 +279,8 @@ def name_capture(viewer, controller, truth2d, *, rng, noise: float = 2.5, right_
                 n["clicks"] += 1
                 wait_until(lambda: not controller.proposing)
                 if controller.proposals is None or controller.proposals.strand.iloc[0] != strand:
-                    key(viewer, "Ctrl+Z")  # taken for the next strand: undo that, name it alone later
-                    key(viewer, "Escape")
-                    n["keys"] += 2
+                    key(viewer, "Escape")  # taken for the next strand (this one accepted): drop that, come back
+                    n["keys"] += 1
                     missed.append((row.camera, row.strand, int(row.stripe)))
                     break
                 if not np.isfinite(controller.proposals.loc[i, "x"]):
@@ -294,6 +293,10 @@ def name_capture(viewer, controller, truth2d, *, rng, noise: float = 2.5, right_
             continue
         name_one(cam, s, j)
         key(viewer, "Enter")
+        n["keys"] += 1
+    if any(st.progress(c)[0] + st.progress(c)[1] < st.progress(c)[2] for c in pair):
+        hover(viewer, world_point(viewer, pair[0], -50.0, -50.0, f0))  # over no camera: both naming cameras
+        key(viewer, "Shift+H")  # what is left nobody can see there
         n["keys"] += 1
     lab = st.labels[st.labels.camera.isin(pair)]
     ok = [on_stripe(c, s, j, x, y) if (c, s, j) in t.index else False

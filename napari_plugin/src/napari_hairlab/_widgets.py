@@ -34,7 +34,7 @@ from qtpy.QtWidgets import (QAbstractItemView, QCheckBox, QComboBox, QHBoxLayout
 from hairlab.errors import HairlabError
 from hairlab.labels import next_unnamed
 
-from ._lazy import full_resolution
+from ._lazy import full_resolution, levels
 from ._layers import (camera_at, follow_state, layers_of, layout_of, show_proposals, show_selection,
                       tracks_payload, ui, update_text, world_point, zoom_to_camera, zoom_to_grid)
 from ._state import drop_position, session_of, state_for
@@ -45,9 +45,11 @@ __all__ = ["Controller", "NamingWidget", "ReviewWidget", "CorrectionWidget", "Pi
 
 _NO_SESSION = "open a hairlab session first (File > Open Folder, or File > Open Sample > hairlab)"
 #: a press that moves less than this (screen px) is a click
-CLICK_PX = 4.0
+CLICK_PX = 3.0
 #: a press this close (screen px) to a point grabs it
 PICK_PX = 10.0
+#: points this much farther than the nearest count as on top of it (the selected strand's wins)
+OVERLAP_PX = 3.0
 
 #: action -> (default key, what it does); napari actions "napari-hairlab:<action>"
 KEYS = {
@@ -59,6 +61,8 @@ KEYS = {
     "previous_problem": ("Shift+N", "previous problem"),
     "mark_lost": ("L", "mark the selected point lost in this frame"),
     "not_visible": ("H", "not visible here: the point under the cursor (or the target) in this camera"),
+    "rest_not_visible": ("Shift+H", "every point left to name in the camera under the cursor (else in both "
+                                    "naming cameras) is not visible there"),
     "delete": ("Delete", "remove the selected name, or mark the selected tracked point lost (also Backspace)"),
     "next_frame": (".", "next frame"),
     "previous_frame": (",", "previous frame"),
@@ -274,9 +278,12 @@ class Controller(QObject):
                 layer.mode = "pan_zoom"
 
     def _target_text(self) -> str:
-        if not self.target:
+        return self._point_text(self.target)
+
+    def _point_text(self, point) -> str:
+        if not point:
             return "a stripe"
-        s, j = self.target
+        s, j = point
         return f"{s}:{j} ({self.state.colors[s][j]})"
 
     def click(self, position, *, exact: bool = False):
@@ -301,7 +308,13 @@ class Controller(QObject):
         if self.proposals is not None and frame == st.naming_frame():
             if self._add_to_proposal(cam, frame, x, y):
                 return cam, x, y
-            self.do_accept()  # a click elsewhere goes on to the next strand: these names stand
+            nxt = self.upcoming()
+            if nxt is None or not (exact or st.snap(cam, frame, x, y, *nxt)[2]):
+                strand = self.proposals.strand.iloc[0]
+                self.say(f"no stripe left in {strand} here, nor {self._point_text(nxt)} of the next strand: Enter "
+                         f"accepts {strand}; pick the target in the list to name another stripe")
+                return None
+            self.do_accept()  # a click on the next strand goes on to it: these names stand
         if frame != st.naming_frame():
             self.say(f"names are given in frame {st.naming_frame()}, where tracking starts; this is frame {frame} "
                      "(press , to go back)")
@@ -375,7 +388,7 @@ class Controller(QObject):
             return False
         strand = str(mine.strand.iloc[0])
         hit = stripe_at_click(x, y, mine, self.state.frame_detections(cam, frame), dyes=self.state.colors[strand],
-                              tolerance=self.state.config.labels.snap_tolerance, reach=0.8)
+                              tolerance=self.state.config.labels.snap_tolerance, reach=0.5)
         if hit is None:
             return False
         j, sx, sy = hit
@@ -488,6 +501,21 @@ class Controller(QObject):
             self._advance(cam)
         return point
 
+    def do_rest_not_visible(self):
+        cam = self._camera_under_cursor()
+        cams = [cam] if cam else list(self.pair)
+        st = self.state
+        rows = [{"camera": c, "frame": st.naming_frame(), "strand": s, "stripe": j, "x": np.nan, "y": np.nan}
+                for c in cams for s, j in _left(st, c)
+                if not (self.proposals is not None and s == self.proposals.strand.iloc[0])]
+        if not rows:
+            self.say(f"nothing left to name in {' and '.join(cams)}")
+            return 0
+        st.name_many(pd.DataFrame(rows), what=f"the {len(rows)} points left in {' and '.join(cams)} not visible")
+        self.set_target(None if not any(_left(st, c) for c in cams) else self.target)
+        self.say(f"{len(rows)} points left in {' and '.join(cams)} marked not visible (Ctrl+Z takes them back)")
+        return len(rows)
+
     # -- selection, corrections ------------------------------------------------------------
     def _candidates(self, kinds):
         """(kind, layer, indices) of the points at the current frame in the layers of `kinds` that are shown."""
@@ -500,26 +528,28 @@ class Controller(QObject):
             yield kind, layer, np.flatnonzero(np.rint(layer.data[:, 0]) == f)
 
     def _pick(self, position, *, kinds=("proposals", "points", "names")) -> dict | None:
-        """The point nearest `position` within :data:`PICK_PX` on screen; of the selected strand first."""
+        """The point nearest `position` within :data:`PICK_PX` on screen; where points overlap (within
+        :data:`OVERLAP_PX` of the nearest), the selected strand's."""
         from ._layers import _view
 
         zoom = float(_view(self.viewer).zoom)
-        best = None
+        found = []  # (screen distance, of the selected strand, kind, layer, index)
         for kind, layer, idx in self._candidates(kinds):
             if not len(idx):
                 continue
             d = np.hypot(layer.data[idx, 1] - position[-2], layer.data[idx, 2] - position[-1]) * zoom
             # the proposals layer holds the proposed rows that have a position, in order
             feats = self.proposals[self.proposals.x.notna()] if kind == "proposals" else layer.features
-            strand = feats.strand.astype(str).to_numpy()
-            mine = (strand[idx] == self.selected["strand"]) if self.selected else np.zeros(len(idx), bool)
-            cost = d - np.where(mine, PICK_PX, 0.0)  # of two points under the cursor, the selected strand's wins
-            k = int(np.argmin(cost))
-            if d[k] <= PICK_PX and (best is None or cost[k] < best[0]):
-                best = (cost[k], kind, layer, int(idx[k]))
-        if best is None:
+            strand = feats.strand.astype(str).to_numpy()[idx]
+            near = np.flatnonzero(d <= PICK_PX)
+            found += [(d[k], bool(self.selected) and strand[k] == self.selected["strand"], kind, layer, int(idx[k]))
+                      for k in near]
+        if not found:
             return None
-        _, kind, layer, i = best
+        d0 = min(f[0] for f in found)
+        close = [f for f in found if f[0] <= d0 + OVERLAP_PX]
+        best = min(close, key=lambda f: (not f[1], f[0]))
+        _, _, kind, layer, i = best
         if kind == "proposals":
             rows = self.proposals[self.proposals.x.notna()]
             r = rows.iloc[i]
@@ -1093,7 +1123,7 @@ def _new_color_models(viewer, state) -> None:
     if layer is None:
         return
     models = saved_color_models(state.session)
-    for level in layer.data:
+    for level in levels(layer):
         level._tiles.clear()
         for cam, src in zip(state.cameras, level.sources):
             src.color_model = models.get(cam)

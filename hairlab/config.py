@@ -25,7 +25,7 @@ from pathlib import Path
 
 import tomli_w
 
-from .errors import HairlabError
+from .errors import HairlabError, HairlabErrors
 from .tables import DYES
 
 __all__ = [
@@ -215,25 +215,34 @@ def _check_type(value, tp, where: str, path) -> object:
     raise TypeError(tp)  # pragma: no cover - schema error
 
 
-def _section(cls, data, name: str, path):
+def _section(cls, data, name: str, path, problems: list[str]):
+    """The section `name` as `cls`; its problems are appended to `problems` (None if it cannot be built)."""
     if not isinstance(data, dict):
-        raise HairlabError(path, f"[{name}] must be a table")
+        problems.append(f"[{name}] must be a table")
+        return None
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in data:
         if key not in fields:
-            raise HairlabError(path, f"unknown key '{key}' in [{name}] (known: {', '.join(fields)})")
-    kwargs = {}
+            problems.append(f"unknown key '{key}' in [{name}] (known: {', '.join(fields)})")
+    kwargs, complete = {}, True
     for fname, f in fields.items():
         if fname in data:
-            value = _check_type(data[fname], hints[fname], f"{name}.{fname}", path)
+            try:
+                value = _check_type(data[fname], hints[fname], f"{name}.{fname}", path)
+            except HairlabError as exc:
+                problems.append(exc.problem)
+                complete = complete and not (f.default is REQUIRED and f.default_factory is REQUIRED)
+                continue
             choices = _CHOICES.get((name, fname))
             if choices and value not in choices:
-                raise HairlabError(path, f"{name}.{fname} = {value!r} is not one of {', '.join(choices)}")
+                problems.append(f"{name}.{fname} = {value!r} is not one of {', '.join(choices)}")
+                continue
             kwargs[fname] = value
         elif f.default is REQUIRED and f.default_factory is REQUIRED:
-            raise HairlabError(path, f"missing required key '{fname}' in [{name}]")
-    return cls(**kwargs)
+            problems.append(f"missing required key '{fname}' in [{name}]")
+            complete = False
+    return cls(**kwargs) if complete else None
 
 
 def config_from_dict(data: dict, path: str | os.PathLike | None = None) -> Config:
@@ -245,84 +254,116 @@ def config_from_dict(data: dict, path: str | os.PathLike | None = None) -> Confi
         The parsed TOML document.
     path : path-like, optional
         The file it came from, named in error messages.
+
+    Raises
+    ------
+    HairlabErrors
+        Every problem found (its message is the first; ``.lines`` lists them all).
     """
     hints = typing.get_type_hints(Config)
     sections = {f.name: f for f in dataclasses.fields(Config)}
-    for key in data:
-        if key not in sections:
-            raise HairlabError(path, f"unknown section [{key}] (known: {', '.join(sections)})")
-    kwargs = {}
+    problems: list[str] = [f"unknown section [{key}] (known: {', '.join(sections)})" for key in data
+                           if key not in sections]
+    kwargs, complete = {}, True
     for name, f in sections.items():
         if name in data:
-            kwargs[name] = _section(hints[name], data[name], name, path)
+            kwargs[name] = _section(hints[name], data[name], name, path, problems)
+            complete = complete and kwargs[name] is not None
         elif f.default_factory is REQUIRED:
-            raise HairlabError(path, f"missing required section [{name}]")
-    cfg = Config(**kwargs)
-    _check_semantics(cfg, path)
+            problems.append(f"missing required section [{name}]")
+            complete = False
+    if complete:
+        cfg = Config(**{k: v for k, v in kwargs.items() if v is not None})
+        problems += _range_problems(cfg) + _semantic_problems(cfg)
+    if problems:
+        raise HairlabErrors(path, problems)
     # stripe_colors in the order of hair.strands (the order round the head, which tracking relies on)
     hair = cfg.hair
     colors = {s: hair.stripe_colors[s] for s in hair.strands}
     return dataclasses.replace(cfg, hair=dataclasses.replace(hair, stripe_colors=colors))
 
 
-def _check_semantics(cfg: Config, path) -> None:
+#: (section, key) -> (low, high, low included, high included, unit): the valid range of every number
+_RANGES = {
+    ("capture", "fps"): (0, 1000, False, True, "frames per second"),
+    ("hair", "stripes_per_strand"): (1, 100, True, True, ""),
+    ("hair", "stripe_spacing"): (0, 1, False, True, "m"),
+    ("labels", "snap_tolerance"): (0, 1000, True, True, "px"),
+    ("detect", "ratio_threshold"): (0, 1, False, False, ""),
+    ("detect", "min_brightness"): (0, 765, True, True, "R+G+B"),
+    ("detect", "background_threshold"): (0, 255, True, True, ""),
+    ("detect", "morph_kernel"): (1, 51, True, True, "px"),
+    ("detect", "median_size"): (1, 51, True, True, "px, odd"),
+    ("detect", "min_area"): (0, 1_000_000, True, True, "px"),
+    ("detect", "color_distance"): (0, 100, False, True, "standard deviations"),
+    ("detect", "split_factor"): (0, 100, True, True, "0 = never split"),
+    ("detect", "coarse_area"): (0, 1e9, True, True, "px; 0 = never"),
+    ("track", "max_distance"): (0, 10_000, False, True, "px"),
+    ("track", "gate"): (0, 10, False, True, "m"),
+    ("track", "refine_gate"): (0, 10, False, True, "m"),
+    ("triangulate", "outlier_threshold"): (0, 10_000, False, True, "px"),
+    ("triangulate", "max_interpolated_gap"): (0, 100_000, True, True, "frames"),
+    ("strands", "nodes"): (2, 256, True, True, ""),
+    ("strands", "angle_threshold"): (0, 180, False, True, "degrees"),
+    ("strands", "root_offset"): (0, 1, True, True, "m; 0 = one stripe spacing"),
+    ("strands", "smoothing"): (0, 1000, True, True, "frames; 0 = off"),
+    ("strands", "densify"): (0, 16, True, True, ""),
+    ("strands", "layers"): (0, 16, True, True, ""),
+    ("strands", "layer_depth"): (0, 1, True, True, "m"),
+    ("strands", "card_width"): (0, 1, False, True, "m"),
+    ("strands", "card_taper"): (0, 1, False, True, "tip width / root width"),
+}
+
+
+def _range_text(low, high, low_in, high_in, unit) -> str:
+    text = f"{'[' if low_in else '('}{low:g}, {high:g}{']' if high_in else ')'}"
+    return f"{text} ({unit})" if unit else text
+
+
+def _range_problems(cfg: Config) -> list[str]:
+    """A line for every number outside its valid range (:data:`_RANGES`), NaN and infinity included."""
+    out = []
+    for (section, key), (low, high, low_in, high_in, unit) in _RANGES.items():
+        v = getattr(getattr(cfg, section), key)
+        inside = (low <= v if low_in else low < v) and (v <= high if high_in else v < high)
+        if not inside:  # NaN fails both comparisons
+            out.append(f"{section}.{key} = {v} is outside its valid range {_range_text(low, high, low_in, high_in, unit)}")
+    if cfg.detect.median_size % 2 != 1:
+        out.append(f"detect.median_size = {cfg.detect.median_size} must be odd")
+    if 0 < cfg.detect.split_factor < 1:
+        out.append(f"detect.split_factor = {cfg.detect.split_factor} must be 0 (never split) or at least 1")
+    return out
+
+
+def _semantic_problems(cfg: Config) -> list[str]:
+    """A line for every inconsistency between keys (cameras, strands, dyes, stereo pair, formats)."""
     cap, hair = cfg.capture, cfg.hair
-    if cap.fps <= 0:
-        raise HairlabError(path, f"capture.fps must be positive, got {cap.fps}")
+    out = []
     if not cap.videos:
-        raise HairlabError(path, "capture.videos lists no camera")
-    for cam in cap.background:
-        if cam not in cap.videos:
-            raise HairlabError(path, f"capture.background names camera '{cam}' that capture.videos lacks")
+        out.append("capture.videos lists no camera")
+    out += [f"capture.background names camera '{cam}' that capture.videos lacks" for cam in cap.background
+            if cam not in cap.videos]
     if not hair.strands:
-        raise HairlabError(path, "hair.strands is empty")
+        out.append("hair.strands is empty")
     if len(set(hair.strands)) != len(hair.strands):
-        raise HairlabError(path, "hair.strands has duplicate names")
-    if hair.stripes_per_strand < 1:
-        raise HairlabError(path, "hair.stripes_per_strand must be at least 1")
-    if hair.stripe_spacing <= 0:
-        raise HairlabError(path, "hair.stripe_spacing must be positive")
-    for strand in hair.strands:
-        if strand not in hair.stripe_colors:
-            raise HairlabError(path, f"hair.stripe_colors lacks strand '{strand}'")
+        out.append("hair.strands has duplicate names")
+    out += [f"hair.stripe_colors lacks strand '{s}'" for s in hair.strands if s not in hair.stripe_colors]
     for strand, colors in hair.stripe_colors.items():
         if strand not in hair.strands:
-            raise HairlabError(path, f"hair.stripe_colors names unknown strand '{strand}'")
+            out.append(f"hair.stripe_colors names unknown strand '{strand}'")
         if len(colors) != hair.stripes_per_strand:
-            raise HairlabError(
-                path, f"hair.stripe_colors.{strand} has {len(colors)} colours, "
-                f"expected stripes_per_strand = {hair.stripes_per_strand}")
-        for c in colors:
-            if c not in DYES:
-                raise HairlabError(path, f"hair.stripe_colors.{strand}: unknown colour '{c}' (use {', '.join(DYES)})")
-    if cfg.detect.median_size % 2 != 1:
-        raise HairlabError(path, "detect.median_size must be odd")
-    for key in ("color_distance", "split_factor", "coarse_area"):
-        if getattr(cfg.detect, key) < 0:
-            raise HairlabError(path, f"detect.{key} must be >= 0")
+            out.append(f"hair.stripe_colors.{strand} has {len(colors)} colours, "
+                       f"expected stripes_per_strand = {hair.stripes_per_strand}")
+        out += [f"hair.stripe_colors.{strand}: unknown colour '{c}' (use {', '.join(DYES)})" for c in colors
+                if c not in DYES]
     pair = cfg.triangulate.stereo_pair
     if pair and (len(pair) != 2 or any(c not in cap.videos for c in pair) or pair[0] == pair[1]):
-        raise HairlabError(path, f"triangulate.stereo_pair must name two different cameras of capture.videos, got {pair}")
+        out.append(f"triangulate.stereo_pair must name two different cameras of capture.videos, got {pair}")
     if cfg.triangulate.method == "parallel" and len(cap.videos) < 2:
-        raise HairlabError(path, "triangulate.method = 'parallel' needs two cameras")
-    if cfg.triangulate.max_interpolated_gap < 0:
-        raise HairlabError(path, "triangulate.max_interpolated_gap must be >= 0")
-    st = cfg.strands
-    if st.nodes < 2:
-        raise HairlabError(path, "strands.nodes must be at least 2")
-    if not 0 < st.angle_threshold <= 180:
-        raise HairlabError(path, "strands.angle_threshold must be in (0, 180] degrees")
-    for key in ("root_offset", "smoothing", "layer_depth"):
-        if getattr(st, key) < 0:
-            raise HairlabError(path, f"strands.{key} must be >= 0")
-    for key in ("densify", "layers"):
-        if getattr(st, key) < 0:
-            raise HairlabError(path, f"strands.{key} must be >= 0")
-    if st.card_width <= 0 or not 0 < st.card_taper <= 1:
-        raise HairlabError(path, "strands.card_width must be positive and strands.card_taper in (0, 1]")
-    for f in cfg.export.formats:
-        if f not in EXPORT_FORMATS:
-            raise HairlabError(path, f"export.formats: unknown format '{f}' (use {', '.join(EXPORT_FORMATS)})")
+        out.append("triangulate.method = 'parallel' needs two cameras")
+    out += [f"export.formats: unknown format '{f}' (use {', '.join(EXPORT_FORMATS)})" for f in cfg.export.formats
+            if f not in EXPORT_FORMATS]
+    return out
 
 
 def load_config(path: str | os.PathLike) -> Config:

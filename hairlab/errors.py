@@ -2,14 +2,15 @@
 
 Every problem with user input (a session file, a video, a label table) is a
 :class:`HairlabError` whose message names the file and the problem on one line.
-The CLI prints it and exits with status 2.
+The CLI prints it and exits with status 2. :class:`HairlabErrors` carries every
+problem found in one file (``hairlab check`` lists them all).
 """
 
 from __future__ import annotations
 
 import os
 
-__all__ = ["HairlabError"]
+__all__ = ["HairlabError", "HairlabErrors"]
 
 
 class HairlabError(ValueError):
@@ -27,3 +28,30 @@ class HairlabError(ValueError):
         self.path = None if path is None else os.fspath(path)
         self.problem = " ".join(str(problem).split())  # one line, always
         super().__init__(self.problem if self.path is None else f"{self.path}: {self.problem}")
+
+    @property
+    def lines(self) -> list[str]:
+        """Every problem, one line each (here just this one)."""
+        return [str(self)]
+
+
+class HairlabErrors(HairlabError):
+    """Several problems with one file; reads as the first, :attr:`lines` lists them all.
+
+    Parameters
+    ----------
+    path : str or os.PathLike or None
+        The file at fault.
+    problems : list of str
+        What is wrong, one line each (at least one).
+    """
+
+    def __init__(self, path: str | os.PathLike | None, problems: list[str]):
+        if not problems:
+            raise ValueError("problems: expected at least one")
+        super().__init__(path, problems[0])
+        self.problems = [" ".join(str(p).split()) for p in problems]
+
+    @property
+    def lines(self) -> list[str]:
+        return [p if self.path is None else f"{self.path}: {p}" for p in self.problems]

@@ -32,7 +32,12 @@ def test_defaults_follow_the_paper():
     (lambda d: d["hair"]["stripe_colors"]["s00"].__setitem__(0, "purple"), "unknown colour 'purple'"),
     (lambda d: d["hair"].update(stripes_per_strand=5), "has 6 colours, expected stripes_per_strand = 5"),
     (lambda d: d.update(track={"method": "magic"}), "track.method = 'magic' is not one of"),
-    (lambda d: d.update(detect={"coarse_area": -1.0}), "detect.coarse_area must be >= 0"),
+    (lambda d: d.update(detect={"coarse_area": -1.0}), "detect.coarse_area = -1.0 is outside its valid range [0, 1e+09]"),
+    (lambda d: d.update(labels={"snap_tolerance": -1.0}), "labels.snap_tolerance = -1.0 is outside its valid range [0, 1000] (px)"),
+    (lambda d: d.update(detect={"color_distance": 0.0}), "detect.color_distance = 0.0 is outside its valid range (0, 100]"),
+    (lambda d: d.update(detect={"morph_kernel": 0}), "detect.morph_kernel = 0 is outside its valid range [1, 51]"),
+    (lambda d: d.update(strands={"nodes": 100000000}), "strands.nodes = 100000000 is outside its valid range [2, 256]"),
+    (lambda d: d.update(track={"gate": float("nan")}), "track.gate = nan is outside its valid range"),
 ])
 def test_bad_config_names_the_key(mutate, message):
     d = minimal()
@@ -63,3 +68,19 @@ def test_corrupt_toml(tmp_path):
     p.write_text("[capture\nfps = ")
     with pytest.raises(HairlabError, match="not valid TOML"):
         load_config(p)
+
+
+def test_every_problem_is_listed_one_line_each():
+    from hairlab.errors import HairlabErrors
+
+    d = minimal()
+    d["labels"] = {"snap_tolerance": -1.0, "snapp": 2}
+    d["detect"] = {"color_distance": 0.0, "morph_kernel": "3"}
+    d["strands"] = {"nodes": 100000000}
+    with pytest.raises(HairlabErrors) as e:
+        config_from_dict(d, "hairlab.toml")
+    lines = e.value.lines
+    assert len(lines) == 5 and all(ln.startswith("hairlab.toml: ") and "\n" not in ln for ln in lines)
+    assert str(e.value) == lines[0]
+    for key in ("'snapp'", "snap_tolerance = -1", "color_distance = 0", "morph_kernel must be", "nodes = 1"):
+        assert sum(key in ln for ln in lines) == 1, key

@@ -34,10 +34,31 @@ def _command(fn):
         try:
             return fn(*args, progress=not quiet, **kwargs)
         except HairlabError as exc:
-            click.echo(f"hairlab: error: {exc}", err=True)
-            sys.exit(2)
+            _fail(str(exc) + _more(exc))
+        except MemoryError:
+            _fail("out of memory (a [strands] or [detect] option too large for this machine?)")
+        except OSError as exc:  # the environment: permissions, a full disk, a vanished folder
+            _fail(_os_error(exc))
 
     return wrapper
+
+
+def _fail(message: str):
+    click.echo(f"hairlab: error: {message}", err=True)
+    sys.exit(2)
+
+
+def _more(exc: HairlabError) -> str:
+    n = len(exc.lines) - 1
+    return f" (and {n} more problem(s): hairlab check lists them)" if n > 0 else ""
+
+
+def _os_error(exc: OSError) -> str:
+    """One line for an error of the environment, naming the file: "<file>: <what> (errno N)"."""
+    what = exc.strerror or type(exc).__name__
+    where = exc.filename if exc.filename is not None else "hairlab"
+    code = f" (errno {exc.errno})" if exc.errno else ""
+    return " ".join(f"{where}: {what}{code}".split())
 
 
 @click.group(context_settings=CONTEXT)
@@ -90,12 +111,16 @@ SESSION = click.argument("session", type=click.Path(exists=False, path_type=Path
 
 @main.command(context_settings=CONTEXT)
 @SESSION
+@click.option("--deep", is_flag=True, help="Decode every frame of every video (else only the last).")
 @_command
-def check(session, progress):
-    """Validate a session and list every problem found."""
+def check(session, deep, progress):
+    """Validate a session and list every problem found, one line each (file: where: what)."""
     from .session import Session
 
-    problems = Session(session).problems()
+    try:
+        problems = Session(session).problems(deep=deep)
+    except HairlabError as exc:  # the configuration itself: nothing else can be checked
+        problems = exc.lines
     for p in problems:
         click.echo(p)
     if problems:

@@ -6,6 +6,7 @@
     SESSION/calibration.toml        the camera group, anipose format
     SESSION/videos/<camera>.mp4     one video per camera
     SESSION/labels/first_frame.csv  camera,frame,strand,stripe,x,y
+    SESSION/labels/corrections.csv  camera,frame,strand,stripe,x,y,lost (optional)
     SESSION/output/                 everything hairlab writes
 
 :meth:`Session.problems` lists every problem found (``hairlab check``);
@@ -19,14 +20,15 @@ import os
 from functools import cached_property
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 
 from .camera import CameraGroup
 from .config import Config, load_config
-from .errors import HairlabError
+from .checks import (MAX_LINES, camera_problems, correction_problems, first_labelled_frame, label_problems,
+                     parse_lost, read_rows, video_problems)
+from .errors import HairlabError, HairlabErrors
 from .io import read_csv
-from .tables import LABELS
+from .tables import CORRECTIONS, LABELS, conform, empty
 from .video import VideoReader
 
 __all__ = ["Session"]
@@ -59,6 +61,7 @@ class Session:
         self.config_path = path
         self.root = path.parent
         self.config: Config = load_config(path)
+        self._videos: tuple[list[str], dict, dict] | None = None  # the videos' problems, sizes, frame counts
 
     def __repr__(self) -> str:
         return f"Session({str(self.root)!r}, cameras={self.config.cameras})"
@@ -84,15 +87,30 @@ class Session:
         return self.path(self.config.labels.first_frame)
 
     # -- inputs -----------------------------------------------------------
+    @property
+    def calibration_path(self) -> Path:
+        return self.path(self.config.capture.calibration)
+
     @cached_property
     def calibration(self) -> CameraGroup:
-        """The cameras of ``[capture.videos]``, in that order, from the calibration file."""
-        path = self.path(self.config.capture.calibration)
+        """The cameras of ``[capture.videos]``, in that order, from the calibration file, checked.
+
+        Raises
+        ------
+        HairlabErrors
+            A camera missing, or values not finite or not physically sensible
+            (:func:`hairlab.checks.camera_problems`).
+        """
+        path = self.calibration_path
         group = CameraGroup.load(path)
         missing = [c for c in self.config.cameras if c not in group.names]
         if missing:
             raise HairlabError(path, f"lacks camera(s) {', '.join(missing)} named in {self.config_path.name}")
-        return group.subset(self.config.cameras)
+        group = group.subset(self.config.cameras)
+        problems = [f"camera {cam.name}: {p}" for cam in group.cameras for p in camera_problems(cam)]
+        if problems:
+            raise HairlabErrors(path, problems)
+        return group
 
     @cached_property
     def n_frames(self) -> int:
@@ -110,13 +128,8 @@ class Session:
     def labels(self) -> pd.DataFrame:
         """The first-frame labels, validated (:data:`~hairlab.tables.LABELS`)."""
         path = self.labels_path
-        df = read_csv(path, list(LABELS))
-        problems = _label_problems(df, self.config, path)
-        if problems:
-            raise HairlabError(path, problems[0])
-        from .tables import conform
-
-        return conform(df[list(LABELS)], LABELS)
+        _raise(path, self._label_problems())
+        return conform(read_csv(path, list(LABELS))[list(LABELS)], LABELS)
 
     @property
     def corrections_path(self) -> Path:
@@ -125,98 +138,134 @@ class Session:
     def corrections(self) -> pd.DataFrame:
         """The user's corrections, validated (:data:`~hairlab.tables.CORRECTIONS`); empty without the file.
 
-        ``lost`` may be left out (false) or empty; a row that is not lost needs x and y.
+        ``lost`` is true or false (also 1 / 0, yes / no; empty is false); a row that is not
+        lost needs x and y, a lost one has none.
         """
-        from .tables import CORRECTIONS, conform, empty
-
         path = self.corrections_path
         if not path.exists():
             return empty(CORRECTIONS)
-        df = read_csv(path, ["camera", "frame", "strand", "stripe", "x", "y"])
+        _raise(path, self._correction_problems())
+        df = read_csv(path, list(CORRECTIONS))
         if not len(df):
             return empty(CORRECTIONS)
-        lost = df["lost"] if "lost" in df.columns else pd.Series(False, index=df.index)
-        lost = lost.map(lambda v: str(v).strip().lower() in ("1", "true", "yes", "lost"))
-        df = df.assign(lost=lost)
-        checked = df.assign(x=df.x.where(~lost, 0.0), y=df.y.where(~lost, 0.0))
-        problems = _label_problems(checked, self.config, path, self.n_frames)
-        if problems:
-            raise HairlabError(path, problems[0])
+        df = df.assign(lost=[parse_lost(str(v)) if pd.notna(v) else False for v in df.lost])
         return conform(df[list(CORRECTIONS)], CORRECTIONS)
 
     # -- validation -------------------------------------------------------
-    def problems(self, *, labels: bool = True) -> list[str]:
-        """Every problem found, each one line naming its file (`labels`: check the first-frame labels too)."""
+    def problems(self, *, labels: bool = True, deep: bool = False) -> list[str]:
+        """Every problem found, each one line naming its file.
+
+        Parameters
+        ----------
+        labels : bool
+            Check the first-frame labels and corrections too (else only labels that exist,
+            which detection learns its colours from).
+        deep : bool
+            Decode every frame of every video (else only the last).
+        """
         out: list[str] = []
-        cfg = self.config
         try:
             group = self.calibration
         except HairlabError as exc:
-            out.append(str(exc))
+            out += exc.lines
             group = None
-        counts = {}
-        for cam in cfg.cameras:
-            try:
-                with VideoReader(self.video_path(cam)) as v:
-                    counts[cam] = v.frame_count
-                    if group is not None and cam in group.names and tuple(v.size) != tuple(group[cam].size):
-                        out.append(f"{self.video_path(cam)}: frame size {v.size[0]}x{v.size[1]} differs from "
-                                   f"the calibrated size {group[cam].size[0]}x{group[cam].size[1]}")
-                    if counts[cam] == 0:
-                        out.append(f"{self.video_path(cam)}: video has no frames")
-            except HairlabError as exc:
-                out.append(str(exc))
-        for cam, rel in cfg.capture.background.items():
-            p = self.path(rel)
-            try:
-                VideoReader(p).close()
-            except HairlabError as exc:
-                out.append(str(exc))
-        if len(set(counts.values())) > 1:
-            desc = ", ".join(f"{c}={n}" for c, n in counts.items())
-            out.append(f"{self.video_path(cfg.cameras[0]).parent}: videos have different frame counts ({desc})")
-        if not labels:
-            return out
-        try:
-            df = read_csv(self.labels_path, list(LABELS))
-            n = next(iter(counts.values())) if counts and len(set(counts.values())) == 1 else None
-            out += [f"{self.labels_path}: {p}" for p in _label_problems(df, cfg, self.labels_path, n)]
-        except HairlabError as exc:
-            out.append(str(exc))
+        out += self._video_problems(group, deep)
+        if labels or self.labels_path.exists():
+            out += _prefixed(self.labels_path, self._label_problems(required=labels))
+        if labels and self.corrections_path.exists():
+            out += _prefixed(self.corrections_path, self._correction_problems())
         return out
 
     def validate(self, *, labels: bool = True) -> None:
-        """Raise the first problem found, if any (`labels`: check the first-frame labels too)."""
+        """Raise the first problem found, if any (`labels`: check the labels and corrections too)."""
         problems = self.problems(labels=labels)
         if problems:
-            exc = HairlabError(None, problems[0])
-            raise exc
+            raise HairlabErrors(None, problems)
+
+    def _video_problems(self, group, deep: bool) -> list[str]:
+        """Problems of the videos and background plates (the cheap check is made once per Session)."""
+        if deep or self._videos is None:
+            self._videos = self._check_videos(group, deep)
+        return self._videos[0]
+
+    def _check_videos(self, group, deep: bool) -> tuple[list[str], dict, dict]:
+        out, counts, sizes = [], {}, {}
+        cfg = self.config
+        for cam in cfg.cameras:
+            path = self.video_path(cam)
+            try:
+                with VideoReader(path) as v:
+                    counts[cam], sizes[cam] = v.frame_count, tuple(v.size)
+                    out += _prefixed(path, video_problems(v, deep=deep))
+            except HairlabError as exc:
+                out.append(str(exc))
+                continue
+            if group is not None and sizes[cam] != tuple(group[cam].size):
+                out.append(f"{path}: frame size {_wxh(sizes[cam])} differs from the calibrated size "
+                           f"{_wxh(group[cam].size)}")
+        for cam, rel in cfg.capture.background.items():
+            out += self._background_problems(self.path(rel), sizes.get(cam), cam, deep)
+        if len(set(counts.values())) > 1:
+            desc = ", ".join(f"{c}={n}" for c, n in counts.items())
+            out.append(f"{self.video_path(cfg.cameras[0]).parent}: videos have different frame counts ({desc})")
+        if group is not None:
+            sizes = {c.name: tuple(c.size) for c in group.cameras} | sizes
+        return out, sizes, counts
+
+    def _background_problems(self, path: Path, size, cam: str, deep: bool) -> list[str]:
+        try:
+            with VideoReader(path) as v:
+                if size is not None and tuple(v.size) != size:
+                    return [f"{path}: frame size {_wxh(v.size)} differs from camera {cam}'s video ({_wxh(size)})"]
+                return _prefixed(path, video_problems(v, deep=deep))
+        except HairlabError as exc:
+            return [str(exc)]
+
+    def _known(self) -> tuple[dict, int | None]:
+        """camera -> image size, and the frames per video, as far as the videos tell."""
+        if self._videos is None:
+            try:
+                group = self.calibration
+            except HairlabError:
+                group = None
+            self._video_problems(group, deep=False)
+        _, sizes, counts = self._videos
+        n = set(counts.values())
+        return sizes, (n.pop() if len(n) == 1 else None)
+
+    def _label_rows(self) -> tuple[pd.DataFrame, list[str]]:
+        if not self.labels_path.is_file():
+            return pd.DataFrame(), ["file not found"]
+        return read_rows(self.labels_path, list(LABELS))
+
+    def _label_problems(self, *, required: bool = True) -> list[str]:
+        rows, problems = self._label_rows()
+        if not len(rows) and problems:
+            return problems
+        sizes, n = self._known()
+        return problems + label_problems(rows, self.config, sizes, n, required=required)
+
+    def _correction_problems(self) -> list[str]:
+        rows, problems = read_rows(self.corrections_path, list(CORRECTIONS))
+        if not len(rows):
+            return problems
+        labels, _ = self._label_rows()
+        sizes, n = self._known()
+        return problems + correction_problems(rows, self.config, sizes, n, first_labelled_frame(labels))
 
 
-def _label_problems(df: pd.DataFrame, cfg: Config, path, n_frames: int | None = None) -> list[str]:
-    out = []
-    if not len(df):
-        return ["no labels: name the first-frame points of at least two cameras"]
-    unknown_cam = sorted(set(df.camera.astype(str)) - set(cfg.cameras))
-    if unknown_cam:
-        out.append(f"unknown camera(s) {', '.join(unknown_cam)} (cameras: {', '.join(cfg.cameras)})")
-    unknown = sorted(set(df.strand.astype(str)) - set(cfg.hair.strands))
-    if unknown:
-        out.append(f"unknown strand(s) {', '.join(unknown)}")
-    for col in ("frame", "stripe", "x", "y"):
-        vals = pd.to_numeric(df[col], errors="coerce")
-        bad = vals.isna()
-        if bad.any():
-            out.append(f"row {int(np.flatnonzero(bad)[0]) + 2}: {col} is not a number ({df[col][bad].iloc[0]!r})")
-    stripe = pd.to_numeric(df.stripe, errors="coerce")
-    bad = (stripe < 0) | (stripe >= cfg.hair.stripes_per_strand) | (stripe != stripe.round())
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        out.append(f"row {i + 2}: stripe {df.stripe.iloc[i]} out of range 0..{cfg.hair.stripes_per_strand - 1}")
-    frame = pd.to_numeric(df.frame, errors="coerce")
-    hi = n_frames if n_frames is not None else np.inf
-    bad = (frame < 0) | (frame >= hi)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        out.append(f"row {i + 2}: frame {df.frame.iloc[i]} out of range")
+def _wxh(size) -> str:
+    return f"{size[0]}x{size[1]}"
+
+
+def _prefixed(path, problems: list[str]) -> list[str]:
+    """`problems` of the file `path`, at most :data:`~hairlab.checks.MAX_LINES` of them, one line each."""
+    out = [f"{path}: {p}" for p in problems[:MAX_LINES]]
+    if len(problems) > MAX_LINES:
+        out.append(f"{path}: {len(problems) - MAX_LINES} more problem(s) not listed")
     return out
+
+
+def _raise(path, problems: list[str]) -> None:
+    if problems:
+        raise HairlabErrors(path, problems[:MAX_LINES])

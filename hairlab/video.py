@@ -55,7 +55,7 @@ class VideoReader:
         try:
             self._container = av.open(str(self.path))
         except (av.FFmpegError, OSError, ValueError) as exc:
-            raise HairlabError(self.path, f"not a readable video ({exc})") from None
+            raise HairlabError(self.path, f"not a readable video ({_reason(exc)})") from None
         if not self._container.streams.video:
             self._container.close()
             raise HairlabError(self.path, "contains no video stream")
@@ -106,11 +106,12 @@ class VideoReader:
             None yields the decoded ``av.VideoFrame`` itself, unconverted (for callers that
             skip most frames: conversion costs about as much as decoding).
         """
-        if start > 0:
-            self._seek(start)
-        else:
-            self._container.seek(0)
+        i = None
         try:
+            if start > 0:
+                self._seek(start)
+            else:
+                self._container.seek(0)
             for frame in self._container.decode(self._stream):
                 i = self._index_of(frame)
                 if i < start:
@@ -119,7 +120,8 @@ class VideoReader:
                     break
                 yield i, (frame if format is None else frame.to_ndarray(format=format))
         except av.FFmpegError as exc:
-            raise HairlabError(self.path, f"decoding failed ({exc})") from None
+            where = "" if i is None else f" after frame {i}"
+            raise HairlabError(self.path, f"decoding failed{where} ({_reason(exc)})") from None
 
     def _seek(self, index: int) -> None:
         rate = self._stream.average_rate or self._stream.guessed_rate
@@ -135,6 +137,35 @@ class VideoReader:
                 return img
         raise IndexError(f"{self.path}: frame {index} out of range (0..{self.frame_count - 1})")
 
+    def can_read(self, index: int) -> bool:
+        """True if frame `index` decodes (the cheap check that a video is not cut short)."""
+        try:
+            self.read(index, format=None)
+            return True
+        except (HairlabError, IndexError):
+            return False
+
+    def count_decodable(self) -> int:
+        """Frames that decode, counted by decoding all of them (``hairlab check --deep``)."""
+        n = 0
+        try:
+            for _ in self.frames(format=None):
+                n += 1
+        except HairlabError:
+            pass
+        return n
+
+    def count_packets(self) -> int:
+        """Video packets with data that the file holds (without decoding them)."""
+        n = 0
+        try:
+            with av.open(str(self.path)) as c:
+                for p in c.demux(c.streams.video[0]):
+                    n += bool(p.size)
+        except (av.FFmpegError, OSError):
+            pass
+        return n
+
     def close(self) -> None:
         self._container.close()
 
@@ -143,6 +174,11 @@ class VideoReader:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _reason(exc: Exception) -> str:
+    """FFmpeg's words for an error, without its raw error number."""
+    return getattr(exc, "strerror", None) or str(exc)
 
 
 def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, *, crf: int = 16,

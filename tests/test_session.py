@@ -47,7 +47,7 @@ def _break_unknown_strand(s):
     df = pd.read_csv(p)
     df.loc[0, "strand"] = "s99"
     df.to_csv(p, index=False)
-    return "first_frame.csv: unknown strand(s) s99"
+    return "first_frame.csv: row 2: unknown strand 's99'"
 
 
 def _break_stripe_range(s):
@@ -55,7 +55,7 @@ def _break_stripe_range(s):
     df = pd.read_csv(p)
     df.loc[3, "stripe"] = 6
     df.to_csv(p, index=False)
-    return "first_frame.csv: row 5: stripe 6 out of range 0..5"
+    return "first_frame.csv: row 5: stripe = '6' is not a stripe number 0..5"
 
 
 def _break_toml(s):

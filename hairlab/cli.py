@@ -7,6 +7,7 @@ input print one line naming the file and the problem, and exit with status 2.
 from __future__ import annotations
 
 import functools
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -31,8 +32,16 @@ def _command(fn):
     def wrapper(ctx, *args, quiet=False, **kwargs):
         quiet = quiet or (ctx.obj or {}).get("quiet", False)
         warnings.showwarning = _one_line_warnings
+        signal.signal(signal.SIGTERM, _on_sigterm)
+        signal.signal(signal.SIGINT, signal.default_int_handler)  # even when started in the background
         try:
             return fn(*args, progress=not quiet, **kwargs)
+        except Interrupted as exc:
+            click.echo(f"hairlab: stopped by {exc.args[0]}; finished work is kept (run again to resume)", err=True)
+            sys.exit(128 + exc.args[1])
+        except KeyboardInterrupt:
+            click.echo("hairlab: stopped by SIGINT; finished work is kept (run again to resume)", err=True)
+            sys.exit(128 + signal.SIGINT)
         except HairlabError as exc:
             _fail(str(exc) + _more(exc))
         except MemoryError:
@@ -41,6 +50,14 @@ def _command(fn):
             _fail(_os_error(exc))
 
     return wrapper
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that every ``finally`` runs (workers ended, lock released)."""
+
+
+def _on_sigterm(signum, frame):
+    raise Interrupted(signal.Signals(signum).name, signum)
 
 
 def _fail(message: str):

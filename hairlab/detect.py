@@ -791,6 +791,11 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
                            disable=not progress, leave=False):
             cols = _detect_arrays(img, background, options, True, color_model)
             parts.append((np.full(len(cols[0]), i, np.int64), *cols))
+    if len(parts) < n:
+        from .errors import HairlabError
+
+        raise HairlabError(path, f"decoded {len(parts)} of frames {start}..{start + n - 1}: the video ends early "
+                                 f"(hairlab check --deep tells more)")
     if not parts:
         return empty({**DETECTIONS, **DETECTION_SHAPE})
     return _table(camera, *(np.concatenate(col) for col in zip(*parts)))

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from pathlib import Path
 
@@ -16,7 +17,11 @@ import pandas as pd
 
 from .errors import HairlabError
 
-__all__ = ["atomic_path", "write_parquet", "write_csv", "write_text", "read_parquet", "read_csv"]
+__all__ = ["atomic_path", "remove_stale_temporaries", "write_parquet", "write_csv", "write_text", "read_parquet",
+           "read_csv"]
+
+#: the name :func:`atomic_path` gives a temporary file: ``.<name>.<8 random characters>.tmp[<suffix>]``
+_TEMPORARY = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")
 
 
 @contextlib.contextmanager
@@ -40,6 +45,23 @@ def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp"):
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Remove the temporary files a killed run left in `folder` and its hidden subfolders; return them.
+
+    Call it only while holding the session lock (:func:`hairlab.lock.session_lock`), when
+    no other process can be writing there.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        return []
+    dirs = [folder] + [d for d in folder.iterdir() if d.is_dir() and d.name.startswith(".")]
+    removed = [p for d in dirs for p in d.iterdir() if p.is_file() and _TEMPORARY.match(p.name)]
+    for p in removed:
+        with contextlib.suppress(FileNotFoundError):
+            p.unlink()
+    return removed
 
 
 def write_parquet(df: pd.DataFrame, path: str | os.PathLike) -> Path:

@@ -9,6 +9,7 @@ wrapper over the pure functions of its module (:mod:`hairlab.detect`,
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import functools
 import json
@@ -23,6 +24,7 @@ from tqdm.auto import tqdm
 
 from .detect import background_plate, detect_video
 from .io import read_parquet, write_parquet, write_text
+from .lock import session_lock
 from .session import Session
 from .tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
 from .track import track
@@ -34,6 +36,50 @@ __all__ = ["run_detect", "run_track", "run_triangulate", "run_review", "run_stra
 
 def _session(session) -> Session:
     return session if isinstance(session, Session) else Session(session)
+
+
+@contextlib.contextmanager
+def _stage(session, *, labels: bool | None = None):
+    """Check what a stage reads, then hold the session lock (:mod:`hairlab.lock`) while it writes.
+
+    `labels`: True checks the labels and corrections, False only labels that exist, None
+    no input file (the stage reads only the configuration and earlier outputs).
+    """
+    s = _session(session)
+    if labels is not None:
+        s.validate(labels=labels)
+    with session_lock(s.output_dir):
+        yield s
+
+
+def _worker_init(parent: int) -> None:
+    """In each detection worker: leave Ctrl-C to the parent, and die with it (:func:`_watch_parent`)."""
+    import signal
+    import threading
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="watch-parent").start()
+
+
+def _die_with_parent() -> None:
+    """Linux: ask the kernel for SIGKILL when the parent dies (best effort elsewhere)."""
+    import ctypes
+    import signal
+    import sys
+
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+
+def _watch_parent(parent: int, interval: float = 0.5) -> None:
+    """End this process as soon as `parent` is gone (it was re-parented)."""
+    while os.getppid() == parent:
+        time.sleep(interval)
+    os._exit(1)
 
 
 def _detect_chunk(video: str, camera: str, background: str | None, options: dict, start: int,
@@ -55,17 +101,13 @@ def color_models(session) -> dict:
     without labels are left out (the default detector uses the ratio test there).
     """
     from .detect import learn_color_model
-    from .errors import HairlabError
     from .video import VideoReader
 
     s = _session(session)
     cfg = s.config
     if not s.labels_path.exists():
         return {}
-    try:
-        labels = s.labels()
-    except HairlabError:
-        return {}
+    labels = s.labels()
     out = {}
     for (cam, frame), g in labels.groupby(["camera", "frame"]):
         if cam in out:
@@ -149,26 +191,32 @@ def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk
 
     The result is the same whichever way it ran.
     """
-    s = _session(session)
-    s.validate(labels=False)  # detection needs no names: the user names points on the detections
     if workers < 1 or chunk_frames < 1:
         raise ValueError(f"workers, chunk_frames: expected >= 1, got {workers}, {chunk_frames}")
-    models = color_models(s) if s.config.detect.method == "default" else {}
-    if models:
-        write_text(json.dumps({c: m.to_dict() for c, m in models.items()}, indent=1), s.output_dir / "color_models.json")
-    tasks = _chunks(s, chunk_frames, models)
-    parts = _parts_dir(s, tasks)
-    todo = [t for t in tasks if not _part_path(parts, t).exists()]
-    bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="detect", unit="chunk", disable=not progress)
-    n_done = [len(tasks) - len(todo)]
+    # detection needs no names (the user names points on the detections), but checks those there are
+    with _stage(session, labels=False) as s:
+        models = color_models(s) if s.config.detect.method == "default" else {}
+        tasks = _chunks(s, chunk_frames, models)
+        parts = _parts_dir(s, tasks)
+        todo = [t for t in tasks if not _part_path(parts, t).exists()]
+        bar = tqdm(total=len(tasks), initial=len(tasks) - len(todo), desc="detect", unit="chunk",
+                   disable=not progress)
+        n_done = [len(tasks) - len(todo)]
 
-    def done(task, table):
-        write_parquet(table, _part_path(parts, task))
-        bar.update()
-        n_done[0] += 1
-        if on_progress is not None:
-            on_progress(n_done[0], len(tasks))
+        def done(task, table):
+            write_parquet(table, _part_path(parts, task))
+            bar.update()
+            n_done[0] += 1
+            if on_progress is not None:
+                on_progress(n_done[0], len(tasks))
 
+        _run_tasks(todo, done, workers=workers, scheduler=scheduler)
+        bar.close()
+        return _write_detections(s, tasks, parts, models)
+
+
+def _run_tasks(todo: list[tuple], done, *, workers: int, scheduler: str | None) -> None:
+    """Run the detection tasks here, in `workers` processes, or on a dask cluster; `done(task, table)` each."""
     if scheduler:
         from distributed import Client, as_completed
 
@@ -177,52 +225,78 @@ def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk
             for fut in as_completed(futures):
                 done(futures[fut], fut.result())
     elif workers > 1 and len(todo) > 1:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor, as_completed
-
-        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            futures = {pool.submit(_detect_chunk, *t): t for t in todo}
-            for fut in as_completed(futures):
-                done(futures[fut], fut.result())
+        _run_in_processes(todo, done, workers)
     else:
         for t in todo:
             done(t, _detect_chunk(*t))
-    bar.close()
+
+
+def _run_in_processes(todo: list[tuple], done, workers: int) -> None:
+    """A process pool whose workers end with this run: on success, on any error, on an interrupt."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(),))
+    try:
+        futures = {pool.submit(_detect_chunk, *t): t for t in todo}
+        for fut in as_completed(futures):
+            done(futures[fut], fut.result())
+    except BaseException:
+        _end_workers(pool)
+        raise
+    pool.shutdown()
+
+
+def _end_workers(pool) -> None:
+    """Stop a process pool now: its workers terminated (running tasks not waited for), its queues closed."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for p in procs:
+        p.terminate()
+    for p in procs:
+        p.join(timeout=5)
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _write_detections(s: Session, tasks: list[tuple], parts: Path, models: dict) -> Path:
+    """Gather the finished tasks into ``output/detections.parquet``, then the colour models (once all succeeded)."""
+    import shutil
+
     tables = [read_parquet(_part_path(parts, t), list(DETECTIONS)) for t in tasks]
     schema = {**DETECTIONS, **DETECTION_SHAPE}
     det = conform(pd.concat(tables, ignore_index=True), schema) if tables else empty(schema)
     out = write_parquet(det, s.output("detections"))
-    import shutil
-
+    if models:
+        write_text(json.dumps({c: m.to_dict() for c, m in models.items()}, indent=1), s.output_dir / "color_models.json")
     shutil.rmtree(parts, ignore_errors=True)
     return out
 
 
 def run_track(session, *, progress: bool = False) -> Path:
     """Snap labels, track, apply ``labels/corrections.csv``; writes ``output/tracks2d.parquet``."""
-    s = _session(session)
-    cfg = s.config
-    det = read_parquet(s.output("detections"), list(DETECTIONS))
-    tracks = track(det, s.labels(), stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames,
-                   method=cfg.track.method, snap_tolerance=cfg.labels.snap_tolerance,
-                   max_distance=cfg.track.max_distance, cameras=s.calibration, gate=cfg.track.gate,
-                   refine_gate=cfg.track.refine_gate, spacing=cfg.hair.stripe_spacing,
-                   corrections=s.corrections(), progress=progress)
-    return write_parquet(tracks, s.output("tracks2d"))
+    with _stage(session, labels=True) as s:
+        cfg = s.config
+        det = read_parquet(s.output("detections"), list(DETECTIONS))
+        tracks = track(det, s.labels(), stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames,
+                       method=cfg.track.method, snap_tolerance=cfg.labels.snap_tolerance,
+                       max_distance=cfg.track.max_distance, cameras=s.calibration, gate=cfg.track.gate,
+                       refine_gate=cfg.track.refine_gate, spacing=cfg.hair.stripe_spacing,
+                       corrections=s.corrections(), progress=progress)
+        return write_parquet(tracks, s.output("tracks2d"))
 
 
 def run_triangulate(session, *, progress: bool = False) -> Path:
     """Triangulate and fill gaps; writes ``output/points3d.parquet``."""
-    s = _session(session)
-    cfg = s.config
-    tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
-    pts = triangulate_tracks(tracks, s.calibration, strands=cfg.hair.strands,
-                             stripes_per_strand=cfg.hair.stripes_per_strand, n_frames=s.n_frames,
-                             method=cfg.triangulate.method, stereo_pair=cfg.triangulate.stereo_pair or None,
-                             threshold=cfg.triangulate.outlier_threshold)
-    pts = fill_gaps(pts, method=cfg.triangulate.fill, max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
-                    spacing=cfg.hair.stripe_spacing)
-    return write_parquet(pts, s.output("points3d"))
+    with _stage(session, labels=False) as s:
+        cfg = s.config
+        tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
+        pts = triangulate_tracks(tracks, s.calibration, strands=cfg.hair.strands,
+                                 stripes_per_strand=cfg.hair.stripes_per_strand, n_frames=s.n_frames,
+                                 method=cfg.triangulate.method, stereo_pair=cfg.triangulate.stereo_pair or None,
+                                 threshold=cfg.triangulate.outlier_threshold)
+        pts = fill_gaps(pts, method=cfg.triangulate.fill, max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
+                        spacing=cfg.hair.stripe_spacing)
+        return write_parquet(pts, s.output("points3d"))
 
 
 def run_review(session, *, progress: bool = False) -> Path:
@@ -230,14 +304,14 @@ def run_review(session, *, progress: bool = False) -> Path:
     from .io import write_csv
     from .review import review_list
 
-    s = _session(session)
-    tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
-    pts = read_parquet(s.output("points3d"), list(POINTS3D))
-    det = read_parquet(s.output("detections"), list(DETECTIONS))
-    rev = review_list(tracks, pts, s.calibration, spacing=s.config.hair.stripe_spacing,
-                      reprojection_px=s.config.triangulate.outlier_threshold, detections=det,
-                      stripe_colors=s.config.hair.stripe_colors)
-    return write_csv(rev, s.output_dir / "review.csv")
+    with _stage(session, labels=False) as s:
+        tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
+        pts = read_parquet(s.output("points3d"), list(POINTS3D))
+        det = read_parquet(s.output("detections"), list(DETECTIONS))
+        rev = review_list(tracks, pts, s.calibration, spacing=s.config.hair.stripe_spacing,
+                          reprojection_px=s.config.triangulate.outlier_threshold, detections=det,
+                          stripe_colors=s.config.hair.stripe_colors)
+        return write_csv(rev, s.output_dir / "review.csv")
 
 
 def pixel_size(cameras, points: np.ndarray) -> float:
@@ -256,24 +330,24 @@ def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
     """
     from .strands import build_cards, build_strands, head_center
 
-    s = _session(session)
-    cfg, st = s.config, s.config.strands
-    pts = read_parquet(s.output("points3d"), list(POINTS3D))
-    px = pixel_size(s.calibration, pts[["x", "y", "z"]].to_numpy()) if st.smoothing > 0 else None
-    with tqdm(total=2, desc="strands", unit="step", disable=not progress) as bar:
-        strands, _, roots = build_strands(
-            pts, spacing=cfg.hair.stripe_spacing, method=st.method, nodes=st.nodes,
-            angle_threshold=st.angle_threshold, root_offset=st.root_offset or None, smoothing=st.smoothing,
-            pixel_size=px, densify_count=st.densify, layers=st.layers, layer_depth=st.layer_depth,
-            max_interpolated_gap=cfg.triangulate.max_interpolated_gap, return_parts=True)
-        bar.update()
-        cards = build_cards(strands, head_center(roots), width=st.card_width, taper=st.card_taper)
-        bar.update()
-    return {
-        "strands": write_parquet(strands, s.output("strands")),
-        "roots": write_parquet(roots, s.output("roots")),
-        "cards": write_parquet(cards, s.output("cards")),
-    }
+    with _stage(session, labels=None) as s:
+        cfg, st = s.config, s.config.strands
+        pts = read_parquet(s.output("points3d"), list(POINTS3D))
+        px = pixel_size(s.calibration, pts[["x", "y", "z"]].to_numpy()) if st.smoothing > 0 else None
+        with tqdm(total=2, desc="strands", unit="step", disable=not progress) as bar:
+            strands, _, roots = build_strands(
+                pts, spacing=cfg.hair.stripe_spacing, method=st.method, nodes=st.nodes,
+                angle_threshold=st.angle_threshold, root_offset=st.root_offset or None, smoothing=st.smoothing,
+                pixel_size=px, densify_count=st.densify, layers=st.layers, layer_depth=st.layer_depth,
+                max_interpolated_gap=cfg.triangulate.max_interpolated_gap, return_parts=True)
+            bar.update()
+            cards = build_cards(strands, head_center(roots), width=st.card_width, taper=st.card_taper)
+            bar.update()
+        return {
+            "strands": write_parquet(strands, s.output("strands")),
+            "roots": write_parquet(roots, s.output("roots")),
+            "cards": write_parquet(cards, s.output("cards")),
+        }
 
 
 def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Path]:
@@ -283,26 +357,26 @@ def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Pa
     from .export import write_gltf, write_strands_csv, write_usd
     from .strands import head_center
 
-    s = _session(session)
-    cfg = s.config
-    formats = list(formats or cfg.export.formats)
-    for f in formats:
-        if f not in EXPORT_FORMATS:
-            raise ValueError(f"formats: unknown export format {f!r} (known: {', '.join(EXPORT_FORMATS)})")
-    strands = read_parquet(s.output("strands"), list(STRANDS))
-    out = {}
-    for f in tqdm(formats, desc="export", unit="file", disable=not progress):
-        if f == "usd":
-            cards = read_parquet(s.output("cards"), list(CARDS))
-            out["usd"] = write_usd(s.root / "output" / f"hair.{cfg.export.usd_format}", strands, cards,
-                                   fps=cfg.capture.fps)
-        elif f == "gltf":
-            roots = read_parquet(s.output("roots"), list(ROOTS))
-            out["gltf"] = write_gltf(s.root / "output" / "hair.glb", strands, head_center(roots),
-                                     fps=cfg.capture.fps, width=cfg.strands.card_width, taper=cfg.strands.card_taper)
-        else:
-            out["csv"] = write_strands_csv(s.root / "output" / "strands.csv", strands)
-    return out
+    with _stage(session, labels=None) as s:
+        cfg = s.config
+        formats = list(formats or cfg.export.formats)
+        for f in formats:
+            if f not in EXPORT_FORMATS:
+                raise ValueError(f"formats: unknown export format {f!r} (known: {', '.join(EXPORT_FORMATS)})")
+        strands = read_parquet(s.output("strands"), list(STRANDS))
+        out = {}
+        for f in tqdm(formats, desc="export", unit="file", disable=not progress):
+            if f == "usd":
+                cards = read_parquet(s.output("cards"), list(CARDS))
+                out["usd"] = write_usd(s.root / "output" / f"hair.{cfg.export.usd_format}", strands, cards,
+                                       fps=cfg.capture.fps)
+            elif f == "gltf":
+                roots = read_parquet(s.output("roots"), list(ROOTS))
+                out["gltf"] = write_gltf(s.root / "output" / "hair.glb", strands, head_center(roots),
+                                         fps=cfg.capture.fps, width=cfg.strands.card_width, taper=cfg.strands.card_taper)
+            else:
+                out["csv"] = write_strands_csv(s.root / "output" / "strands.csv", strands)
+        return out
 
 
 @dataclass
@@ -333,18 +407,17 @@ class RunReport:
 def run(session, *, progress: bool = False) -> RunReport:
     """Run every stage in order: detect, track, triangulate, strands, export (``[export] formats``)."""
     t0 = time.perf_counter()
-    s = _session(session)
-    s.validate()
-    outputs = {
-        "detections": run_detect(s, progress=progress),
-        "tracks2d": run_track(s, progress=progress),
-        "points3d": run_triangulate(s, progress=progress),
-    }
-    outputs["review"] = run_review(s, progress=progress)
-    outputs.update(run_strands(s, progress=progress))
-    outputs.update(run_export(s, progress=progress))
-    pts = read_parquet(outputs["points3d"], list(POINTS3D))
-    measured = pts.status == "measured"
-    med = float(np.nanmedian(pts.reprojection_error[measured])) if measured.any() else float("nan")
-    return RunReport(s.root, len(s.config.cameras), s.n_frames, len(pts), int(measured.sum()), med,
-                     time.perf_counter() - t0, outputs)
+    with _stage(session, labels=True) as s:
+        outputs = {
+            "detections": run_detect(s, progress=progress),
+            "tracks2d": run_track(s, progress=progress),
+            "points3d": run_triangulate(s, progress=progress),
+        }
+        outputs["review"] = run_review(s, progress=progress)
+        outputs.update(run_strands(s, progress=progress))
+        outputs.update(run_export(s, progress=progress))
+        pts = read_parquet(outputs["points3d"], list(POINTS3D))
+        measured = pts.status == "measured"
+        med = float(np.nanmedian(pts.reprojection_error[measured])) if measured.any() else float("nan")
+        return RunReport(s.root, len(s.config.cameras), s.n_frames, len(pts), int(measured.sum()), med,
+                         time.perf_counter() - t0, outputs)

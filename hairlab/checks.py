@@ -57,8 +57,10 @@ def read_rows(path: str | os.PathLike, columns: list[str]) -> tuple[pd.DataFrame
         return pd.DataFrame(), [f"the header names a column twice ({','.join(header)})"]
     problems, good = [], {}
     for i, row in enumerate(lines[1:], start=2):
-        if not any(c.strip() for c in row):
+        if len(row) <= 1 and not "".join(row).strip():
             problems.append(f"row {i} is blank")
+        elif not any(c.strip() for c in row):
+            problems.append(f"row {i} has only empty fields")
         elif len(row) != len(header):
             problems.append(f"row {i} has {len(row)} fields, the header {len(header)}")
         else:
@@ -87,7 +89,8 @@ def _cell_problems(row, line: int, cfg, sizes: dict, n_frames: int | None, *, po
     """The problems of one label or correction row's camera, frame, strand, stripe and (if `position`) x, y."""
     out = []
     if row.camera not in cfg.cameras:
-        out.append(f"row {line}: unknown camera {row.camera!r} (cameras: {', '.join(cfg.cameras)})")
+        out.append(f"row {line}: unknown camera {row.camera!r} (cameras: {', '.join(cfg.cameras)})" if row.camera
+                   else f"row {line}: camera is empty")
     frame = _whole(row.frame)
     if frame is None:
         out.append(f"row {line}: frame = {row.frame!r} is not a frame number" if row.frame else f"row {line}: frame is empty")

@@ -9,6 +9,7 @@ from __future__ import annotations
 import functools
 import signal
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -32,8 +33,7 @@ def _command(fn):
     def wrapper(ctx, *args, quiet=False, **kwargs):
         quiet = quiet or (ctx.obj or {}).get("quiet", False)
         warnings.showwarning = _one_line_warnings
-        signal.signal(signal.SIGTERM, _on_sigterm)
-        signal.signal(signal.SIGINT, signal.default_int_handler)  # even when started in the background
+        previous = _catch_signals()
         try:
             return fn(*args, progress=not quiet, **kwargs)
         except Interrupted as exc:
@@ -48,8 +48,20 @@ def _command(fn):
             _fail("out of memory (a [strands] or [detect] option too large for this machine?)")
         except OSError as exc:  # the environment: permissions, a full disk, a vanished folder
             _fail(_os_error(exc))
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
 
     return wrapper
+
+
+def _catch_signals() -> dict:
+    """SIGTERM and SIGINT raise :class:`Interrupted` / KeyboardInterrupt (even in the background); the old handlers."""
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum, handler in ((signal.SIGTERM, _on_sigterm), (signal.SIGINT, signal.default_int_handler)):
+            previous[signum] = signal.signal(signum, handler)
+    return previous
 
 
 class Interrupted(KeyboardInterrupt):
@@ -72,7 +84,7 @@ def _more(exc: HairlabError) -> str:
 
 def _os_error(exc: OSError) -> str:
     """One line for an error of the environment, naming the file: "<file>: <what> (errno N)"."""
-    what = exc.strerror or type(exc).__name__
+    what = exc.strerror or str(exc) or type(exc).__name__
     where = exc.filename if exc.filename is not None else "hairlab"
     code = f" (errno {exc.errno})" if exc.errno else ""
     return " ".join(f"{where}: {what}{code}".split())

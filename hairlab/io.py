@@ -41,9 +41,12 @@ def atomic_path(path: str | os.PathLike, *, suffix: str = ".tmp"):
     try:
         yield Path(tmp)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename in (None, tmp, str(tmp)):
+            # a full disk or a lost permission while writing: name the output, not its temporary file
+            raise OSError(exc.errno, exc.strerror or str(exc), os.fspath(path)) from exc
         raise
 
 

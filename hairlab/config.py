@@ -322,13 +322,14 @@ def _range_text(low, high, low_in, high_in, unit) -> str:
 
 def _range_problems(cfg: Config) -> list[str]:
     """A line for every number outside its valid range (:data:`_RANGES`), NaN and infinity included."""
-    out = []
+    out, outside = [], set()
     for (section, key), (low, high, low_in, high_in, unit) in _RANGES.items():
         v = getattr(getattr(cfg, section), key)
         inside = (low <= v if low_in else low < v) and (v <= high if high_in else v < high)
         if not inside:  # NaN fails both comparisons
             out.append(f"{section}.{key} = {v} is outside its valid range {_range_text(low, high, low_in, high_in, unit)}")
-    if cfg.detect.median_size % 2 != 1:
+            outside.add(key)
+    if "median_size" not in outside and cfg.detect.median_size % 2 != 1:
         out.append(f"detect.median_size = {cfg.detect.median_size} must be odd")
     if 0 < cfg.detect.split_factor < 1:
         out.append(f"detect.split_factor = {cfg.detect.split_factor} must be 0 (never split) or at least 1")

@@ -522,3 +522,66 @@ def test_stopping_detection_ends_its_workers(session, sig):
     r = invoke("detect", session, "-q")  # the next run takes a dead run's lock over and finishes
     assert r.exit_code == 0, r.output
     assert (session / "output" / "detections.parquet").read_bytes() == before
+
+
+# -- random mutations (seeded): whatever a cell holds, the verdict is one line per problem or a clean table
+CELLS = ["", " ", "nan", "inf", "-inf", "-1", "1e9", "1.5", "0", "3", "7", "abc", "cam9", "s99", "true", "maybe",
+         '"1,2"', "é", "0x10", "1_000", "  12  "]
+
+
+def _mutations(text: str, rng, n: int):
+    lines = text.splitlines()
+    for _ in range(n):
+        rows = [ln.split(",") for ln in lines]
+        for _ in range(rng.integers(1, 3)):
+            r = int(rng.integers(1, len(rows)))
+            rows[r][int(rng.integers(len(rows[r])))] = CELLS[int(rng.integers(len(CELLS)))]
+        yield "\n".join(",".join(r) for r in rows) + "\n"
+
+
+@pytest.mark.parametrize("name", ["first_frame.csv", "corrections.csv"])
+def test_random_cells_give_one_line_problems_or_a_valid_table(session, name):
+    from hairlab.errors import HairlabError
+    from hairlab.session import Session
+
+    path = session / "labels" / name
+    s = Session(session)
+    rng = np.random.default_rng(17)
+    read = s.labels if name == "first_frame.csv" else s.corrections
+    refused = 0
+    for text in _mutations(path.read_text(), rng, 120):
+        path.write_text(text)
+        problems = s.problems()
+        assert all(p.startswith(f"{path}: ") and "\n" not in p for p in problems), problems
+        if problems:
+            refused += 1
+            with pytest.raises(HairlabError):
+                read()
+        else:
+            table = read()
+            assert table[["x", "y"]].stack().map(np.isfinite).all() if name == "first_frame.csv" else True
+            assert table.frame.between(0, TINY.frames - 1).all() and table.stripe.between(0, 5).all()
+    assert 0 < refused < 120  # some mutations are harmless (a value replaced by a valid one)
+
+
+def test_random_option_values_are_refused_in_one_line_or_in_range():
+    from hairlab.config import _RANGES, config_from_dict
+    from hairlab.errors import HairlabErrors
+
+    rng = np.random.default_rng(5)
+    values = [-1, 0, 1, 3, 2**40, -0.5, 0.5, 1.5, 1e9, float("nan"), float("inf"), float("-inf"), True, "3"]
+    keys = sorted(k for k in _RANGES if k != ("hair", "stripes_per_strand"))  # that one also needs the colours
+    for _ in range(300):
+        section, key = keys[int(rng.integers(len(keys)))]
+        value = values[int(rng.integers(len(values)))]
+        d = {"capture": {"fps": 29.97, "videos": {"cam0": "a.mp4", "cam1": "b.mp4"}},
+             "hair": {"strands": ["s00"], "stripe_colors": {"s00": ["red"] * 6}}}
+        d.setdefault(section, {})[key] = value
+        try:
+            cfg = config_from_dict(d, "hairlab.toml")
+        except HairlabErrors as exc:
+            assert len(exc.lines) == 1 and exc.lines[0].startswith(f"hairlab.toml: {section}.{key}"), exc.lines
+            continue
+        got = getattr(getattr(cfg, section), key)
+        low, high = _RANGES[section, key][:2]
+        assert np.isfinite(got) and low <= got <= high, (section, key, value)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 
 import numpy as np
 import pandas as pd
@@ -69,11 +70,12 @@ def read_rows(path: str | os.PathLike, columns: list[str]) -> tuple[pd.DataFrame
     return rows, problems
 
 
+#: a number as pandas reads one from CSV (no "1_000" or "0x10", which Python's float() would take)
+_NUMBER = re.compile(r"^[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?$|^[+-]?(inf|infinity|nan)$", re.IGNORECASE)
+
+
 def _number(text: str) -> float | None:
-    try:
-        return float(text)
-    except ValueError:
-        return None
+    return float(text) if _NUMBER.match(text) else None
 
 
 def _whole(text: str) -> int | None:

@@ -129,7 +129,7 @@ class Session:
         """The first-frame labels, validated (:data:`~hairlab.tables.LABELS`)."""
         path = self.labels_path
         _raise(path, self._label_problems())
-        return conform(read_csv(path, list(LABELS))[list(LABELS)], LABELS)
+        return conform(_stripped(read_csv(path, list(LABELS)))[list(LABELS)], LABELS)
 
     @property
     def corrections_path(self) -> Path:
@@ -148,7 +148,8 @@ class Session:
         df = read_csv(path, list(CORRECTIONS))
         if not len(df):
             return empty(CORRECTIONS)
-        df = df.assign(lost=[parse_lost(str(v)) if pd.notna(v) else False for v in df.lost])
+        text, _ = read_rows(path, list(CORRECTIONS))  # lost as written ("1" and "" make pandas floats)
+        df = _stripped(df).assign(lost=[parse_lost(t) for t in text.lost])
         return conform(df[list(CORRECTIONS)], CORRECTIONS)
 
     # -- validation -------------------------------------------------------
@@ -252,6 +253,11 @@ class Session:
         labels, _ = self._label_rows()
         sizes, n = self._known()
         return problems + correction_problems(rows, self.config, sizes, n, first_labelled_frame(labels))
+
+
+def _stripped(df: pd.DataFrame) -> pd.DataFrame:
+    """`df` with its camera and strand names stripped of spaces, as the checks read them."""
+    return df.assign(camera=df.camera.astype(str).str.strip(), strand=df.strand.astype(str).str.strip())
 
 
 def _wxh(size) -> str:

@@ -526,7 +526,7 @@ def test_stopping_detection_ends_its_workers(session, sig):
 
 # -- random mutations (seeded): whatever a cell holds, the verdict is one line per problem or a clean table
 CELLS = ["", " ", "nan", "inf", "-inf", "-1", "1e9", "1.5", "0", "3", "7", "abc", "cam9", "s99", "true", "maybe",
-         '"1,2"', "é", "0x10", "1_000", "  12  "]
+         '"1,2"', "é", "0x10", "1_0", "  12  ", "1e1", " cam1 ", "s02 ", "3.0", "1"]
 
 
 def _mutations(text: str, rng, n: int):
@@ -562,6 +562,16 @@ def test_random_cells_give_one_line_problems_or_a_valid_table(session, name):
             assert table[["x", "y"]].stack().map(np.isfinite).all() if name == "first_frame.csv" else True
             assert table.frame.between(0, TINY.frames - 1).all() and table.stripe.between(0, 5).all()
     assert 0 < refused < 120  # some mutations are harmless (a value replaced by a valid one)
+
+
+def test_corrections_read_as_written(session):
+    from hairlab.session import Session
+
+    _csv(session, "corrections.csv", "camera,frame,strand,stripe,x,y,lost\n cam1 ,5, s03 ,2,200.5,100.25,\n"
+         "cam2,6,s08,0,,,1\ncam3,7,s08,1,10,20,0\n", append=False)
+    c = Session(session).corrections()
+    assert list(c.camera) == ["cam1", "cam2", "cam3"] and list(c.strand) == ["s03", "s08", "s08"]
+    assert list(c.lost) == [False, True, False]  # "1" beside "" and "0" (pandas: the float 1.0) is lost
 
 
 def test_random_option_values_are_refused_in_one_line_or_in_range():

@@ -161,6 +161,21 @@ def calibration_nan_distortion(s):
     return "run", "calibration.toml", "camera cam2: distortions has values that are not finite"
 
 
+def calibration_matrix_wrong_shape(s):
+    _camera(s, 1, matrix=[[300, 0, 160], [0, 300, 90]])
+    return "run", "calibration.toml", "[cam_1] is not a valid camera"
+
+
+def calibration_without_size(s):
+    _toml(s, "calibration.toml", lambda d: d["cam_2"].pop("size"))
+    return "run", "calibration.toml", "[cam_2] is not a valid camera (KeyError: 'size')"
+
+
+def background_video_missing(s):
+    (s / "videos" / "cam3_empty.mp4").unlink()
+    return "detect", "cam3_empty.mp4", "video file not found"
+
+
 def _option(s, section, key, value):
     _toml(s, "hairlab.toml", lambda d: d.setdefault(section, {}).__setitem__(key, value))
 
@@ -193,6 +208,26 @@ def config_gate_nan(s):
 def config_fps_infinite(s):
     _option(s, "capture", "fps", float("inf"))
     return "export", "hairlab.toml", "capture.fps = inf is outside its valid range (0, 1000]"
+
+
+def config_wrong_type(s):
+    _option(s, "capture", "fps", "fast")
+    return "run", "hairlab.toml", "capture.fps must be a number, got 'fast'"
+
+
+def config_stereo_pair_unknown_camera(s):
+    _option(s, "triangulate", "stereo_pair", ["cam0", "cam7"])
+    return "triangulate", "hairlab.toml", "triangulate.stereo_pair must name two different cameras"
+
+
+def labels_missing(s):
+    (s / "labels" / "first_frame.csv").unlink()
+    return "run", "first_frame.csv", "file not found"
+
+
+def labels_empty_file(s):
+    (s / "labels" / "first_frame.csv").write_text("")
+    return "track", "first_frame.csv", "no labels: name the first-frame points of at least two cameras"
 
 
 def labels_empty_fields(s):
@@ -295,6 +330,11 @@ def corrections_extra_field(s):
     return "track", "corrections.csv", "row 4 has 8 fields, the header 7"
 
 
+def corrections_unknown_strand(s):
+    _csv(s, "corrections.csv", "cam1,6,s42,2,20,30,false\n")
+    return "run", "corrections.csv", "row 4: unknown strand 's42'"
+
+
 def corrections_outside_image(s):
     _csv(s, "corrections.csv", "cam1,6,s03,2,-40,100,false\n")
     return "track", "corrections.csv", "row 4: (-40, 100) is outside the 320x180 image of cam1"
@@ -324,13 +364,14 @@ BREAKERS = [
     truncated_faststart_video, background_of_other_size, video_is_a_text_file,
     calibration_nan_matrix, calibration_inf_translation, calibration_nan_rotation, calibration_zero_matrix,
     calibration_singular_matrix, calibration_negative_focal, calibration_principal_point_outside,
-    calibration_nan_distortion,
+    calibration_nan_distortion, calibration_matrix_wrong_shape, calibration_without_size, background_video_missing,
     config_snap_tolerance_negative, config_color_distance_zero, config_morph_kernel_zero, config_nodes_huge,
-    config_gate_nan, config_fps_infinite,
+    config_gate_nan, config_fps_infinite, config_wrong_type, config_stereo_pair_unknown_camera,
+    labels_missing, labels_empty_file,
     labels_empty_fields, labels_blank_row, labels_extra_field, labels_outside_image, labels_conflicting_duplicate,
     labels_at_another_frame, labels_half_stripe, labels_camera_empty, labels_x_not_a_number, labels_not_text, labels_missing_column,
     corrections_lost_maybe, corrections_without_lost_column, corrections_empty_fields, corrections_blank_row,
-    corrections_extra_field, corrections_outside_image, corrections_frame_past_the_end,
+    corrections_extra_field, corrections_unknown_strand, corrections_outside_image, corrections_frame_past_the_end,
     corrections_conflicting_duplicate, corrections_lost_with_position, corrections_not_lost_without_position,
 ]
 

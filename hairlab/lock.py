@@ -42,6 +42,18 @@ def _alive(pid: int) -> bool:
     return True
 
 
+def _start_ticks(pid: int) -> str | None:
+    """When process `pid` started (Linux: clock ticks since boot), None where that cannot be told.
+
+    A lock names its process by pid *and* start, so a pid reused by another program is not taken
+    for the writer.
+    """
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
 def _owner(path: Path) -> dict | None:
     """The lock's content, or None if it is unreadable (a writer died between create and write)."""
     try:
@@ -55,7 +67,11 @@ def _stale(owner: dict | None, path: Path) -> bool:
         return time.time() - path.stat().st_mtime > 10  # give a writer time to fill it in
     if owner.get("host") != socket.gethostname():
         return False  # another machine's process: cannot tell, do not take it
-    return not _alive(int(owner.get("pid", -1)))
+    pid = int(owner.get("pid", -1))
+    if not _alive(pid):
+        return True
+    ticks = owner.get("ticks")
+    return ticks is not None and _start_ticks(pid) not in (None, ticks)  # the pid now runs something else
 
 
 def _create(path: Path) -> bool:
@@ -65,7 +81,7 @@ def _create(path: Path) -> bool:
     except FileExistsError:
         return False
     with os.fdopen(fd, "w") as f:
-        json.dump({"pid": os.getpid(), "host": socket.gethostname(),
+        json.dump({"pid": os.getpid(), "host": socket.gethostname(), "ticks": _start_ticks(os.getpid()),
                    "started": time.strftime("%Y-%m-%d %H:%M:%S %Z")}, f)
     return True
 

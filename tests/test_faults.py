@@ -492,11 +492,15 @@ def test_a_live_writer_locks_the_session(session):
     assert snapshot(session) == before
 
 
-def test_a_dead_writers_lock_and_temporaries_are_taken_over(session):
+@pytest.mark.parametrize("whose", ["dead", "reused"])
+def test_a_dead_writers_lock_and_temporaries_are_taken_over(session, whose):
     out = session / "output"
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
-    (out / ".hairlab.lock").write_text('{"pid": %s, "host": "%s", "started": "x"}' % (dead.stdout.strip(),
-                                                                                     os.uname().nodename))
+    if whose == "dead":
+        done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+        owner = '"pid": %s' % done.stdout.strip()
+    else:  # the pid of a live process that started after the lock was taken: not its writer
+        owner = '"pid": 1, "ticks": "-1"'
+    (out / ".hairlab.lock").write_text('{%s, "host": "%s", "started": "x"}' % (owner, os.uname().nodename))
     left = [out / ".hair.usda.k3j_x9a2.tmp.usda", out / ".hair.glb.ab12cd34.tmp", out / ".strands.csv.zz99yy88.tmp"]
     for p in left:
         p.write_bytes(b"half")

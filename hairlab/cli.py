@@ -36,23 +36,27 @@ def _command(fn):
         previous = _catch_signals()
         try:
             return fn(*args, progress=not quiet, **kwargs)
-        except Interrupted as exc:
-            click.echo(f"hairlab: stopped by {exc.args[0]}; finished work is kept (run again to resume)", err=True)
-            sys.exit(128 + exc.args[1])
-        except KeyboardInterrupt:
-            click.echo("hairlab: stopped by SIGINT; finished work is kept (run again to resume)", err=True)
-            sys.exit(128 + signal.SIGINT)
-        except HairlabError as exc:
-            _fail(str(exc) + _more(exc))
-        except MemoryError:
-            _fail("out of memory (a [strands] or [detect] option too large for this machine?)")
-        except OSError as exc:  # the environment: permissions, a full disk, a vanished folder
-            _fail(_os_error(exc))
+        except (KeyboardInterrupt, HairlabError, MemoryError, OSError) as exc:
+            message, status = _report(exc)
+            click.echo(f"hairlab: {message}", err=True)
+            sys.exit(status)
         finally:
             for signum, handler in previous.items():
                 signal.signal(signum, handler)
 
     return wrapper
+
+
+def _report(exc: BaseException) -> tuple[str, int]:
+    """The one line and the exit status for an error a user can act on (anything else is a bug: a traceback)."""
+    if isinstance(exc, KeyboardInterrupt):
+        name, signum = exc.args if isinstance(exc, Interrupted) else ("SIGINT", signal.SIGINT)
+        return f"stopped by {name}; finished work is kept (run again to resume)", 128 + signum
+    if isinstance(exc, HairlabError):
+        return f"error: {exc}{_more(exc)}", 2
+    if isinstance(exc, MemoryError):
+        return "error: out of memory (a [strands] or [detect] option too large for this machine?)", 2
+    return f"error: {_os_error(exc)}", 2  # the environment: permissions, a full disk, a vanished folder
 
 
 def _catch_signals() -> dict:
@@ -70,11 +74,6 @@ class Interrupted(KeyboardInterrupt):
 
 def _on_sigterm(signum, frame):
     raise Interrupted(signal.Signals(signum).name, signum)
-
-
-def _fail(message: str):
-    click.echo(f"hairlab: error: {message}", err=True)
-    sys.exit(2)
 
 
 def _more(exc: HairlabError) -> str:

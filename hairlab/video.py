@@ -146,25 +146,20 @@ class VideoReader:
             return False
 
     def count_decodable(self) -> int:
-        """Frames that decode, counted by decoding all of them (``hairlab check --deep``)."""
+        """Frames that decode, counted by decoding every packet, past damaged ones (``hairlab check --deep``)."""
         n = 0
-        try:
-            for _ in self.frames(format=None):
-                n += 1
-        except HairlabError:
-            pass
+        with av.open(str(self.path)) as c:
+            for packet in _packets(c):  # the last one (no data) flushes the decoder
+                try:
+                    n += len(packet.decode())
+                except av.FFmpegError:
+                    continue
         return n
 
     def count_packets(self) -> int:
         """Video packets with data that the file holds (without decoding them)."""
-        n = 0
-        try:
-            with av.open(str(self.path)) as c:
-                for p in c.demux(c.streams.video[0]):
-                    n += bool(p.size)
-        except (av.FFmpegError, OSError):
-            pass
-        return n
+        with av.open(str(self.path)) as c:
+            return sum(bool(p.size) for p in _packets(c))
 
     def close(self) -> None:
         self._container.close()
@@ -174,6 +169,16 @@ class VideoReader:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _packets(container) -> Iterator:
+    """The video packets of an open container, up to the first it cannot read."""
+    packets = container.demux(container.streams.video[0])
+    while True:
+        try:
+            yield next(packets)
+        except (StopIteration, av.FFmpegError):
+            return
 
 
 def _reason(exc: Exception) -> str:

@@ -418,7 +418,7 @@ def test_check_deep_decodes_every_frame(session):
     assert invoke("check", session, "--deep").exit_code == 0
     truncated_faststart_video(session)
     c = invoke("check", session, "--deep")
-    assert c.exit_code == 2 and "cam1.mp4: decodes" in c.stdout and "of the 8 frames" in c.stdout
+    assert c.exit_code == 2 and "cam1.mp4: decodes 2 of the 8 frames the container promises" in c.stdout, c.stdout
 
 
 def test_valid_session_checks_ok_and_reruns_identically(session):

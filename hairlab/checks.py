@@ -95,7 +95,8 @@ def _cell_problems(row, line: int, cfg, sizes: dict, n_frames: int | None, *, po
                    else f"row {line}: camera is empty")
     frame = _whole(row.frame)
     if frame is None:
-        out.append(f"row {line}: frame = {row.frame!r} is not a frame number" if row.frame else f"row {line}: frame is empty")
+        out.append(f"row {line}: frame = {row.frame!r} is not a frame number" if row.frame
+                   else f"row {line}: frame is empty")
     elif frame < 0 or (n_frames is not None and frame >= n_frames):
         last = "" if n_frames is None else f"..{n_frames - 1}"
         out.append(f"row {line}: frame {frame} is outside the video's frames 0{last}")

@@ -327,7 +327,8 @@ def _range_problems(cfg: Config) -> list[str]:
         v = getattr(getattr(cfg, section), key)
         inside = (low <= v if low_in else low < v) and (v <= high if high_in else v < high)
         if not inside:  # NaN fails both comparisons
-            out.append(f"{section}.{key} = {v} is outside its valid range {_range_text(low, high, low_in, high_in, unit)}")
+            valid = _range_text(low, high, low_in, high_in, unit)
+            out.append(f"{section}.{key} = {v} is outside its valid range {valid}")
             outside.add(key)
     if "median_size" not in outside and cfg.detect.median_size % 2 != 1:
         out.append(f"detect.median_size = {cfg.detect.median_size} must be odd")

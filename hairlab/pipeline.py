@@ -58,6 +58,7 @@ def _worker_init(parent: int) -> None:
     import threading
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    tqdm.set_lock(threading.RLock())  # not tqdm's default, a semaphore that a terminated worker would leak
     _die_with_parent()
     threading.Thread(target=_watch_parent, args=(parent,), daemon=True, name="watch-parent").start()
 
@@ -267,7 +268,8 @@ def _write_detections(s: Session, tasks: list[tuple], parts: Path, models: dict)
     det = conform(pd.concat(tables, ignore_index=True), schema) if tables else empty(schema)
     out = write_parquet(det, s.output("detections"))
     if models:
-        write_text(json.dumps({c: m.to_dict() for c, m in models.items()}, indent=1), s.output_dir / "color_models.json")
+        write_text(json.dumps({c: m.to_dict() for c, m in models.items()}, indent=1),
+                   s.output_dir / "color_models.json")
     shutil.rmtree(parts, ignore_errors=True)
     return out
 

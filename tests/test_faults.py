@@ -369,7 +369,8 @@ BREAKERS = [
     config_gate_nan, config_fps_infinite, config_wrong_type, config_stereo_pair_unknown_camera,
     labels_missing, labels_empty_file,
     labels_empty_fields, labels_blank_row, labels_extra_field, labels_outside_image, labels_conflicting_duplicate,
-    labels_at_another_frame, labels_half_stripe, labels_camera_empty, labels_x_not_a_number, labels_not_text, labels_missing_column,
+    labels_at_another_frame, labels_half_stripe, labels_camera_empty, labels_x_not_a_number, labels_not_text,
+    labels_missing_column,
     corrections_lost_maybe, corrections_without_lost_column, corrections_empty_fields, corrections_blank_row,
     corrections_extra_field, corrections_unknown_strand, corrections_outside_image, corrections_frame_past_the_end,
     corrections_conflicting_duplicate, corrections_lost_with_position, corrections_not_lost_without_position,
@@ -562,7 +563,8 @@ def test_stopping_detection_ends_its_workers(session, sig):
     assert _gone(kids), [k for k in kids if _alive(k)]
     assert (session / "output" / "detections.parquet").read_bytes() == before
     if sig != signal.SIGKILL:
-        assert err.strip().splitlines()[0] == f"hairlab: stopped by {sig.name}; finished work is kept (run again to resume)"
+        stopped = f"hairlab: stopped by {sig.name}; finished work is kept (run again to resume)"
+        assert err.strip().splitlines() == [stopped]  # no traceback, no leaked-semaphore warning
         assert "Traceback" not in err and not (session / "output" / ".hairlab.lock").exists()
     r = invoke("detect", session, "-q")  # the next run takes a dead run's lock over and finishes
     assert r.exit_code == 0, r.output

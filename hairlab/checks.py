@@ -229,18 +229,20 @@ def camera_problems(cam) -> list[str]:
     return out
 
 
-def video_problems(video, *, deep: bool = False) -> list[str]:
+def video_problems(video, *, deep: bool = False, reads: int | None = None) -> list[str]:
     """Problems of an open :class:`~hairlab.video.VideoReader`: no frames, or fewer than it claims.
 
-    The cheap check decodes the last frame (a video cut short cannot); `deep` decodes every frame.
+    The cheap check decodes the last frame a run reads (a video cut short cannot): the last of
+    all, or of the first `reads` frames (a background plate's); `deep` decodes every frame.
     """
     n = video.frame_count
     if n == 0:
         return ["video has no frames"]
-    decoded = video.count_decodable() if deep else (n if video.can_read(n - 1) else None)
+    last = n - 1 if reads is None else min(n, reads) - 1
+    decoded = video.count_decodable() if deep else (n if video.can_read(last) else None)
     if decoded is None:
         readable = video.count_packets()
-        return [f"the last frame {n - 1} cannot be decoded: at most {readable} of the {n} frames the container "
+        return [f"frame {last} cannot be decoded: at most {readable} of the {n} frames the container "
                 f"promises are in the file (is it cut short?)"]
     if decoded != n:
         return [f"decodes {decoded} of the {n} frames the container promises (is it cut short or damaged?)"]

@@ -747,7 +747,11 @@ def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical, joined=None):
     return _columns(cols, {i for pair in merged for i in pair})
 
 
-def background_plate(path: str | os.PathLike, *, max_frames: int = 15) -> np.ndarray:
+#: the frames of an empty-backdrop video that make its plate (:func:`background_plate`)
+BACKGROUND_FRAMES = 15
+
+
+def background_plate(path: str | os.PathLike, *, max_frames: int = BACKGROUND_FRAMES) -> np.ndarray:
     """The per-pixel median of the first frames of an empty-backdrop video, (H, W, 3) uint8."""
     with VideoReader(path) as video:
         frames = [img for _, img in video.frames(0, max_frames)]

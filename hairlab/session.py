@@ -214,11 +214,13 @@ class Session:
         return out, sizes, counts
 
     def _background_problems(self, path: Path, size, cam: str, deep: bool) -> list[str]:
+        from .detect import BACKGROUND_FRAMES  # (detect loads compiled kernels: only when needed)
+
         try:
             with VideoReader(path) as v:
                 if size is not None and tuple(v.size) != size:
                     return [f"{path}: frame size {_wxh(v.size)} differs from camera {cam}'s video ({_wxh(size)})"]
-                return _prefixed(path, video_problems(v, deep=deep))
+                return _prefixed(path, video_problems(v, deep=deep, reads=BACKGROUND_FRAMES))
         except HairlabError as exc:
             return [str(exc)]
 

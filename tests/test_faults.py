@@ -99,7 +99,7 @@ def truncated_faststart_video(s):
     assert data[4:8] == b"ftyp" and b"moov" in data[:4096]  # the index is at the start
     src.write_bytes(data[: len(data) // 2])
     dst.unlink()
-    return "run", "cam1.mp4", "the last frame 7 cannot be decoded"
+    return "run", "cam1.mp4", "frame 7 cannot be decoded: at most 3 of the 8 frames the container promises"
 
 
 def background_of_other_size(s):

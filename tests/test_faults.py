@@ -171,6 +171,11 @@ def calibration_without_size(s):
     return "run", "calibration.toml", "[cam_2] is not a valid camera (KeyError: 'size')"
 
 
+def calibration_duplicate_camera(s):
+    _toml(s, "calibration.toml", lambda d: d["cam_2"].update(name="cam1"))
+    return "run", "calibration.toml", "duplicate names"
+
+
 def background_video_missing(s):
     (s / "videos" / "cam3_empty.mp4").unlink()
     return "detect", "cam3_empty.mp4", "video file not found"
@@ -218,6 +223,11 @@ def config_wrong_type(s):
 def config_stereo_pair_unknown_camera(s):
     _option(s, "triangulate", "stereo_pair", ["cam0", "cam7"])
     return "triangulate", "hairlab.toml", "triangulate.stereo_pair must name two different cameras"
+
+
+def config_section_not_a_table(s):
+    _toml(s, "hairlab.toml", lambda d: d.update(detect=3))
+    return "detect", "hairlab.toml", "[detect] must be a table"
 
 
 def labels_missing(s):
@@ -299,6 +309,13 @@ def labels_not_text(s):
     return "run", "first_frame.csv", "not a readable CSV file (not UTF-8 text)"
 
 
+def labels_column_twice(s):
+    p = s / "labels" / "first_frame.csv"
+    text = p.read_text().splitlines()
+    p.write_text("\n".join([text[0] + ",x"] + [ln + ",1" for ln in text[1:]]) + "\n")
+    return "track", "first_frame.csv", "the header names a column twice"
+
+
 def labels_missing_column(s):
     p = s / "labels" / "first_frame.csv"
     pd.read_csv(p).drop(columns="stripe").to_csv(p, index=False)
@@ -335,6 +352,11 @@ def corrections_unknown_strand(s):
     return "run", "corrections.csv", "row 4: unknown strand 's42'"
 
 
+def corrections_half_stripe(s):
+    _csv(s, "corrections.csv", "cam1,6,s03,2.5,20,30,false\n")
+    return "track", "corrections.csv", "row 4: stripe = '2.5' is not a stripe number 0..5"
+
+
 def corrections_outside_image(s):
     _csv(s, "corrections.csv", "cam1,6,s03,2,-40,100,false\n")
     return "track", "corrections.csv", "row 4: (-40, 100) is outside the 320x180 image of cam1"
@@ -364,15 +386,17 @@ BREAKERS = [
     truncated_faststart_video, background_of_other_size, video_is_a_text_file,
     calibration_nan_matrix, calibration_inf_translation, calibration_nan_rotation, calibration_zero_matrix,
     calibration_singular_matrix, calibration_negative_focal, calibration_principal_point_outside,
-    calibration_nan_distortion, calibration_matrix_wrong_shape, calibration_without_size, background_video_missing,
+    calibration_nan_distortion, calibration_matrix_wrong_shape, calibration_without_size, calibration_duplicate_camera,
+    background_video_missing,
     config_snap_tolerance_negative, config_color_distance_zero, config_morph_kernel_zero, config_nodes_huge,
     config_gate_nan, config_fps_infinite, config_wrong_type, config_stereo_pair_unknown_camera,
+    config_section_not_a_table,
     labels_missing, labels_empty_file,
     labels_empty_fields, labels_blank_row, labels_extra_field, labels_outside_image, labels_conflicting_duplicate,
     labels_at_another_frame, labels_half_stripe, labels_camera_empty, labels_x_not_a_number, labels_not_text,
-    labels_missing_column,
+    labels_column_twice, labels_missing_column,
     corrections_lost_maybe, corrections_without_lost_column, corrections_empty_fields, corrections_blank_row,
-    corrections_extra_field, corrections_unknown_strand, corrections_outside_image, corrections_frame_past_the_end,
+    corrections_extra_field, corrections_unknown_strand, corrections_half_stripe, corrections_outside_image, corrections_frame_past_the_end,
     corrections_conflicting_duplicate, corrections_lost_with_position, corrections_not_lost_without_position,
 ]
 
@@ -642,3 +666,16 @@ def test_random_option_values_are_refused_in_one_line_or_in_range():
         got = getattr(getattr(cfg, section), key)
         low, high = _RANGES[section, key][:2]
         assert np.isfinite(got) and low <= got <= high, (section, key, value)
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_a_second_writer_is_refused_while_detection_runs(session):
+    shutil.rmtree(session / "output" / ".detections-parts", ignore_errors=True)
+    before = (session / "output" / "tracks2d.parquet").read_bytes()
+    proc, kids = _start_detect(session)
+    try:
+        assert_refused(invoke("track", session, "-q"), ".hairlab.lock", f"being written by hairlab process {proc.pid}")
+    finally:
+        proc.terminate()
+        proc.communicate(timeout=30)
+    assert _gone(kids) and (session / "output" / "tracks2d.parquet").read_bytes() == before

@@ -7,7 +7,9 @@ input print one line naming the file and the problem, and exit with status 2.
 from __future__ import annotations
 
 import functools
+import signal
 import sys
+import threading
 import warnings
 from pathlib import Path
 
@@ -31,13 +33,60 @@ def _command(fn):
     def wrapper(ctx, *args, quiet=False, **kwargs):
         quiet = quiet or (ctx.obj or {}).get("quiet", False)
         warnings.showwarning = _one_line_warnings
+        previous = _catch_signals()
         try:
             return fn(*args, progress=not quiet, **kwargs)
-        except HairlabError as exc:
-            click.echo(f"hairlab: error: {exc}", err=True)
-            sys.exit(2)
+        except (KeyboardInterrupt, HairlabError, MemoryError, OSError) as exc:
+            message, status = _report(exc)
+            click.echo(f"hairlab: {message}", err=True)
+            sys.exit(status)
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
 
     return wrapper
+
+
+def _report(exc: BaseException) -> tuple[str, int]:
+    """The one line and the exit status for an error a user can act on (anything else is a bug: a traceback)."""
+    if isinstance(exc, KeyboardInterrupt):
+        name, signum = exc.args if isinstance(exc, Interrupted) else ("SIGINT", signal.SIGINT)
+        return f"stopped by {name}; finished work is kept (run again to resume)", 128 + signum
+    if isinstance(exc, HairlabError):
+        return f"error: {exc}{_more(exc)}", 2
+    if isinstance(exc, MemoryError):
+        return "error: out of memory (a [strands] or [detect] option too large for this machine?)", 2
+    return f"error: {_os_error(exc)}", 2  # the environment: permissions, a full disk, a vanished folder
+
+
+def _catch_signals() -> dict:
+    """SIGTERM and SIGINT raise :class:`Interrupted` / KeyboardInterrupt (even in the background); the old handlers."""
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum, handler in ((signal.SIGTERM, _on_sigterm), (signal.SIGINT, signal.default_int_handler)):
+            previous[signum] = signal.signal(signum, handler)
+    return previous
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGTERM, raised where the program is, so that every ``finally`` runs (workers ended, lock released)."""
+
+
+def _on_sigterm(signum, frame):
+    raise Interrupted(signal.Signals(signum).name, signum)
+
+
+def _more(exc: HairlabError) -> str:
+    n = len(exc.lines) - 1
+    return f" (and {n} more problem(s): hairlab check lists them)" if n > 0 else ""
+
+
+def _os_error(exc: OSError) -> str:
+    """One line for an error of the environment, naming the file: "<file>: <what> (errno N)"."""
+    what = exc.strerror or str(exc) or type(exc).__name__
+    where = exc.filename if exc.filename is not None else "hairlab"
+    code = f" (errno {exc.errno})" if exc.errno else ""
+    return " ".join(f"{where}: {what}{code}".split())
 
 
 @click.group(context_settings=CONTEXT)
@@ -90,12 +139,16 @@ SESSION = click.argument("session", type=click.Path(exists=False, path_type=Path
 
 @main.command(context_settings=CONTEXT)
 @SESSION
+@click.option("--deep", is_flag=True, help="Decode every frame of every video (else only the last).")
 @_command
-def check(session, progress):
-    """Validate a session and list every problem found."""
+def check(session, deep, progress):
+    """Validate a session and list every problem found, one line each (file: where: what)."""
     from .session import Session
 
-    problems = Session(session).problems()
+    try:
+        problems = Session(session).problems(deep=deep)
+    except HairlabError as exc:  # the configuration itself: nothing else can be checked
+        problems = exc.lines
     for p in problems:
         click.echo(p)
     if problems:

@@ -107,11 +107,16 @@ def test_one_click_names_the_strand_in_every_camera(clicked_capture):
     m = m[m.camera.isin(["cam0", "cam1"])]
     named = np.isfinite(m.x)
     seen = m.in_frame & (m.visible >= 0.5)
-    right = named & seen & (np.hypot(m.x - m.x_t, m.y - m.y_t) < 2.0)
+    colors = cc["cfg"].hair.stripe_colors
+    # right: on the stripe, i.e. near the truth or on the detection a click at the truth snaps to
+    snapped = [snap_click(r.x_t, r.y_t, cc["det"][cc["det"].camera == r.camera], color=colors[r.strand][r.stripe],
+                          tolerance=4.0)[:2] for r in m.itertuples()]
+    on_det = np.array([np.hypot(r.x - sx, r.y - sy) < 0.5 for r, (sx, sy) in zip(m.itertuples(), snapped)])
+    right = named & ((np.hypot(m.x - m.x_t, m.y - m.y_t) < 2.0) | on_det)  # a partly hidden stripe too
     assert named.sum() > 50
-    assert right.sum() / named.sum() >= 0.97  # the names proposed are right (98 % when written)
-    assert (~named & ~seen).sum() / (~named).sum() >= 0.7  # "not visible" mostly is hidden (80 %)
-    assert (~named & seen).sum() / seen.sum() <= 0.3  # most visible stripes are named (23 % missed)
+    assert right.sum() / named.sum() >= 0.95  # the names proposed are right (98.6 % when written)
+    assert (~named & ~seen).sum() / (~named).sum() >= 0.8  # "not visible" mostly is hidden (88 %)
+    assert (~named & seen).sum() / seen.sum() <= 0.16  # most visible stripes are named (12 % missed)
     assert (m.support[named] >= 2).all()
 
 

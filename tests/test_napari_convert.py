@@ -94,8 +94,9 @@ def test_reader_gives_one_layer_per_kind_for_all_cameras(ran_capture, tmp_path):
     layers = get_reader(str(ran_capture["session"]))(str(ran_capture["session"]))
     assert [kw["name"] for _, kw, _ in layers] == ["cameras", "stripes", "tracks", "names", "points"]
     assert [kind for _, _, kind in layers] == ["image", "labels", "tracks", "points", "points"]
-    image = layers[0][0]  # 640x360 cameras: one level is small enough
-    assert isinstance(image, Mosaic) and image.factor == 1 and not layers[0][1]["multiscale"]
+    image = layers[0][0]  # a pyramid of lazy mosaics, so napari reads only what is on screen
+    assert layers[0][1]["multiscale"] and [m.factor for m in image] == [1, 2]  # full size and the preview
+    assert all(isinstance(level, Mosaic) for level in image)
     data, kwargs, _ = layers[4]
     assert data.shape[1] == 3 and len(kwargs["face_color"]) == len(data)
     assert set(kwargs["features"].camera) == set(layers[0][1]["metadata"]["layout"]["cameras"])

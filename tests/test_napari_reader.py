@@ -48,6 +48,7 @@ def test_session_opens_as_one_mosaic_of_lazy_cameras(make_napari_viewer, ran_cap
         level._tiles.clear()
     decoded = [len(src._cache) for src in full.sources]
     viewer.dims.set_current_step(0, 9)
+    viewer.screenshot(canvas_only=True)  # a multiscale layer reads its data when the view is drawn
     grew = [len(src._cache) - n for src, n in zip(full.sources, decoded)]
     assert grew[cams.index("cam5")] >= 1 and sum(grew) <= 2  # cam5 (and a neighbour the view touches)
     hollow = points.features.status.to_numpy() == "predicted"
@@ -88,8 +89,15 @@ def test_mosaic_levels_compose_only_what_is_asked(small_capture):
     crop = full[:, 10:50, 0:30]  # napari crops first, then picks the frame
     np.testing.assert_array_equal(crop[4], videos[0][4][10:50, :30])
     levels = mosaic_levels(videos, lay.offsets, lay.shape, smallest=500)
-    assert [m.factor for m in levels] == [1, 2] and levels[1].shape[1:3] == (-(-lay.shape[0] // 2), -(-lay.shape[1] // 2))
+    assert [m.factor for m in levels] == [1, 2, 4, 8]  # 1344 px wide: halved to 500 at most, then the preview
+    assert levels[1].shape[1:3] == (-(-lay.shape[0] // 2), -(-lay.shape[1] // 2))
+    assert [m.preview for m in levels] == [False, False, False, True]
+    for v in videos:
+        v.clear()
+    videos[0][3]
+    thumb = levels[-1][5]  # the preview decodes nothing: camera a shows frame 3, the others nothing yet
+    assert [len(v.cached()) for v in videos] == [1, 0, 0] and thumb[:40, :80].std() > 5
     small = levels[1][4]
-    assert small.shape == levels[1].shape[1:] and abs(float(small[:90, :160].mean()) - float(videos[0][4].mean())) < 3
+    assert small.shape == levels[1].shape[1:] and abs(float(small[:180, :320].mean()) - float(videos[0][4].mean())) < 1
     with pytest.raises(TypeError):
         np.asarray(full)

@@ -174,7 +174,7 @@ def ensure_marks(viewer) -> None:
     active = viewer.layers.selection.active
     for kind, style in MARK_STYLE.items():
         if kind not in have:
-            _add(viewer, np.empty((0, 3)), {"name": kind, "symbol": "ring", "border_width": 0.12,
+            _add(viewer, np.empty((0, 3)), {"name": kind, "symbol": "ring", "border_width": 0.05,
                                             "border_color": "#0d0d0d", **style,
                                             "metadata": meta(root, kind, lay)}, kind)
     if "labels" not in have:

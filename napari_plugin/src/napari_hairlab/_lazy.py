@@ -36,6 +36,14 @@ class _FrameSource:
     def size(self) -> int:
         return int(np.prod(self.shape))
 
+    def clear(self) -> None:
+        """Forget the cached frames (what they show changed, e.g. new colour models)."""
+        self._cache.clear()
+
+    def cached(self) -> list[int]:
+        """The frames in the cache."""
+        return list(self._cache)
+
     def _make(self, index: int) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
 
@@ -153,8 +161,9 @@ class Mosaic:
         Downsampled camera frames kept.
     """
 
-    def __init__(self, sources, offsets, shape, *, factor: int = 1, fill: int = 0, cache: int = 64):
-        self.sources, self.factor, self.fill = list(sources), int(factor), fill
+    def __init__(self, sources, offsets, shape, *, factor: int = 1, fill: int = 0, cache: int = 64,
+                 preview: bool = False):
+        self.sources, self.factor, self.fill, self.preview = list(sources), int(factor), fill, preview
         self.offsets = np.asarray(offsets, int) // self.factor
         first = self.sources[0]
         self.dtype = first.dtype
@@ -172,12 +181,19 @@ class Mosaic:
     def size(self) -> int:
         return int(np.prod(self.shape))
 
-    def tile(self, camera: int, frame: int) -> np.ndarray:
-        """Camera `camera`'s frame `frame` at this level's scale (cached)."""
+    def clear(self) -> None:
+        """Forget the cached tiles."""
+        self._tiles.clear()
+
+    def tile(self, camera: int, frame: int) -> np.ndarray | None:
+        """Camera `camera`'s frame `frame` at this level's scale (cached); a preview level shows the nearest
+        frame already decoded instead, or nothing (None), and never decodes."""
         key = (camera, int(frame))
         if key in self._tiles:
             self._tiles.move_to_end(key)
             return self._tiles[key]
+        if self.preview:
+            return self._preview(camera, int(frame))
         img = self.sources[camera].frame(frame)
         if self.factor > 1:
             f = self.factor
@@ -190,6 +206,16 @@ class Mosaic:
             self._tiles.popitem(last=False)
         return img
 
+    def _preview(self, camera: int, frame: int) -> np.ndarray | None:
+        cached = self.sources[camera].cached()
+        if not cached:
+            return None
+        img = self.sources[camera].frame(min(cached, key=lambda i: abs(i - frame)))
+        f = self.factor
+        if img.ndim == 3:
+            return cv2.resize(img, (-(-img.shape[1] // f), -(-img.shape[0] // f)), interpolation=cv2.INTER_AREA)
+        return img[::f, ::f]
+
     def compose(self, frame: int, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
         """The mosaic of `frame` in the box `rows` x `cols` (step 1)."""
         y0, y1, _ = rows.indices(self.shape[1])
@@ -199,7 +225,9 @@ class Mosaic:
             th, tw = (-(-int(v) // self.factor) for v in self.sources[c].shape[1:3])
             a0, a1, b0, b1 = max(y0, ty), min(y1, ty + th), max(x0, tx), min(x1, tx + tw)
             if a0 < a1 and b0 < b1:  # only the cameras the box shows are decoded
-                out[a0 - y0:a1 - y0, b0 - x0:b1 - x0] = self.tile(c, frame)[a0 - ty:a1 - ty, b0 - tx:b1 - tx]
+                tile = self.tile(c, frame)
+                if tile is not None:
+                    out[a0 - y0:a1 - y0, b0 - x0:b1 - x0] = tile[a0 - ty:a1 - ty, b0 - tx:b1 - tx]
         return out
 
     def __getitem__(self, key):
@@ -251,10 +279,16 @@ class _Crop:
 
 
 def mosaic_levels(sources, offsets, shape, *, fill: int = 0, smallest: int = 2048) -> list[Mosaic]:
-    """A multiscale pyramid of :class:`Mosaic` levels (factors 1, 2, 4, ...) down to `smallest` px wide."""
+    """A multiscale pyramid of :class:`Mosaic` levels (factors 1, 2, 4, ...) down to `smallest` px wide.
+
+    napari crops a multiscale layer to the view (so only the cameras on screen are
+    decoded) but makes the layer's thumbnail from the whole smallest level: that one is a
+    preview, which shows the frames already decoded and decodes none.
+    """
     levels = [Mosaic(sources, offsets, shape, fill=fill)]
     while levels[-1].shape[2] > smallest and levels[-1].factor < 8:
         levels.append(Mosaic(sources, offsets, shape, factor=levels[-1].factor * 2, fill=fill))
+    levels.append(Mosaic(sources, offsets, shape, factor=levels[-1].factor * 2, fill=fill, preview=True))
     return levels
 
 

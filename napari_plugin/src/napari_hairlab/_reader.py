@@ -89,7 +89,7 @@ def tracks_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
 
 def names_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) -> dict:
     """Keyword arguments of the ``names`` (first-frame names) Points layer."""
-    return {"name": "names", **names_kwargs(features, stripe_colors), "border_width": 0.18, "size": NAME_SIZE,
+    return {"name": "names", **names_kwargs(features, stripe_colors), "border_width": 0.12, "size": NAME_SIZE,
             "canvas_size_limits": (8, 22), "metadata": meta(root, "names", layout)}
 
 
@@ -139,13 +139,10 @@ def read_session(path):
                                     color_model=models.get(cam)))
     image = mosaic_levels([videos[c] for c in cfg.cameras], layout.offsets, layout.shape, fill=GAP_GREY)
     regions = mosaic_levels(stripes, layout.offsets, layout.shape)
-    multi = len(image) > 1  # a small mosaic is one level (napari would take a list of one for its frames)
-    layers = [(image if multi else image[0], {"name": "cameras", "rgb": True, "multiscale": multi,
-                                              "contrast_limits": (0, 255), "metadata": meta(s.root, "video", layout)},
-               "image"),
-              (regions if multi else regions[0], {"name": "stripes", "multiscale": multi, "opacity": 0.45,
-                                                  "colormap": LABEL_COLORS,
-                                                  "metadata": meta(s.root, "stripes", layout)}, "labels")]
+    layers = [(image, {"name": "cameras", "rgb": True, "multiscale": True, "contrast_limits": (0, 255),
+                       "metadata": meta(s.root, "video", layout)}, "image"),
+              (regions, {"name": "stripes", "multiscale": True, "opacity": 0.45, "colormap": LABEL_COLORS,
+                         "metadata": meta(s.root, "stripes", layout)}, "labels")]
     if st.tracks is not None:
         tdata, tfeats = tracks_to_tracks_layer(st.tracks, layout, st.points)
         layers.append((tdata, tracks_layer(s.root, layout, tfeats, colors), "tracks"))

@@ -63,7 +63,7 @@ KEYS = {
     "not_visible": ("H", "not visible here: the point under the cursor (or the target) in this camera"),
     "rest_not_visible": ("Shift+H", "every point left to name in the camera under the cursor (else in both "
                                     "naming cameras) is not visible there"),
-    "delete": ("Delete", "remove the selected name, or mark the selected tracked point lost (also Backspace)"),
+    "delete": ("Delete", "remove the selected name, or mark the selected tracked point lost"),
     "next_frame": (".", "next frame"),
     "previous_frame": (",", "previous frame"),
     "next_unnamed": ("U", "next unnamed point in the camera under the cursor"),
@@ -77,6 +77,8 @@ _CONTROLLERS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 def controller_for(viewer) -> "Controller":
     """The viewer's one :class:`Controller` (made on first use)."""
+    # napari hands plugin widgets a proxy of the viewer; key bindings get the viewer itself
+    viewer = getattr(viewer, "__wrapped__", viewer)
     c = _CONTROLLERS.get(viewer)
     if c is None:
         c = _CONTROLLERS[viewer] = Controller(viewer)
@@ -260,15 +262,15 @@ class Controller(QObject):
         self.naming = bool(on)
         if on and self.bind() is not None:
             self.viewer.dims.set_current_step(0, self.state.naming_frame())
-            self._pan_zoom_everywhere()
+            self.pan_zoom_everywhere()
             if self.pair:  # the two cameras named, side by side
                 zoom_to_camera(self.viewer, self.pair)
                 self._zoomed = self.pair[0]
-            self.say(f"frame {self.state.naming_frame()}: click {self._target_text()} in any camera; hairlab "
+            self.say(f"frame {self.state.naming_frame()}: click {self.target_text()} in any camera; hairlab "
                      "proposes the rest of the strand, Enter accepts")
         self.changed.emit()
 
-    def _pan_zoom_everywhere(self) -> None:
+    def pan_zoom_everywhere(self) -> None:
         layers = layers_of(self.viewer)
         active = layers.get("points") or layers.get("names")
         if active is not None:
@@ -277,7 +279,7 @@ class Controller(QObject):
             if hasattr(layer, "mode"):
                 layer.mode = "pan_zoom"
 
-    def _target_text(self) -> str:
+    def target_text(self) -> str:
         return self._point_text(self.target)
 
     def _point_text(self, point) -> str:
@@ -438,7 +440,7 @@ class Controller(QObject):
         self._clear_proposals()
         if self.target is None or self.target[0] == strand:  # a target the user chose meanwhile stays
             self._advance(props.camera.iloc[0])
-        self.say(f"named {strand} in {cams}: {n} names, {hidden} not visible; next: {self._target_text()}")
+        self.say(f"named {strand} in {cams}: {n} names, {hidden} not visible; next: {self.target_text()}")
         return n
 
     def do_discard(self):
@@ -800,9 +802,11 @@ class _SessionWidget(QWidget):
 
     def _focus_canvas(self) -> None:
         # keys reach napari's key bindings from the canvas: give it the focus back after a button
-        qt = getattr(self.viewer.window, "_qt_viewer", None)
-        if qt is not None:
-            qt.canvas.native.setFocus()
+        from qtpy.QtOpenGLWidgets import QOpenGLWidget
+
+        canvas = self.window().findChild(QOpenGLWidget)
+        if canvas is not None:
+            canvas.setFocus()
 
 
 class NamingWidget(_SessionWidget):
@@ -865,7 +869,7 @@ class NamingWidget(_SessionWidget):
                 box.setCurrentText(self.ctl.pair[cam])
         self._filling = False
         up = self.ctl.upcoming()
-        text = f"target: <b>{self.ctl._target_text()}</b>" if self.ctl.target else "target: none, every point is done"
+        text = f"target: <b>{self.ctl.target_text()}</b>" if self.ctl.target else "target: none, every point is done"
         if up is not None and up != self.ctl.target:
             text += f"; a click on another strand accepts the proposed names and names <b>{up[0]}:{up[1]}</b>"
         self.target.setText(text)
@@ -1124,10 +1128,10 @@ def _new_color_models(viewer, state) -> None:
         return
     models = saved_color_models(state.session)
     for level in levels(layer):
-        level._tiles.clear()
+        level.clear()
         for cam, src in zip(state.cameras, level.sources):
             src.color_model = models.get(cam)
-            src._cache.clear()
+            src.clear()
     layer.refresh()
 
 
@@ -1274,7 +1278,7 @@ class HairlabWidget(QTabWidget):
         self._fit()
         self.viewer.dims.set_current_step(0, st.naming_frame())
         QTimer.singleShot(1500, lambda: setattr(self, "_fitting", False))
-        self.ctl._pan_zoom_everywhere()
+        self.ctl.pan_zoom_everywhere()
         if not len(st.labels) and st.tracks is None:
             self.setCurrentWidget(self.naming)
             self.naming.active.setChecked(True)

@@ -645,6 +645,11 @@ def chain_candidates(rig: _Rig, D: _Dets, centres: np.ndarray, radius):
     _, support, residual = _scored(rig, X, D)
     keep = support >= 2
     X, support, residual = X[keep], support[keep], residual[keep]
+    return _strongest_apart(X, support, residual)
+
+
+def _strongest_apart(X: np.ndarray, support: np.ndarray, residual: np.ndarray):
+    """Candidates strongest first (support, then residual), none within :data:`MERGE_M` of a stronger one."""
     order = np.lexsort((residual, -support))
     X, support, residual = X[order], support[order], residual[order]
     close = np.linalg.norm(X[:, None] - X[None], axis=2) < MERGE_M
@@ -983,16 +988,7 @@ def _ray_options(rig: _Rig, D: _Dets, ci: int, norm: np.ndarray):
             return nothing
     _, support, residual = _scored(rig, X, D)
     support = support + (_nearest(rig, X, D)[0][ci] < 0)  # the naming camera sees it (maybe off its detections)
-    order = np.lexsort((residual, -support))
-    X, support, residual = X[order], support[order], residual[order]
-    close = np.linalg.norm(X[:, None] - X[None], axis=2) < MERGE_M
-    gone = np.zeros(len(X), bool)
-    keep = []
-    for q in range(len(X)):
-        if not gone[q]:
-            keep.append(q)
-            gone |= close[q]
-    return X[keep], support[keep], residual[keep]
+    return _strongest_apart(X, support, residual)
 
 
 #: a stripe left unnamed in a camera is named by the free detection of its dye this close (px) to where

@@ -19,6 +19,23 @@ from hairlab.video import VideoReader
 __all__ = ["VideoArray", "StripeLabels", "Mosaic", "mosaic_levels", "full_resolution"]
 
 
+class _LRU(OrderedDict):
+    """The last `size` items made, by key."""
+
+    def __init__(self, size: int):
+        super().__init__()
+        self.size = size
+
+    def get_or_make(self, key, make):
+        if key in self:
+            self.move_to_end(key)
+            return self[key]
+        value = self[key] = make()
+        while len(self) > self.size:
+            self.popitem(last=False)
+        return value
+
+
 class _FrameSource:
     """Frames of something, by index, with an LRU cache; subclasses say how to make one."""
 
@@ -26,8 +43,7 @@ class _FrameSource:
         self.shape = (n_frames, *frame_shape)
         self.dtype = np.dtype(dtype)
         self.ndim = len(self.shape)
-        self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
-        self._cache_size = cache
+        self._cache = _LRU(cache)
 
     def __len__(self) -> int:
         return self.shape[0]
@@ -53,14 +69,7 @@ class _FrameSource:
             index += self.shape[0]
         if not 0 <= index < self.shape[0]:
             raise IndexError(f"frame {index} out of range (0..{self.shape[0] - 1})")
-        if index in self._cache:
-            self._cache.move_to_end(index)
-            return self._cache[index]
-        img = self._make(index)
-        self._cache[index] = img
-        while len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
-        return img
+        return self._cache.get_or_make(index, lambda: self._make(index))
 
     def __getitem__(self, key):
         key = key if isinstance(key, tuple) else (key,)
@@ -121,7 +130,7 @@ class StripeLabels(_FrameSource):
         """`background`: a plate, or the path of an empty-backdrop video (read on first use);
         `color_model`: the camera's :class:`hairlab.detect.ColorModel`, as detection used it."""
         h, w = video.shape[1:3]
-        super().__init__(video.shape[0], (h, w), np.uint8, cache or max(video._cache_size, 4))
+        super().__init__(video.shape[0], (h, w), np.uint8, cache or max(video._cache.size, 4))
         self.video, self.options, self.color_model = video, options, color_model
         self._background = background
 
@@ -171,15 +180,9 @@ class Mosaic:
         h, w = (-(-int(v) // self.factor) for v in shape)
         self.shape = (first.shape[0], h, w, *tail)
         self.ndim = len(self.shape)
-        self._tiles: OrderedDict = OrderedDict()
-        self._cache_size = cache
+        self._tiles = _LRU(cache)
 
-    def __len__(self) -> int:
-        return self.shape[0]
-
-    @property
-    def size(self) -> int:
-        return int(np.prod(self.shape))
+    __len__, size = _FrameSource.__len__, _FrameSource.size
 
     def clear(self) -> None:
         """Forget the cached tiles."""
@@ -188,33 +191,19 @@ class Mosaic:
     def tile(self, camera: int, frame: int) -> np.ndarray | None:
         """Camera `camera`'s frame `frame` at this level's scale (cached); a preview level shows the nearest
         frame already decoded instead, or nothing (None), and never decodes."""
-        key = (camera, int(frame))
-        if key in self._tiles:
-            self._tiles.move_to_end(key)
-            return self._tiles[key]
         if self.preview:
-            return self._preview(camera, int(frame))
-        img = self.sources[camera].frame(frame)
-        if self.factor > 1:
-            f = self.factor
-            if img.ndim == 3:  # a picture: average, as a screen would show it
-                img = cv2.resize(img, (-(-img.shape[1] // f), -(-img.shape[0] // f)), interpolation=cv2.INTER_AREA)
-            else:  # region codes: no averaging of codes
-                img = np.ascontiguousarray(img[::f, ::f])
-        self._tiles[key] = img
-        while len(self._tiles) > self._cache_size:
-            self._tiles.popitem(last=False)
-        return img
+            cached = self.sources[camera].cached()
+            return self._scaled(self.sources[camera].frame(min(cached, key=lambda i: abs(i - frame)))) \
+                if cached else None
+        return self._tiles.get_or_make((camera, int(frame)), lambda: self._scaled(self.sources[camera].frame(frame)))
 
-    def _preview(self, camera: int, frame: int) -> np.ndarray | None:
-        cached = self.sources[camera].cached()
-        if not cached:
-            return None
-        img = self.sources[camera].frame(min(cached, key=lambda i: abs(i - frame)))
+    def _scaled(self, img: np.ndarray) -> np.ndarray:
         f = self.factor
-        if img.ndim == 3:
+        if f == 1:
+            return img
+        if img.ndim == 3:  # a picture: average, as a screen would show it
             return cv2.resize(img, (-(-img.shape[1] // f), -(-img.shape[0] // f)), interpolation=cv2.INTER_AREA)
-        return img[::f, ::f]
+        return np.ascontiguousarray(img[::f, ::f])  # region codes: no averaging of codes
 
     def compose(self, frame: int, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
         """The mosaic of `frame` in the box `rows` x `cols` (step 1)."""

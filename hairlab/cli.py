@@ -7,6 +7,7 @@ input print one line naming the file and the problem, and exit with status 2.
 from __future__ import annotations
 
 import functools
+import os
 import signal
 import sys
 import threading
@@ -39,6 +40,12 @@ def _command(fn):
         except (KeyboardInterrupt, HairlabError, MemoryError, OSError) as exc:
             message, status = _report(exc)
             click.echo(f"hairlab: {message}", err=True)
+            if isinstance(exc, KeyboardInterrupt):
+                # stopped: the workers are ended, the lock released, every output written whole; leave now,
+                # so nothing of the interpreter's shutdown (joins, atexit) adds to the one line
+                sys.stderr.flush()
+                sys.stdout.flush()
+                os._exit(status)
             sys.exit(status)
         finally:
             for signum, handler in previous.items():

@@ -157,10 +157,10 @@ def find_point(layer, frame: int, camera: str, strand: str, stripe: int) -> int 
 
 
 # -- marks the widgets put on top ------------------------------------------------------------
-#: the marks' layers: a ring of one colour with a dark outline, so it shows on the backdrop and on every dye
+#: the marks' layers: a thick ring of a colour no dye has, hollow so the stripe under it shows
 MARK_STYLE = {
-    "proposals": {"size": 17, "face_color": "magenta", "canvas_size_limits": (13, 26)},
-    "selection": {"size": 24, "face_color": "#ffd900", "canvas_size_limits": (20, 36)},
+    "proposals": {"size": 17, "border_color": "magenta", "canvas_size_limits": (13, 26)},
+    "selection": {"size": 24, "border_color": "#ffd900", "canvas_size_limits": (20, 36)},
 }
 
 
@@ -174,9 +174,8 @@ def ensure_marks(viewer) -> None:
     active = viewer.layers.selection.active
     for kind, style in MARK_STYLE.items():
         if kind not in have:
-            _add(viewer, np.empty((0, 3)), {"name": kind, "symbol": "ring", "border_width": 0.05,
-                                            "border_color": "#0d0d0d", **style,
-                                            "metadata": meta(root, kind, lay)}, kind)
+            _add(viewer, np.empty((0, 3)), {"name": kind, "face_color": "transparent", "border_width": 0.22,
+                                            **style, "metadata": meta(root, kind, lay)}, kind)
     if "labels" not in have:
         _add(viewer, np.empty((0, 3)), {"name": "names (text)", "size": 1, "face_color": "transparent",
                                         "border_width": 0, "text": _TEXT,
@@ -189,7 +188,12 @@ def ensure_marks(viewer) -> None:
 def _set_marks(viewer, kind: str, data: np.ndarray) -> None:
     layer = layers_of(viewer)[kind]
     if len(data) or len(layer.data):
-        layer.data = data.reshape(-1, 3)
+        with layer.events.blocker_all():
+            layer.data = data.reshape(-1, 3)
+            if len(data):  # new points would take napari's current colours, not the mark's
+                layer.face_color = "transparent"
+                layer.border_color = MARK_STYLE[kind]["border_color"]
+        layer.refresh()
 
 
 def show_selection(viewer, items: list[tuple[str, int, float, float]]) -> None:

@@ -209,7 +209,7 @@ MARKS = {
     "low": ("tracked, but not sure (low confidence)", "disc", "orange"),
     "predicted": ("no detection: where the 3D point projects", "ring", "the dye"),
     "proposed": ("proposed name: Enter accepts", "ring", "magenta"),
-    "selected": ("selected", "ring", "yellow on black"),
+    "selected": ("selected", "ring", "yellow"),
 }
 
 

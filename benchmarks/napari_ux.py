@@ -215,9 +215,8 @@ def main() -> None:
     print(f"open (reader + layers + first draw)    {opened:7.2f} s")
     print(line("uncached move, all cameras", uncached, "(goal 150 ms)"))
     print(line("cached move, all cameras", cached, "(goal 50 ms)"))
-    for name, ts in rows.items():
-        goal = "(goal 100 ms)" if "answered" in name or "stall" in name or name[0] in "DLCE" else ""
-        print(line(name, ts, goal))
+    for name, ts in rows.items():  # every action's worst stall, and the click's answer, within 100 ms
+        print(line(name, ts, "" if "updated in" in name else "(goal 100 ms)"))
     print(f"{'floor: one draw of an unchanged canvas':<38} median {floor * 1000:7.1f} ms")
     tmp.cleanup()
 

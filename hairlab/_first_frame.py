@@ -545,19 +545,7 @@ def _gather(a: np.ndarray, index: np.ndarray) -> np.ndarray:
 
 def _refine(rig: _Rig, X: np.ndarray, index: np.ndarray, D: _Dets) -> np.ndarray:
     """`X` triangulated again from its detections `index` (C, N), a view that disagrees (> SUPPORT_PX) dropped."""
-    use = index >= 0
-    norm, px = _gather(D.norm, index), _gather(D.px, index)
-    Y = _triangulate(rig, norm, use)
-    good = np.isfinite(Y).all(axis=1)
-    p, _ = rig.project(np.where(good[:, None], Y, 0.0))
-    err = np.hypot(*(p - px).transpose(2, 0, 1))
-    use2 = use & (err < SUPPORT_PX) & good[None]
-    redo = good & (use2 != use).any(axis=0) & (use2.sum(axis=0) >= 2)
-    if redo.any():
-        Y[redo] = _triangulate(rig, norm[:, redo], use2[:, redo])
-    bad = ~np.isfinite(Y).all(axis=1)
-    Y[bad] = X[bad]
-    return Y
+    return _refine_with(rig, X, index, D, np.zeros((*index.shape, 2)), np.zeros(index.shape, bool))
 
 
 def _unary(support: np.ndarray, residual: np.ndarray) -> np.ndarray:

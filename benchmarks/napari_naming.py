@@ -100,6 +100,7 @@ def main() -> None:
                   f"{r['names_right']} within 2 px; {r['not_visible']} not visible, {r['not_visible_right']} right; "
                   f"{r['visible']} visible stripes in the two cameras; complete: {', '.join(r['complete']) or 'none'}; "
                   f"fixes {len(r['fixes'])}")
+            print("    actions by reason: " + ", ".join(f"{k} {v}" for k, v in sorted(r["why"].items(), key=lambda kv: -kv[1])))
     a = np.array([r["actions"] for r in rows])
     right = sum(r["names_right_snap"] for r in rows) / max(sum(r["names"] for r in rows), 1)
     nv = sum(r["not_visible_right"] for r in rows) / max(sum(r["not_visible"] for r in rows), 1)

@@ -87,6 +87,23 @@ def test_names_are_thinned_so_none_overlap():
     assert not thin_labels(np.zeros(0), np.zeros(0), np.zeros(0), width=1.0, height=1.0).size
 
 
+def test_thinning_is_the_plain_greedy_pass_by_priority():
+    def greedy(rows, cols, pri, w, h):  # the definition, in O(N^2)
+        keep = np.zeros(len(rows), bool)
+        for i in np.argsort(-pri, kind="stable"):
+            k = np.flatnonzero(keep)
+            keep[i] = not ((np.abs(rows[k] - rows[i]) < h) & (np.abs(cols[k] - cols[i]) < w)).any()
+        return keep
+
+    rng = np.random.default_rng(3)
+    for _ in range(60):
+        n = int(rng.integers(1, 250))
+        rows, cols = rng.uniform(0, 400, n), rng.uniform(0, 700, n)
+        pri = rng.integers(0, 4, n).astype(float)  # many ties: the stable order decides
+        w, h = rng.uniform(4, 90), rng.uniform(3, 30)
+        assert (thin_labels(rows, cols, pri, width=w, height=h) == greedy(rows, cols, pri, w, h)).all()
+
+
 def test_reader_gives_one_layer_per_kind_for_all_cameras(ran_capture, tmp_path):
     from napari_hairlab._lazy import Mosaic
 

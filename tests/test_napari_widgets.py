@@ -77,7 +77,7 @@ def test_a_new_session_is_named_the_fast_way_then_tracked(make_napari_viewer, fr
     ctl, pipe = dock.ctl, dock.pipeline
     # an unnamed session opens naming at frame 0, the Name tab forward, with a hint
     assert ctl.naming and viewer.dims.current_step[0] == 0 and dock.currentWidget() is dock.naming
-    assert "click stripe 0 of a strand" in dock.naming.status.text()
+    assert "click the first stripe you see" in dock.naming.status.text()
     # Run without names says what to do in one line (no traceback pop-up)
     pipe.checks["detect"].setChecked(False)
     assert pipe.run() is None and pipe.status.text().startswith("no names yet")
@@ -90,7 +90,7 @@ def test_a_new_session_is_named_the_fast_way_then_tracked(make_napari_viewer, fr
     # name cam0 and cam1: a click per strand, the rest proposed, wrong ones fixed
     res = T.name_capture(viewer, ctl, truth, rng=np.random.default_rng(1))
     st = ctl.state
-    assert res["actions"] <= 45 and res["names"] >= 80  # 13 strands x 6 stripes in two cameras (112 by hand)
+    assert res["actions"] <= 42 and res["names"] >= 80, res["why"]  # 13 x 6 in two cameras at 640x360 (112 by hand)
     assert res["names_right"] >= 0.95 * res["names"] and res["not_visible_right"] >= 0.9 * res["not_visible"]
     assert res["complete"] == ["cam0", "cam1"] and "cam0 and cam1 complete" in dock.naming.counts.text()
     assert not st.saved and (root / "labels" / ".autosave" / "first_frame.csv").exists()

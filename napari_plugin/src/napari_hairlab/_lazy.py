@@ -193,8 +193,9 @@ class Mosaic:
         frame already decoded instead, or nothing (None), and never decodes."""
         if self.preview:
             cached = self.sources[camera].cached()
-            return self._scaled(self.sources[camera].frame(min(cached, key=lambda i: abs(i - frame)))) \
-                if cached else None
+            if not cached:
+                return None
+            frame = min(cached, key=lambda i: abs(i - frame))
         return self._tiles.get_or_make((camera, int(frame)), lambda: self._scaled(self.sources[camera].frame(frame)))
 
     def _scaled(self, img: np.ndarray) -> np.ndarray:

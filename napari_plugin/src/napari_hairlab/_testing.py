@@ -198,6 +198,11 @@ def name_capture(viewer, controller, truth2d, *, rng, noise: float = 2.5, right_
     t = truth2d[truth2d.frame == f0].set_index(["camera", "strand", "stripe"])
     pair = controller.pair
     n = {"clicks": 0, "keys": 0, "drags": 0}
+    why: dict[str, int] = {}  # actions by reason, to see where they go
+
+    def count(kind, reason, k=1):
+        n[kind] += k
+        why[reason] = why.get(reason, 0) + k
     t_start = time.perf_counter()
 
     def seen(cam, s, j):
@@ -228,24 +233,41 @@ def name_capture(viewer, controller, truth2d, *, rng, noise: float = 2.5, right_
         tx, ty = truth_xy(cam, s, j)
         return world_point(viewer, cam, tx + rng.uniform(-noise, noise), ty + rng.uniform(-noise, noise), f0)
 
-    def name_one(cam, s, j):
+    def taken_as_is(cam, s, j) -> bool:
+        """The dock's rule: a click names the upcoming point, or, when that came by itself, the stripe of
+        its strand that the click's dye and the proposal's fit say (a hidden root needs no detour)."""
         up = controller.upcoming()  # the dock says what the next click names
-        if up != (s, j):
+        if up == (s, j):
+            return True
+        return up is not None and up[0] == s and not (controller.target_chosen and up == controller.target)
+
+    def name_one(cam, s, j):
+        if not taken_as_is(cam, s, j):
             controller.set_target((s, j))  # a click in the list of points left to do
-            n["clicks"] += 1
+            count("clicks", "target")
         click(viewer, aim(cam, s, j))
-        n["clicks"] += 1
+        count("clicks", "strand")
         wait_until(lambda: not controller.proposing)
         p = controller.proposals
-        mine = p[(p.camera == cam) & (p.stripe == j)] if p is not None else p
-        if p is not None and not (len(mine) and np.isfinite(mine.x.iloc[0])
-                                  and on_stripe(cam, s, j, mine.x.iloc[0], mine.y.iloc[0])):
-            key(viewer, "Escape")  # taken for another stripe: discard, say which, click again
+        if p is None and st.status(cam).get((s, j)) == "named":
+            return  # the click named it at once (it completed a named strand)
+        mine = p[(p.strand == s) & (p.camera == cam) & (p.stripe == j)] if p is not None else p
+        other = p is not None and p.strand.iloc[0] == s and controller.target != (s, j)  # taken as another stripe
+        if p is None or other or not len(mine) or not np.isfinite(mine.x.iloc[0]):
+            if p is not None:
+                key(viewer, "Escape")  # taken for another strand: discard, say which, click again
+                count("keys", "reclick")
             controller.set_target((s, j))
             click(viewer, aim(cam, s, j))
             wait_until(lambda: not controller.proposing)
-            n["keys"] += 1
-            n["clicks"] += 2
+            count("clicks", "reclick", 2)
+            p = controller.proposals
+            mine = p[(p.strand == s) & (p.camera == cam) & (p.stripe == j)] if p is not None else p
+        if p is not None and len(mine) and np.isfinite(mine.x.iloc[0]) \
+                and not on_stripe(cam, s, j, mine.x.iloc[0], mine.y.iloc[0]):
+            start = world_point(viewer, cam, mine.x.iloc[0], mine.y.iloc[0], f0)
+            drag(viewer, start, aim(cam, s, j))  # snapped onto the wrong stripe: the ring dragged onto it
+            count("drags", "reclick")
 
     def detected(cam, s, j) -> bool:  # the stripe overlay shows it: the user can see there is a detection
         tx, ty = truth_xy(cam, s, j)
@@ -269,35 +291,36 @@ def name_capture(viewer, controller, truth2d, *, rng, noise: float = 2.5, right_
             if what == "ring" and seen(row.camera, row.strand, row.stripe):
                 start = world_point(viewer, row.camera, row.x, row.y, f0)
                 drag(viewer, start, aim(row.camera, row.strand, row.stripe))
-                n["drags"] += 1
+                count("drags", "fix ring")
             elif what in ("ring", "hidden"):
                 hover(viewer, world_point(viewer, row.camera, row.x, row.y, f0))
                 key(viewer, "H")
-                n["keys"] += 1
+                count("keys", "fix hidden")
             elif what == "missing":  # a click on it adds it to the proposal
                 click(viewer, aim(row.camera, row.strand, row.stripe))
-                n["clicks"] += 1
+                count("clicks", "fix missing")
                 wait_until(lambda: not controller.proposing)
                 if controller.proposals is None or controller.proposals.strand.iloc[0] != strand:
                     key(viewer, "Escape")  # taken for the next strand (this one accepted): drop that, come back
-                    n["keys"] += 1
+                    count("keys", "fix missing")
                     missed.append((row.camera, row.strand, int(row.stripe)))
                     break
                 if not np.isfinite(controller.proposals.loc[i, "x"]):
                     missed.append((row.camera, row.strand, int(row.stripe)))
         # the next strand's click accepts these names; the last ones need Enter
     key(viewer, "Enter")
-    n["keys"] += 1
+    count("keys", "enter")
     for cam, s, j in missed:  # named alone afterwards: target, click, Enter
         if st.status(cam).get((s, j)) == "named":
             continue
         name_one(cam, s, j)
-        key(viewer, "Enter")
-        n["keys"] += 1
+        if controller.proposals is not None:  # else the click named it: nothing more of it was found
+            key(viewer, "Enter")
+            count("keys", "alone")
     if any(st.progress(c)[0] + st.progress(c)[1] < st.progress(c)[2] for c in pair):
         hover(viewer, world_point(viewer, pair[0], -50.0, -50.0, f0))  # over no camera: both naming cameras
         key(viewer, "Shift+H")  # what is left nobody can see there
-        n["keys"] += 1
+        count("keys", "rest hidden")
     lab = st.labels[st.labels.camera.isin(pair)]
     ok = [on_stripe(c, s, j, x, y) if (c, s, j) in t.index else False
           for c, s, j, x, y in zip(lab.camera, lab.strand, lab.stripe, lab.x, lab.y)]
@@ -305,5 +328,5 @@ def name_capture(viewer, controller, truth2d, *, rng, noise: float = 2.5, right_
     nv_ok = [not seen(c, s, j) for c, s, j in zip(nv.camera, nv.strand, nv.stripe)]
     return {**n, "actions": sum(n.values()), "names": len(lab), "names_right": int(sum(ok)),
             "not_visible": len(nv), "not_visible_right": int(sum(nv_ok)),
-            "complete": [c for c in pair if c in st.complete_cameras()], "fixes": fixes,
+            "complete": [c for c in pair if c in st.complete_cameras()], "fixes": fixes, "why": why,
             "seconds": time.perf_counter() - t_start}

@@ -128,6 +128,7 @@ class Controller(QObject):
         self.state = None
         self.naming = False
         self.target: tuple[str, int] | None = None
+        self.target_chosen = False  # picked by the user, not advanced to by itself
         self.pair: list[str] = []
         self.selected: dict | None = None   # camera, frame, strand, stripe, x, y, kind
         self.proposals: pd.DataFrame | None = None
@@ -156,6 +157,7 @@ class Controller(QObject):
         named = [c for c in st.cameras if st.progress(c)[0]]
         self.pair = (named + [c for c in st.cameras if c not in named])[:2]
         self.target = next_unnamed(st.labels, st.colors, self.pair[0]) if self.pair else None
+        self.target_chosen = False
         for layer in self.viewer.layers:
             self._own_delete(layer)
         self.viewer.dims.axis_labels = ("frame", *self.viewer.dims.axis_labels[1:])
@@ -253,9 +255,33 @@ class Controller(QObject):
         nv = st.not_visible[st.not_visible.camera == camera].assign(frame=0, x=np.nan, y=np.nan)
         return pd.concat([st.labels[st.labels.camera == camera], nv[list(st.labels.columns)]], ignore_index=True)
 
-    def set_target(self, target) -> None:
+    def set_target(self, target, *, chosen: bool = True) -> None:
+        """What the next click names. `chosen`: the user picked it (a click names it whatever the dye);
+        otherwise it came by itself, and a click on another dye of its strand names that stripe."""
         self.target = (str(target[0]), int(target[1])) if target else None
+        self.target_chosen = bool(chosen and target)
         self.changed.emit()
+
+    def _stripe_clicked(self, cam: str, frame: int, x: float, y: float, point):
+        """The stripe of `point`'s strand a click names: `point` itself, unless it came by itself and the
+        click is on a stripe of another dye; then the first stripe of that dye still to do, from `point`
+        on. A strand whose root no naming camera sees is started where the user sees it, without a
+        detour through the list."""
+        if point is None or self.target_chosen and point == self.target:
+            return point
+        det = self.state.frame_detections(cam, frame)
+        if not len(det):
+            return point
+        d = np.hypot(det.x.to_numpy(float) - x, det.y.to_numpy(float) - y)
+        k = int(np.argmin(d))
+        dyes, (strand, stripe) = self.state.colors[point[0]], point
+        if d[k] > self.state.config.labels.snap_tolerance or det.color.iloc[k] == dyes[stripe]:
+            return point
+        done = self.state.status(cam)
+        for j in [*range(stripe, len(dyes)), *range(stripe)]:
+            if dyes[j] == det.color.iloc[k] and (strand, j) not in done:
+                return strand, j
+        return point
 
     # -- naming ----------------------------------------------------------------------------
     def set_naming(self, on: bool) -> None:
@@ -266,8 +292,8 @@ class Controller(QObject):
             if self.pair:  # the two cameras named, side by side
                 zoom_to_camera(self.viewer, self.pair)
                 self._zoomed = self.pair[0]
-            self.say(f"frame {self.state.naming_frame()}: click {self.target_text()} in any camera; hairlab "
-                     "proposes the rest of the strand, Enter accepts")
+            self.say(f"frame {self.state.naming_frame()}: click {self.target_text()} in any camera (or the first "
+                     "stripe of its strand you see); hairlab proposes the rest of the strand, Enter accepts")
         self.changed.emit()
 
     def pan_zoom_everywhere(self) -> None:
@@ -308,15 +334,18 @@ class Controller(QObject):
         cam, x, y = where
         frame = int(round(position[0]))
         if self.proposals is not None and frame == st.naming_frame():
-            if self._add_to_proposal(cam, frame, x, y):
+            nxt = self._stripe_clicked(cam, frame, x, y, self.upcoming())
+            starts_next = nxt is not None and (exact or st.snap(cam, frame, x, y, *nxt)[2])
+            # a click that could also start the next strand adds to this one only where it must be
+            if self._add_to_proposal(cam, frame, x, y, reach=0.25 if starts_next else 0.5):
                 return cam, x, y
-            nxt = self.upcoming()
-            if nxt is None or not (exact or st.snap(cam, frame, x, y, *nxt)[2]):
+            if not starts_next:
                 strand = self.proposals.strand.iloc[0]
                 self.say(f"no stripe left in {strand} here, nor {self._point_text(nxt)} of the next strand: Enter "
                          f"accepts {strand}; pick the target in the list to name another stripe")
                 return None
             self.do_accept()  # a click on the next strand goes on to it: these names stand
+            self.set_target(nxt, chosen=self.target_chosen)
         if frame != st.naming_frame():
             self.say(f"names are given in frame {st.naming_frame()}, where tracking starts; this is frame {frame} "
                      "(press , to go back)")
@@ -324,7 +353,7 @@ class Controller(QObject):
         if not self.target:
             self.say(f"every point of {cam} is named or marked not visible")
             return None
-        strand, stripe = self.target
+        strand, stripe = self.target = self._stripe_clicked(cam, frame, x, y, self.target)
         if st.detections() is None:  # nothing to propose from yet: the click names just this point
             image = full_resolution(layers_of(self.viewer)["video"]).sources[st.cameras.index(cam)].frame(frame)
             sx, sy, snapped = (x, y, False) if exact else st.snap(cam, frame, x, y, strand, stripe, image=image)
@@ -336,7 +365,7 @@ class Controller(QObject):
         sx, sy, snapped = (x, y, False) if exact else st.snap(cam, frame, x, y, strand, stripe)
         show_selection(self.viewer, [(cam, frame, sx, sy)])
         self.say(f"{cam}: {strand}:{stripe} {self._how(snapped, strand, stripe)}; proposing the rest of {strand}…")
-        self._start_proposal(cam, frame, sx, sy, strand, stripe)
+        self._start_proposal(cam, frame, sx, sy, strand, stripe, also=self._same_dye(cam, strand, stripe))
         return cam, sx, sy
 
     @property
@@ -349,7 +378,15 @@ class Controller(QObject):
         return f"({dye}) on the stripe" if snapped else \
             f"({dye}): no {dye} stripe within {self.state.config.labels.snap_tolerance:g} px, kept where clicked"
 
-    def _start_proposal(self, cam, frame, x, y, strand, stripe) -> None:
+    def _same_dye(self, cam: str, strand: str, stripe: int) -> list[int]:
+        """The other stripes of `strand` a click on `stripe` could be, when the target came by itself:
+        those of the same dye still to do in `cam` (the dyes repeat along a strand)."""
+        if self.target_chosen:
+            return []
+        dyes, done = self.state.colors[strand], self.state.status(cam)
+        return [j for j in range(len(dyes)) if j != stripe and dyes[j] == dyes[stripe] and (strand, j) not in done]
+
+    def _start_proposal(self, cam, frame, x, y, strand, stripe, *, also=()) -> None:
         from napari.qt.threading import create_worker
 
         st = self.state
@@ -357,7 +394,18 @@ class Controller(QObject):
         det, labels, calib = det[det.frame == frame], st.labels, st.session.calibration
 
         def job():
-            return stripe, self._propose(det, labels, calib, cam, frame, x, y, strand, stripe)
+            # the click is the stripe as which the most cameras see it (as another stripe of its dye, the
+            # chain puts it where few cameras agree), then the one whose proposal names the most; on a tie
+            # the one further from the root: nothing found rootward of it, so the stripes there are hidden
+            best = None
+            for j in sorted((stripe, *also)):
+                rows = self._propose(det, labels, calib, cam, frame, x, y, strand, j)
+                seen = rows[rows.x.notna()]
+                clicked = seen[(seen.camera == cam) & (seen.stripe == j)]
+                score = (int(clicked.support.max()) if len(clicked) else 0, len(seen))
+                if best is None or score >= best[2]:
+                    best = (j, rows, score)
+            return best[:2]
 
         self._proposer = create_worker(job)
         self._proposer.returned.connect(lambda out: self._proposed(cam, strand, out))
@@ -370,7 +418,19 @@ class Controller(QObject):
     def _proposed(self, cam, strand, out) -> None:
         stripe, rows = out
         self._proposal_done()
+        if self.target is not None and self.target[0] == strand:
+            self.target = (strand, stripe)  # the stripe the click turned out to be
         self._remember(cam, strand, stripe)
+        seen = rows[rows.x.notna()]
+        if len(seen) == 1 and "named" in {v for (s, _), v in self.state.status(cam).items() if s == strand}:
+            # a click that completes a named strand and finds nothing more: nothing to review, it names
+            self.state.name_many(seen, what=f"name {strand}:{stripe} in {cam}")
+            show_selection(self.viewer, [])
+            self._clear_proposals()
+            if self.target == (strand, stripe):
+                self._advance(cam)
+            self.say(f"named {strand}:{stripe} in {cam} (nothing more of {strand} found); next: {self.target_text()}")
+            return
         self.proposals = rows
         show_proposals(self.viewer, rows)
         show_selection(self.viewer, [])
@@ -380,7 +440,7 @@ class Controller(QObject):
                  "a click on an unringed stripe of it adds it; Esc discards")
         self.changed.emit()
 
-    def _add_to_proposal(self, cam: str, frame: int, x: float, y: float) -> bool:
+    def _add_to_proposal(self, cam: str, frame: int, x: float, y: float, *, reach: float = 0.5) -> bool:
         """A click on a stripe the proposal left unnamed in `cam` names it; False if the click is not about it."""
         from hairlab.labels import stripe_at_click
 
@@ -390,7 +450,7 @@ class Controller(QObject):
             return False
         strand = str(mine.strand.iloc[0])
         hit = stripe_at_click(x, y, mine, self.state.frame_detections(cam, frame), dyes=self.state.colors[strand],
-                              tolerance=self.state.config.labels.snap_tolerance, reach=0.5)
+                              tolerance=self.state.config.labels.snap_tolerance, reach=reach)
         if hit is None:
             return False
         j, sx, sy = hit
@@ -457,7 +517,7 @@ class Controller(QObject):
 
     def _advance(self, cam: str) -> None:
         """The target goes to the next point left to do: another strand's root first."""
-        self.set_target(self._next_target(cam, self.target))
+        self.set_target(self._next_target(cam, self.target), chosen=False)
 
     def _next_target(self, cam: str, current, proposed: pd.DataFrame | None = None):
         st = self.state
@@ -514,7 +574,7 @@ class Controller(QObject):
             self.say(f"nothing left to name in {' and '.join(cams)}")
             return 0
         st.name_many(pd.DataFrame(rows), what=f"the {len(rows)} points left in {' and '.join(cams)} not visible")
-        self.set_target(None if not any(_left(st, c) for c in cams) else self.target)
+        self.set_target(None if not any(_left(st, c) for c in cams) else self.target, chosen=self.target_chosen)
         self.say(f"{len(rows)} points left in {' and '.join(cams)} marked not visible (Ctrl+Z takes them back)")
         return len(rows)
 
@@ -1282,5 +1342,5 @@ class HairlabWidget(QTabWidget):
         if not len(st.labels) and st.tracks is None:
             self.setCurrentWidget(self.naming)
             self.naming.active.setChecked(True)
-            self.ctl.say("new session: click stripe 0 of a strand in any camera; hairlab proposes the rest, Enter "
-                         "accepts (Keys tab: every key)")
+            self.ctl.say("new session: click the first stripe you see of the strand named in the dock, in any "
+                         "camera; hairlab proposes the rest, Enter accepts (Keys tab: every key)")

@@ -280,14 +280,19 @@ def thin_labels(rows: np.ndarray, cols: np.ndarray, priority: np.ndarray, *, wid
     keep = np.zeros(n, bool)
     if not n or width <= 0 or height <= 0:
         return keep
-    # boxes overlap only with boxes in the neighbouring cells of a width x height grid
-    cell = np.c_[np.floor(np.asarray(rows, float) / height), np.floor(np.asarray(cols, float) / width)].astype(int)
-    taken: dict[tuple[int, int], list[int]] = {}
-    for i in np.argsort(-np.asarray(priority, float), kind="stable"):
+    rows, cols = np.asarray(rows, float), np.asarray(cols, float)
+    # boxes overlap only with boxes in the neighbouring cells of a width x height grid, and two in one
+    # cell always do: a name in a cell already taken is dropped at once (most of them, at grid zoom)
+    cell = np.c_[np.floor(rows / height), np.floor(cols / width)].astype(np.int64).tolist()
+    taken: dict[tuple[int, int], tuple[float, float]] = {}
+    for i in np.argsort(-np.asarray(priority, float), kind="stable").tolist():
         r, c = cell[i]
-        near = [k for dr in (-1, 0, 1) for dc in (-1, 0, 1) for k in taken.get((r + dr, c + dc), ())]
-        if near and ((np.abs(rows[near] - rows[i]) < height) & (np.abs(cols[near] - cols[i]) < width)).any():
+        if (r, c) in taken:
+            continue
+        y, x = rows[i], cols[i]
+        if any((o := taken.get((r + dr, c + dc))) is not None and abs(o[0] - y) < height and abs(o[1] - x) < width
+               for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc):
             continue
         keep[i] = True
-        taken.setdefault((r, c), []).append(i)
+        taken[(r, c)] = (y, x)
     return keep

@@ -239,6 +239,42 @@ def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
     assert len(texts.data) == 0  # T hides the names
 
 
+def test_a_click_names_the_stripe_its_dye_says_unless_the_target_was_picked(make_napari_viewer, fresh_session):
+    from hairlab import pipeline
+    from napari_hairlab import _testing as T
+    from napari_hairlab._layers import world_point
+
+    root, truth = fresh_session
+    pipeline.run_detect(root)
+    viewer, dock = _open(make_napari_viewer, root)
+    ctl = dock.ctl
+    t = truth[(truth.frame == 0) & (truth.camera == "cam0") & truth.in_frame & (truth.visible > 0.9)]
+    strand = next(s for s in ctl.state.colors if {1, 2} <= set(t[t.strand == s].stripe))
+    dyes = ctl.state.colors[strand]
+    assert dyes[1] != dyes[0]
+
+    def click_stripe(j):
+        r = t[(t.strand == strand) & (t.stripe == j)].iloc[0]
+        T.click(viewer, world_point(viewer, "cam0", r.x + 1.0, r.y - 1.0, 0))
+        assert T.wait_until(lambda: not ctl.proposing, 60)
+        return r
+
+    # the target came by itself (stripe 0): a click on stripe 1, another dye, names stripe 1
+    ctl.set_target((strand, 0), chosen=False)
+    r = click_stripe(1)
+    p = ctl.proposals
+    mine = p[(p.camera == "cam0") & (p.stripe == 1)]
+    assert ctl.target == (strand, 1) and np.hypot(mine.x.iloc[0] - r.x, mine.y.iloc[0] - r.y) < 2.0
+    dock.ctl.act("discard")
+    # a target the user picked is named as picked, whatever the dye
+    ctl.set_target((strand, 0))
+    r = click_stripe(2)
+    p = ctl.proposals
+    mine = p[(p.camera == "cam0") & (p.stripe == 0)]
+    assert ctl.target == (strand, 0) and ctl.target_chosen
+    assert np.hypot(mine.x.iloc[0] - r.x, mine.y.iloc[0] - r.y) < ctl.state.config.labels.snap_tolerance + 2
+
+
 def test_click_outside_the_cameras_and_without_a_session(make_napari_viewer, fresh_session):
     from napari_hairlab._widgets import HairlabWidget, ReviewWidget
 

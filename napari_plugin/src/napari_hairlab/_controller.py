@@ -20,14 +20,13 @@ import numpy as np
 import pandas as pd
 from qtpy.QtCore import QObject, QTimer, Signal
 
-from hairlab.labels import next_unnamed
 
 from ._layers import (camera_at, follow_state, layers_of, layout_of, show_proposals, show_selection, tracks_payload,
                       ui, update_text, world_point, zoom_to_camera, zoom_to_grid)
 from ._naming import _NO_SESSION, NamingActions, _one_line
 from ._state import drop_position, state_for
 
-__all__ = ["Controller", "KEYS", "controller_for", "CLICK_PX", "PICK_PX", "OVERLAP_PX"]
+__all__ = ["Controller", "KEYS", "controller_for", "CLICK_PX", "PICK_PX", "OVERLAP_PX", "RING_PX"]
 
 #: a press that moves less than this (screen px) is a click
 CLICK_PX = 3.0
@@ -35,6 +34,8 @@ CLICK_PX = 3.0
 PICK_PX = 10.0
 #: points this much farther than the nearest count as on top of it (the selected strand's wins)
 OVERLAP_PX = 3.0
+#: a press this close (screen px) to a proposed name's centre grabs its ring (a move under CLICK_PX fixes it)
+RING_PX = 5.0
 
 #: action -> (default key, what it does); napari actions "napari-hairlab:<action>"
 KEYS = {
@@ -52,7 +53,7 @@ KEYS = {
     "next_frame": (".", "next frame"),
     "previous_frame": (",", "previous frame"),
     "next_unnamed": ("U", "next unnamed point in the camera under the cursor"),
-    "zoom": ("F", "zoom to the camera under the cursor; again: back to the grid"),
+    "zoom": ("F", "zoom to the camera under the cursor; again: back (to the two naming cameras, or the grid)"),
     "toggle_names": ("T", "show or hide the names"),
     "save": ("Ctrl+S", "save names and corrections"),
 }
@@ -115,8 +116,9 @@ class Controller(NamingActions, QObject):
         self.review_index = -1
         self.worker = None
         self._retrack_again = False
-        self._zoomed: str | None = None
-        self._proposer = None
+        self._zoomed: str | tuple | None = None  # the camera (or the naming pair) filling the canvas
+        self._proposer = None   # the worker proposing names
+        self._finder = None     # the worker finding the naming frame's stripes on a recording not detected yet
         self._soon: dict = {}
         _register_actions()
         viewer.mouse_drag_callbacks.append(self._on_drag)
@@ -136,7 +138,7 @@ class Controller(NamingActions, QObject):
         st.history_changed.connect(self.changed.emit)
         named = [c for c in st.cameras if st.progress(c)[0]]
         self.pair = (named + [c for c in st.cameras if c not in named])[:2]
-        self.target = next_unnamed(st.labels, st.colors, self.pair[0]) if self.pair else None
+        self.target = self._next_target(self.pair[0], None) if self.pair else None  # named nor not visible
         self.target_chosen = False
         for layer in self.viewer.layers:
             self._own_delete(layer)
@@ -182,11 +184,13 @@ class Controller(NamingActions, QObject):
 
     def do_undo(self):
         what = self.state.undo()
+        self._target_after_undo()
         self.say(f"undid: {what}" if what else "nothing to undo")
         return what
 
     def do_redo(self):
         what = self.state.redo()
+        self._target_after_undo()
         self.say(f"redid: {what}" if what else "nothing to redo")
         return what
 
@@ -212,13 +216,24 @@ class Controller(NamingActions, QObject):
         return where[0] if where else None
 
     def do_zoom(self):
+        """F: zoom to the camera under the cursor; over that camera again (or over none): back home, to the
+        two cameras being named while naming, else to the grid."""
         cam = self._camera_under_cursor() or (self.selected or {}).get("camera")
-        if self._zoomed is not None or cam is None:
-            zoom_to_grid(self.viewer)
-            self._zoomed = None
+        if cam is None or self._zoomed == cam:
+            home = self.pair if self.naming and self.pair else None
+            zoom_to_camera(self.viewer, home) if home else zoom_to_grid(self.viewer)
+            self._zoomed = tuple(home) if home else None
+            self.say(f"back to {' and '.join(home)}" if home else "back to every camera")
         else:
             zoom_to_camera(self.viewer, cam)
             self._zoomed = cam
+            self.say(f"zoomed to {cam} (F again: back)")
+
+    def _target_after_undo(self) -> None:
+        """While naming, a target that came by itself goes back to the first point left (an undone name is
+        to do again); one the user picked stays."""
+        if self.naming and self.pair and not self.target_chosen:
+            self.set_target(self._next_target(self.pair[0], None), chosen=False)
 
     def pan_zoom_everywhere(self) -> None:
         layers = layers_of(self.viewer)
@@ -261,24 +276,26 @@ class Controller(NamingActions, QObject):
         d0 = min(f[0] for f in found)
         close = [f for f in found if f[0] <= d0 + OVERLAP_PX]
         best = min(close, key=lambda f: (not f[1], f[0]))
-        _, _, kind, layer, i = best
+        screen, _, kind, layer, i = best
         if kind == "proposals":
             rows = self.proposals[self.proposals.x.notna()]
             r = rows.iloc[i]
             return {"kind": kind, "index": rows.index[i], "camera": r.camera, "frame": int(r.frame),
-                    "strand": r.strand, "stripe": int(r.stripe), "x": float(r.x), "y": float(r.y)}
+                    "strand": r.strand, "stripe": int(r.stripe), "x": float(r.x), "y": float(r.y),
+                    "screen_px": float(screen)}
         f = layer.features.iloc[i]
         cam, x, y = camera_at(self.viewer, layer.data[i])
         return {"kind": kind, "index": i, "camera": str(f.camera), "frame": int(round(layer.data[i, 0])),
                 "strand": str(f.strand), "stripe": int(f.stripe), "x": x, "y": y,
-                "status": str(f.status) if "status" in f else "labelled"}
+                "status": str(f.status) if "status" in f else "labelled", "screen_px": float(screen)}
 
-    def select(self, item: dict | None) -> None:
+    def select(self, item: dict | None, *, quiet: bool = False) -> None:
+        """Select `item` (from :meth:`_pick`; None: nothing); `quiet`: the caller says what happened."""
         self.selected = item
         show_selection(self.viewer, [] if item is None else
                        [(item["camera"], item["frame"], item["x"], item["y"])])
         self.later(lambda: update_text(self.viewer), key="texts")  # the selected point's name comes first
-        if item is not None:
+        if item is not None and not quiet:
             self.say(f"selected {item['strand']}:{item['stripe']} in {item['camera']} frame {item['frame']}"
                      + (f" ({item['status']})" if item.get("status") else ""))
         self.changed.emit()
@@ -303,7 +320,7 @@ class Controller(NamingActions, QObject):
                          "stripe": item["stripe"], "x": x, "y": y, "lost": False}])
             self.say(f"corrected {name} frame {item['frame']}: {how}; retracking")
         self._remember(item["camera"], item["strand"], item["stripe"])
-        self.select({**item, "x": x, "y": y, "kind": "proposals" if item["kind"] == "proposals" else item["kind"]})
+        self.select({**item, "x": x, "y": y}, quiet=True)  # the status line keeps what the drag did
         return x, y, how
 
     def do_mark_lost(self):
@@ -368,7 +385,11 @@ class Controller(NamingActions, QObject):
             yield
         end = tuple(event.position)
         moved = moved or np.hypot(*(np.asarray(event.pos, float) - start_px)) > CLICK_PX
-        if moved:
+        # a press on a proposed name's ring that moves at all, however little, fixes that ring: it never
+        # names anew (a still click there still accepts and names the next strand, or adds a stripe)
+        nudge = hit is not None and hit["kind"] == "proposals" and hit["screen_px"] <= RING_PX \
+            and np.hypot(*(np.asarray(event.pos, float) - start_px)) >= 1.0
+        if moved or nudge:
             if hit is not None:
                 self.drag(hit, self._pixel_in(hit["camera"], end), exact=exact)
         elif self.naming:
@@ -450,7 +471,7 @@ class Controller(NamingActions, QObject):
         self.state.set_tracks(tracks, frames, payload)
         span = "all frames" if frames is None else (f"frames {frames.start}-{frames.stop - 1}" if len(frames)
                                                     else "nothing changed")
-        self.say(f"retracked {span} in {(time.perf_counter() - t0) * 1000:.0f} ms and saved the tracks; "
+        self.say(f"retracked {span} in {(time.perf_counter() - t0) * 1000:.0f} ms and wrote output/tracks2d.parquet; "
                  "triangulation is now stale (Run)")
         self._worker_done()
 

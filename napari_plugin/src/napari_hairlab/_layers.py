@@ -165,7 +165,8 @@ MARK_STYLE = {
 
 
 def ensure_marks(viewer) -> None:
-    """Make the layers of the marks (proposals, selection) and of the names' texts, if missing."""
+    """Make the layers of the marks (proposals, selection), of the names' texts and of the cameras' names,
+    if missing."""
     have = layers_of(viewer)
     lay = layout_of(viewer)
     if lay is None:
@@ -181,6 +182,13 @@ def ensure_marks(viewer) -> None:
                                         "border_width": 0, "text": _TEXT,
                                         "features": pd.DataFrame({"label": pd.Series(dtype=str)}),
                                         "metadata": meta(root, "labels", lay)}, "labels")
+    if "camera_names" not in have:  # which tile is which camera: its name above its top-left corner
+        corner = lay.offsets.astype(float) - [2.0, 0.0]
+        _add(viewer, corner, {"name": "camera names", "size": 1, "face_color": "transparent", "border_width": 0,
+                              "text": {"string": "{camera}", "size": 12, "color": (1.0, 0.85, 0.2, 1.0),
+                                       "anchor": "lower_left"},
+                              "features": pd.DataFrame({"camera": pd.Series(list(lay.cameras), dtype=str)}),
+                              "metadata": meta(root, "camera_names", lay)}, "camera_names")
     if active is not None:  # adding a layer makes it the active one: keep the user's
         viewer.layers.selection.active = active
 
@@ -213,6 +221,8 @@ def show_proposals(viewer, rows: pd.DataFrame | None) -> None:
         r, c = layout_of(viewer).to_mosaic(seen.camera.to_numpy(), seen.x.to_numpy(float), seen.y.to_numpy(float))
         data = np.c_[seen.frame.to_numpy(float), r, c]
     _set_marks(viewer, "proposals", data)
+    # the proposed names ("s00:3?") are drawn with the others: soon, once per turn (see follow_state)
+    ui(viewer).get("redraw_texts", lambda: update_text(viewer))()
 
 
 # -- names that can be read --------------------------------------------------------------------
@@ -303,6 +313,7 @@ def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
         return run
 
     ensure_marks(viewer)
+    ui(viewer)["redraw_texts"] = texts
     state.labels_changed.connect(on(lambda v: refresh_names(v, state)))
     state.tracks_changed.connect(on(lambda v, frames, payload=None: refresh_tracks(v, state, payload, later=later)))
     layers_of(viewer)["proposals"].events.data.connect(texts)

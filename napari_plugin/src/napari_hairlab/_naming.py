@@ -12,8 +12,7 @@ import pandas as pd
 
 from hairlab.labels import next_unnamed
 
-from ._layers import camera_at, layers_of, show_proposals, show_selection, ui, zoom_to_camera
-from ._lazy import full_resolution
+from ._layers import camera_at, show_proposals, show_selection, ui, zoom_to_camera
 
 __all__ = ["NamingActions", "points_left"]
 
@@ -81,16 +80,35 @@ class NamingActions:
     def set_naming(self, on: bool) -> None:
         self.naming = bool(on)
         if on and self.bind() is not None:
+            self._find_naming_stripes()
             self.viewer.dims.set_current_step(0, self.state.naming_frame())
             self.pan_zoom_everywhere()
             if self.pair:  # the two cameras named, side by side
                 zoom_to_camera(self.viewer, self.pair)
-                self._zoomed = self.pair[0]
+                self._zoomed = tuple(self.pair)
             self.say(f"frame {self.state.naming_frame()}: click {self.target_text()} in any camera (or the first "
                      "stripe of its strand you see); hairlab proposes the rest of the strand, Enter accepts")
         self.changed.emit()
 
+    def _find_naming_stripes(self) -> None:
+        """On a recording not detected yet, find the naming frame's stripes in a worker now, so that the
+        first click proposes at once (detect, in the Pipeline tab, does every frame)."""
+        from napari.qt.threading import create_worker
+
+        st = self.state
+        frame = st.naming_frame()
+        if st.has_naming_detections(frame) or self._finder is not None:
+            return
+        self._finder = create_worker(st.naming_detections, frame)
+        self._finder.finished.connect(lambda: setattr(self, "_finder", None))
+        self._finder.errored.connect(lambda exc: self.say(f"could not find the stripes of frame {frame}: "
+                                                          f"{_one_line(exc)}"))
+        self._finder.start()
+
     def target_text(self) -> str:
+        if self.target is None and self.pair and self.bind() is not None \
+                and all(c in self.state.complete_cameras() for c in self.pair):
+            return f"nothing: {' and '.join(self.pair)} are complete (Run track)"
         return self._point_text(self.target)
 
     def _point_text(self, point) -> str:
@@ -139,14 +157,13 @@ class NamingActions:
             self.say(f"every point of {cam} is named or marked not visible")
             return None
         strand, stripe = self.target = self._stripe_clicked(cam, frame, x, y, self.target)
-        if st.detections() is None:  # nothing to propose from yet: the click names just this point
-            image = full_resolution(layers_of(self.viewer)["video"]).sources[st.cameras.index(cam)].frame(frame)
-            sx, sy, snapped = (x, y, False) if exact else st.snap(cam, frame, x, y, strand, stripe, image=image)
-            st.name(cam, frame, sx, sy, strand, stripe, exact=True)
-            self._remember(cam, strand, stripe)
-            self.say(f"{cam}: {strand}:{stripe} named at ({sx:.1f}, {sy:.1f}), {self._how(snapped, strand, stripe)}")
-            self._advance(cam)
-            return cam, sx, sy
+        if not st.has_naming_detections(frame):  # a fresh recording: its stripes are found first, in the worker
+            show_selection(self.viewer, [(cam, frame, x, y)])
+            self.say(f"{cam}: {strand}:{stripe}: finding the stripes of frame {frame} in every camera first (once, "
+                     "a few seconds); then the rest of the strand is proposed…")
+            self._start_proposal(cam, frame, x, y, strand, stripe, also=self._same_dye(cam, strand, stripe),
+                                 snap=not exact)
+            return cam, x, y
         sx, sy, snapped = (x, y, False) if exact else st.snap(cam, frame, x, y, strand, stripe)
         show_selection(self.viewer, [(cam, frame, sx, sy)])
         self.say(f"{cam}: {strand}:{stripe} {self._how(snapped, strand, stripe)}; proposing the rest of {strand}…")
@@ -171,14 +188,19 @@ class NamingActions:
         dyes, done = self.state.colors[strand], self.state.status(cam)
         return [j for j in range(len(dyes)) if j != stripe and dyes[j] == dyes[stripe] and (strand, j) not in done]
 
-    def _start_proposal(self, cam, frame, x, y, strand, stripe, *, also=()) -> None:
+    def _start_proposal(self, cam, frame, x, y, strand, stripe, *, also=(), snap: bool = False) -> None:
+        """Propose the rest of `strand` from a click at (`x`, `y`) in `cam` in a worker; `snap`: the click
+        is snapped there (once the frame's stripes are found)."""
         from napari.qt.threading import create_worker
 
         st = self.state
-        det = st.detections()
-        det, labels, calib = det[det.frame == frame], st.labels, st.session.calibration
+        labels, calib = st.labels, st.session.calibration
 
         def job():
+            nonlocal x, y
+            det = st.naming_detections(frame)  # at once from the table; detected first on a fresh recording
+            if snap:
+                x, y, _ = st.snap(cam, frame, x, y, strand, stripe)
             # the click is the stripe as which the most cameras see it (as another stripe of its dye, the
             # chain puts it where few cameras agree), then the one whose proposal names the most; on a tie
             # the one further from the root: nothing found rootward of it, so the stripes there are hidden
@@ -293,7 +315,9 @@ class NamingActions:
             self._clear_proposals()
             self.say("discarded the proposed names")
         else:
+            had = self.selected is not None
             self.select(None)
+            self.say("selection cleared" if had else "nothing to discard")
 
     def _clear_proposals(self):
         self.proposals = None

@@ -90,13 +90,13 @@ def tracks_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
 def names_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) -> dict:
     """Keyword arguments of the ``names`` (first-frame names) Points layer."""
     return {"name": "names", **names_kwargs(features, stripe_colors), "border_width": 0.12, "size": NAME_SIZE,
-            "canvas_size_limits": (8, 22), "metadata": meta(root, "names", layout)}
+            "canvas_size_limits": (4, 22), "metadata": meta(root, "names", layout)}  # dots at grid zoom, not blobs
 
 
 def points_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) -> dict:
     """Keyword arguments of the ``points`` (tracked points) Points layer."""
     return {"name": "points", **points_kwargs(features, stripe_colors), "border_width": 0.2, "size": POINT_SIZE,
-            "canvas_size_limits": (6, 18), "metadata": meta(root, "points", layout)}
+            "canvas_size_limits": (3, 18), "metadata": meta(root, "points", layout)}
 
 
 def tracks_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) -> dict:

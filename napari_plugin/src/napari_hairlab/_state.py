@@ -22,6 +22,7 @@ retrack, :mod:`hairlab.pipeline` runs the stages.
 from __future__ import annotations
 
 import logging
+import threading
 import weakref
 from dataclasses import dataclass
 from pathlib import Path
@@ -155,6 +156,8 @@ class SessionState:
         self._det_by_key = None
         self._plates: dict = {}
         self._models = None
+        self._live: dict = {}  # (camera, frame) -> detections made here, while the session has none
+        self._live_lock = threading.Lock()
 
     # -- files ---------------------------------------------------------------------------
     def _files(self) -> dict[str, Path]:
@@ -195,9 +198,13 @@ class SessionState:
         log.warning("%s: recovered edits that were never saved", self.autosave_dir)
         return True
 
-    def _autosave(self) -> None:
+    def _autosave(self, changed=None) -> None:
+        """Write the edits to the autosave folder: the tables in `changed` (default all), and any not
+        written there yet (one small file per edit, not three)."""
         for k, p in self._files().items():
-            write_csv(getattr(self, k), self.autosave_dir / p.name)
+            path = self.autosave_dir / p.name
+            if changed is None or k in changed or not path.exists():
+                write_csv(getattr(self, k), path)
         self.saved = False
         self.saved_changed.emit(False)
 
@@ -217,6 +224,7 @@ class SessionState:
         self.tracks, self.review = tracks, review
         self.tracker = None
         self._det = self._det_by_key = self._models = None  # detection may have learnt new colour models
+        self._live = {}
         self.tracks_changed.emit(None, payload)
         self.review_changed.emit()
 
@@ -242,9 +250,12 @@ class SessionState:
         return self._det
 
     def frame_detections(self, camera: str, frame: int, image=None) -> pd.DataFrame:
-        """Detections of one camera and frame: from the table, or detected now in `image` if there is none."""
+        """Detections of one camera and frame: from the table, or, if there is none, those
+        :meth:`naming_detections` made, or detected now in `image`."""
         if self.detections() is not None:
             return self._det_by_key.get((camera, int(frame)), empty(DETECTIONS))
+        if (camera, int(frame)) in self._live:
+            return self._live[(camera, int(frame))]
         if image is None:
             return empty(DETECTIONS)
         from hairlab.detect import background_plate, detect_frame
@@ -258,6 +269,29 @@ class SessionState:
             self._models = saved_color_models(self.session)
         return detect_frame(np.asarray(image), background=self._plates[camera], options=self.config.detect,
                             frame=int(frame), camera=camera, color_model=self._models.get(camera))
+
+    def naming_detections(self, frame: int) -> pd.DataFrame:
+        """Every camera's detections at `frame` (DETECTIONS rows): from the table, or, before detection
+        ran, detected here once per frame (with the plates and colour models detect would use), so that a
+        click on a fresh recording proposes the rest of its strand. Slow the first time (a worker's job);
+        threads asking at once wait for one detection."""
+        if self.detections() is not None:
+            d = self.detections()
+            return d[d.frame == int(frame)]
+        from hairlab.video import VideoReader
+
+        with self._live_lock:
+            for cam in self.cameras:
+                if (cam, int(frame)) not in self._live:
+                    with VideoReader(self.session.path(self.config.capture.videos[cam])) as reader:
+                        image = reader.read(int(frame))  # its own decoder: napari's stays where it is
+                    self._live[(cam, int(frame))] = self.frame_detections(cam, frame, image)
+        parts = [self._live[(c, int(frame))] for c in self.cameras]
+        return conform(pd.concat(parts, ignore_index=True), DETECTIONS) if parts else empty(DETECTIONS)
+
+    def has_naming_detections(self, frame: int) -> bool:
+        """Whether :meth:`naming_detections` of `frame` is at hand (no detection to wait for)."""
+        return self.detections() is not None or all((c, int(frame)) in self._live for c in self.cameras)
 
     def naming_frame(self) -> int:
         """The frame names are given in: that of the names so far, else the first (tracking starts there)."""
@@ -274,7 +308,7 @@ class SessionState:
             self.history.record(what, old)
         self.labels, self.not_visible, self.corrections = new.labels, new.not_visible, new.corrections
         self._status = None
-        self._autosave()
+        self._autosave({k for k in self._files() if getattr(old, k) is not getattr(new, k)})
         if not (_same(old.labels, new.labels) and _same(old.not_visible, new.not_visible)):
             self.tracker = None  # its seeds changed
             self.labels_changed.emit()
@@ -305,7 +339,7 @@ class SessionState:
 
     def name_many(self, rows: pd.DataFrame, *, what: str) -> None:
         """Name several points at once (LABELS rows; x, y NaN = "not visible here"). One undoable edit."""
-        rows = conform(rows, LABELS)
+        rows = conform(rows[list(LABELS)], LABELS)  # a proposal's diagnostics (support) are not the user's
         keys = set(zip(rows.camera, rows.strand, rows.stripe))  # each point now named, or not visible, anew
         seen = rows.x.notna() & rows.y.notna()
 

@@ -339,9 +339,12 @@ class PipelineWidget(_SessionWidget):
             return None
         needs_names = [s for s in stages if s != "detect"]
         if needs_names and not len(st.labels):
-            self.status.setText("no names yet: name the first-frame points of two cameras (Name tab) before "
-                                f"{needs_names[0]}; detect runs without them")
-            return None
+            if "detect" not in stages:
+                self.status.setText("no names yet: name the first-frame points of two cameras (Name tab) before "
+                                    f"{needs_names[0]}; detect runs without them")
+                return None
+            stages, needs_names = ["detect"], []  # what can run now runs; the rest waits for the names
+        self._waiting = [s for s in self.stages() if s not in stages]
         if needs_names and not st.saved:
             st.save()
         if "track" in stages and "detect" not in stages and models_stale(st):
@@ -368,7 +371,9 @@ class PipelineWidget(_SessionWidget):
         st.take_outputs(*loaded)
         if "detect" in self._ran:
             _new_color_models(self.viewer, st)
-        self.status.setText(f"finished: {', '.join(self._ran)}")
+        self.status.setText(f"finished: {', '.join(self._ran)}" + (
+            f"; no names yet: name two cameras (Name tab), then Run {', '.join(self._waiting)}"
+            if self._waiting else ""))
 
     def _failed(self, exc) -> None:
         self.worker = None
@@ -425,8 +430,8 @@ class SaveWidget(_SessionWidget):
             self._bound = st
             st.saved_changed.connect(self._show)
             self._show(st.saved)
-            if st.recovered:
-                self.status.setText(f"recovered unsaved edits from {st.autosave_dir}; Save keeps them")
+            if st.recovered:  # every tab says so: the one that opens first is the Name tab
+                self.ctl.say(f"recovered unsaved edits from {st.autosave_dir}; Ctrl+S (Save) keeps them")
 
     def _show(self, saved: bool) -> None:
         st = self.ctl.state

@@ -15,6 +15,7 @@ points per status. Also runs DLT and the paper's parallel stereo on the same tra
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -60,11 +61,10 @@ def main() -> None:
           f"{'covered':>9}  filled by status")
     for method in ("robust", "dlt", "parallel"):
         t = time.perf_counter()
-        pts = triangulate_tracks(tracks, s.calibration, strands=cfg.hair.strands,
-                                 stripes_per_strand=cfg.hair.stripes_per_strand, n_frames=s.n_frames,
-                                 method=method, threshold=cfg.triangulate.outlier_threshold)
+        options = dataclasses.replace(cfg.triangulate, method=method, fill="spline")
+        pts = triangulate_tracks(tracks, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=options)
         dt = time.perf_counter() - t
-        filled = fill_gaps(pts, spacing=cfg.hair.stripe_spacing)
+        filled = fill_gaps(pts, hair=cfg.hair, options=options)
         m = point_errors(filled, truth3d)
         meas = (m.status == "measured").to_numpy()
         e = m.error_mm.to_numpy()[meas]

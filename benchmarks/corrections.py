@@ -51,9 +51,8 @@ def main() -> None:
     cfg = s.config
     det = pd.read_parquet(s.output("detections"))
     truth = pd.read_parquet(a.capture / "truth" / "points2d.parquet")
-    kw = dict(stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames, cameras=s.calibration,
-              spacing=cfg.hair.stripe_spacing, gate=cfg.track.gate, refine_gate=cfg.track.refine_gate)
-    trk = make_tracker(det, s.labels(), **kw)
+    trk = make_tracker(det, s.labels(), hair=cfg.hair, n_frames=s.n_frames, cameras=s.calibration, options=cfg.track,
+                       snap_tolerance=cfg.labels.snap_tolerance, outlier_threshold=cfg.triangulate.outlier_threshold)
     t = time.perf_counter()
     trk.run()
     full = time.perf_counter() - t

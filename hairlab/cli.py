@@ -16,6 +16,7 @@ from pathlib import Path
 
 import click
 
+from .config import export_formats
 from .errors import HairlabError
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
@@ -224,7 +225,7 @@ def strands(session, progress):
 
 @main.command(context_settings=CONTEXT)
 @SESSION
-@click.option("--format", "formats", multiple=True, type=click.Choice(["usd", "gltf", "csv"]),
+@click.option("--format", "formats", multiple=True, type=click.Choice(export_formats()),
               help="usd (output/hair.usda), gltf (output/hair.glb) or csv (output/strands.csv); "
                    "repeat for several. Default: [export] formats.")
 @_command
@@ -240,7 +241,7 @@ def export(session, formats, progress):
 @SESSION
 @_command
 def run(session, progress):
-    """Run every stage in order (detect, track, triangulate, strands, export)."""
+    """Run every stage in order (detect, track, triangulate, review, strands, export)."""
     from .pipeline import run as run_all
 
     report = run_all(session, progress=progress)

@@ -25,13 +25,14 @@ from pathlib import Path
 
 import tomli_w
 
+from . import registry
 from .errors import HairlabError, HairlabErrors
 from .tables import DYES
 
 __all__ = [
     "Config", "CaptureConfig", "HairConfig", "LabelsConfig", "DetectConfig",
-    "TrackConfig", "TriangulateConfig", "StrandsConfig", "ExportConfig", "EXPORT_FORMATS", "load_config", "config_from_dict", "config_to_dict",
-    "save_config",
+    "TrackConfig", "TriangulateConfig", "StrandsConfig", "ExportConfig", "EXPORT_FORMATS", "export_formats",
+    "load_config", "config_from_dict", "config_to_dict", "save_config",
 ]
 
 REQUIRED = dataclasses.MISSING
@@ -177,16 +178,26 @@ class Config:
         return self.hair.stripe_colors[strand][stripe]
 
 
+#: choices that are not methods (the methods' names come from :mod:`hairlab.registry`)
 _CHOICES = {
-    ("detect", "method"): ("default", "paper"),
-    ("track", "method"): ("multiview", "nearest"),
-    ("triangulate", "method"): ("robust", "dlt", "parallel"),
-    ("triangulate", "fill"): ("spline", "paper"),
-    ("strands", "method"): ("default", "paper"),
     ("export", "usd_format"): ("usda", "usdc"),
 }
 
+#: the export formats while no exporter is registered (TEMPORARY: at the merge with issue 18 the
+#: exporters of hairlab/export/ register as kind "exporter" and :func:`export_formats` gives their names)
 EXPORT_FORMATS = ("usd", "gltf", "csv")
+
+
+def export_formats() -> tuple[str, ...]:
+    """The valid ``[export] formats``: the registered exporters (:mod:`hairlab.registry`)."""
+    return registry.names("exporter") or EXPORT_FORMATS
+
+
+def _choices(section: str, key: str) -> tuple[str, ...] | None:
+    """The valid values of ``[section] key``, or None if it is not a choice."""
+    if (section, key) == ("export", "formats"):
+        return None  # a list, checked item by item in :func:`_semantic_problems`
+    return registry.choices(section, key) or _CHOICES.get((section, key))
 
 
 def _check_type(value, tp, where: str, path) -> object:
@@ -236,7 +247,7 @@ def _section(cls, data, name: str, path, problems: list[str]):
                 problems.append(exc.problem)
                 complete = complete and not (f.default is REQUIRED and f.default_factory is REQUIRED)
                 continue
-            choices = _CHOICES.get((name, fname))
+            choices = _choices(name, fname)
             if choices and value not in choices:
                 problems.append(f"{name}.{fname} = {value!r} is not one of {', '.join(choices)}")
                 continue
@@ -363,10 +374,11 @@ def _semantic_problems(cfg: Config) -> list[str]:
     pair = cfg.triangulate.stereo_pair
     if pair and (len(pair) != 2 or any(c not in cap.videos for c in pair) or pair[0] == pair[1]):
         out.append(f"triangulate.stereo_pair must name two different cameras of capture.videos, got {pair}")
-    if cfg.triangulate.method == "parallel" and len(cap.videos) < 2:
-        out.append("triangulate.method = 'parallel' needs two cameras")
-    out += [f"export.formats: unknown format '{f}' (use {', '.join(EXPORT_FORMATS)})" for f in cfg.export.formats
-            if f not in EXPORT_FORMATS]
+    if registry.method("triangulator", cfg.triangulate.method).flag("pair") and len(cap.videos) < 2:
+        out.append(f"triangulate.method = {cfg.triangulate.method!r} needs two cameras")
+    formats = export_formats()
+    out += [f"export.formats: unknown format '{f}' (use {', '.join(formats)})" for f in cfg.export.formats
+            if f not in formats]
     return out
 
 

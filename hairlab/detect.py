@@ -22,6 +22,7 @@ Example
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import os
@@ -37,7 +38,8 @@ from .config import DetectConfig
 from .tables import DETECTION_SHAPE, DETECTIONS, DYES, empty
 from .video import VideoReader
 
-__all__ = ["detect_frame", "detect_video", "background_plate", "dye_labels", "ColorModel", "learn_color_model"]
+__all__ = ["detect_frame", "detect_video", "background_plate", "dye_labels", "ColorModel", "learn_color_model",
+           "Regions", "default_regions", "paper_regions"]
 
 
 def _foreground(planes: list[np.ndarray], background: np.ndarray | None, threshold: int) -> np.ndarray:
@@ -116,18 +118,18 @@ def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
         :data:`hairlab.tables.DETECTION_SHAPE` (confidence, orientation, elongation;
         NaN for the paper's detector, which does not measure them).
     """
-    cols = _detect_arrays(rgb, background, options, roi, color_model)
-    return _table(camera, np.full(len(cols[0]), frame, np.int64), *cols)
+    r = _detect_regions(rgb, background, options, roi, color_model)
+    return _table(camera, np.full(len(r), frame, np.int64), r)
 
 
-def _table(camera, frame, x, y, area, code, confidence, orientation, elongation) -> pd.DataFrame:
+def _table(camera, frame: np.ndarray, r: Regions) -> pd.DataFrame:
     """DETECTIONS from arrays, built once (pandas per frame would cost more than the detection)."""
-    if not len(x):
+    if not len(r):
         return empty({**DETECTIONS, **DETECTION_SHAPE})
-    df = pd.DataFrame({"camera": pd.array(np.full(len(x), camera, dtype=object), dtype="str"), "frame": frame,
-                       "x": x, "y": y, "area": area.astype(np.int64),
-                       "color": pd.array(np.asarray(DYES, dtype=object)[code], dtype="str"),
-                       "confidence": confidence, "orientation": orientation, "elongation": elongation})
+    df = pd.DataFrame({"camera": pd.array(np.full(len(r), camera, dtype=object), dtype="str"), "frame": frame,
+                       "x": r.x, "y": r.y, "area": r.area.astype(np.int64),
+                       "color": pd.array(np.asarray(DYES, dtype=object)[r.dye], dtype="str"),
+                       "confidence": r.confidence, "orientation": r.orientation, "elongation": r.elongation})
     return df
 
 
@@ -197,25 +199,62 @@ def _check_frame(rgb, background):
         raise ValueError(f"background: shape {background.shape} differs from the frame's {rgb.shape}")
 
 
-def _no_regions():
-    e = np.empty(0)
-    return e, e, np.empty(0, np.int64), np.empty(0, np.int64), e, e, e
+@dataclass(frozen=True)
+class Regions:
+    """The stripe regions a detector found in one frame: arrays of one entry per region.
 
+    What every detector returns (:mod:`hairlab.registry`, kind ``"detector"``); pixels, x the
+    column and y the row.
+    """
 
-def _detect_arrays(rgb, background, o, roi, model=None):
-    """(x, y, area, dye code, confidence, orientation, elongation) arrays of `o.method`'s detector."""
-    if o.method == "paper":
-        x, y, area, code = _paper_arrays(rgb, background, o, roi)
+    x: np.ndarray
+    y: np.ndarray
+    #: pixels (int64)
+    area: np.ndarray
+    #: index into :data:`~hairlab.tables.DYES` (int64)
+    dye: np.ndarray
+    #: mean colour likelihood of the region's pixels, in (0, 1]; NaN if not measured
+    confidence: np.ndarray
+    #: radians, of the long axis from the x axis; NaN if not measured
+    orientation: np.ndarray
+    #: long axis / short axis; NaN if not measured
+    elongation: np.ndarray
+
+    @classmethod
+    def empty(cls) -> "Regions":
+        e = np.empty(0)
+        return cls(e, e, np.empty(0, np.int64), np.empty(0, np.int64), e, e, e)
+
+    @classmethod
+    def centroids(cls, x, y, area, dye) -> "Regions":
+        """Regions of position, area and dye only (confidence and shape NaN)."""
         nan = np.full(len(x), np.nan)
-        return x, y, area, code, nan, nan, nan
-    return _default_arrays(rgb, background, o, model, roi)
+        return cls(np.asarray(x, np.float64), np.asarray(y, np.float64), np.asarray(area, np.int64),
+                   np.asarray(dye, np.int64), nan, nan, nan)
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+
+def _detect_regions(rgb, background, o, roi, model=None) -> Regions:
+    """The regions of `o.method`'s detector (:func:`hairlab.registry.method`)."""
+    from . import registry
+
+    return registry.method("detector", o.method).load()(rgb, background, o, roi=roi, color_model=model)
+
+
+def paper_regions(rgb, background, options, *, roi: bool = True, color_model=None) -> Regions:
+    """The paper's detector (§4.2): regions ordered by dye, then row, then column; no shape measured."""
+    x, y, area, code = _paper_arrays(rgb, background, options, roi)
+    return Regions.centroids(x, y, area, code)
 
 
 def _paper_arrays(rgb, background, o, roi):
     """The paper's detector: (x, y, area, dye code) arrays, ordered by dye, then row, then column."""
     rgb = np.asarray(rgb)
     _check_frame(rgb, background)
-    none = _no_regions()[:4]
+    e = np.empty(0)
+    none = e, e, np.empty(0, np.int64), np.empty(0, np.int64)
     ox = oy = 0
     if roi:
         cropped = _crop_to_hair(rgb, background, o)
@@ -338,7 +377,8 @@ def learn_color_model(rgb: np.ndarray, points: pd.DataFrame, *, background: np.n
         return None
     # how large this camera's stripes are: the regions (full resolution) nearest the named points
     model = ColorModel(mean, icov)
-    x, y, area, code, *_ = _default_arrays(rgb, background, options, model, True)
+    found = default_regions(rgb, background, options, roi=True, color_model=model)
+    x, y, area = found.x, found.y, found.area
     if len(x):
         d = np.hypot(points.x.to_numpy()[:, None] - x[None], points.y.to_numpy()[:, None] - y[None])
         near = d.min(axis=1) <= max(3 * r, 5.0)
@@ -413,7 +453,7 @@ def _default_regions(rgb, background, o, model):
     None: the moments are not yet measured).
 
     Labels of regions under `min_area` stay in the image (removing them costs a pass over
-    it); :func:`_default_arrays` leaves them out by their stats.
+    it); :func:`default_regions` leaves them out by their stats.
     """
     code, like = _classified(rgb, background, o, model)
     kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (o.morph_kernel, o.morph_kernel))
@@ -521,19 +561,20 @@ def _shape(cxx, cyy, cxy):
     return 0.5 * np.arctan2(2 * cxy, cxx - cyy), np.sqrt(np.maximum(l1, 1e-6) / l2)
 
 
-def _default_arrays(rgb, background, o, model, roi):
-    """The default detector: columns x, y, area, dye code, confidence, orientation, elongation."""
+def default_regions(rgb, background, options, *, roi: bool = True, color_model=None) -> Regions:
+    """The default detector: colour models, weighted moments, split and merged stripes."""
+    o, model = options, color_model
     rgb = np.asarray(rgb)
     _check_frame(rgb, background)
     ox = oy = 0
     if roi:
         cropped = _crop_to_hair(rgb, background, o, _is_coarse(o, model))
         if cropped is None:
-            return _no_regions()
+            return Regions.empty()
         rgb, background, (ox, oy) = cropped
     per_dye = _regions(rgb, background, o, model)
     if not per_dye:
-        return _no_regions()
+        return Regions.empty()
     measured = []
     for k, lab, like, n, stats, mo in per_dye:
         mo = mo if mo is not None else _region_moments(lab, like, n)
@@ -556,7 +597,7 @@ def _default_arrays(rgb, background, o, model, roi):
                                                                    lambda p, q: _all_subject(rgb, background, o, p, q))
         ang, elong = _shape(c_xx, c_yy, c_xy)
         cols.append((x + ox, y + oy, area, np.full(len(x), k), conf, ang, elong))
-    return tuple(np.concatenate(c) for c in zip(*cols))
+    return Regions(*(np.concatenate(c) for c in zip(*cols)))
 
 
 def _columns(cols: list[list], gone: set) -> tuple:
@@ -793,8 +834,8 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
         n = (stop if stop is not None else video.frame_count) - start
         for i, img in tqdm(video.frames(start, stop), total=n, desc=f"detect {camera}", unit="frame",
                            disable=not progress, leave=False):
-            cols = _detect_arrays(img, background, options, True, color_model)
-            parts.append((np.full(len(cols[0]), i, np.int64), *cols))
+            r = _detect_regions(img, background, options, True, color_model)
+            parts.append((i, r))
     if len(parts) < n:
         from .errors import HairlabError
 
@@ -802,4 +843,6 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
                                  f"(hairlab check --deep tells more)")
     if not parts:
         return empty({**DETECTIONS, **DETECTION_SHAPE})
-    return _table(camera, *(np.concatenate(col) for col in zip(*parts)))
+    frames = np.concatenate([np.full(len(r), i, np.int64) for i, r in parts])
+    fields = [f.name for f in dataclasses.fields(Regions)]
+    return _table(camera, frames, Regions(*(np.concatenate([getattr(r, f) for _, r in parts]) for f in fields)))

@@ -27,11 +27,12 @@ from .io import read_parquet, write_parquet, write_text
 from .lock import session_lock
 from .session import Session
 from .tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
+from .geometry import pixel_size
 from .track import track
-from .triangulate import fill_gaps, triangulate_tracks
+from .triangulate import triangulate
 
 __all__ = ["run_detect", "run_track", "run_triangulate", "run_review", "run_strands", "run_export", "run", "RunReport",
-           "pixel_size"]
+           "pixel_size", "color_models", "color_models_stale", "learns_colors"]
 
 
 def _session(session) -> Session:
@@ -93,6 +94,23 @@ def _detect_chunk(video: str, camera: str, background: str | None, options: dict
     model = ColorModel.from_dict(color_model) if color_model else None
     return detect_video(video, camera=camera, background=plate, options=DetectConfig(**options), start=start,
                         stop=stop, color_model=model)
+
+
+def learns_colors(config) -> bool:
+    """Whether the configured detector learns each camera's colours from the labels (a registry flag)."""
+    from .registry import method
+
+    return method("detector", config.detect.method).flag("learns_colors")
+
+
+def color_models_stale(session) -> bool:
+    """True if the detector learns colour models and ``output/color_models.json`` is missing or older
+    than the labels it should be learnt from (detection must run again before tracking)."""
+    s = _session(session)
+    if not learns_colors(s.config) or not s.labels_path.exists():
+        return False
+    models = s.output("color_models")
+    return not models.exists() or models.stat().st_mtime < s.labels_path.stat().st_mtime
 
 
 def color_models(session) -> dict:
@@ -196,7 +214,7 @@ def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk
         raise ValueError(f"workers, chunk_frames: expected >= 1, got {workers}, {chunk_frames}")
     # detection needs no names (the user names points on the detections), but checks those there are
     with _stage(session, labels=False) as s:
-        models = color_models(s) if s.config.detect.method == "default" else {}
+        models = color_models(s) if learns_colors(s.config) else {}
         tasks = _chunks(s, chunk_frames, models)
         parts = _parts_dir(s, tasks)
         todo = [t for t in tasks if not _part_path(parts, t).exists()]
@@ -268,8 +286,7 @@ def _write_detections(s: Session, tasks: list[tuple], parts: Path, models: dict)
     det = conform(pd.concat(tables, ignore_index=True), schema) if tables else empty(schema)
     out = write_parquet(det, s.output("detections"))
     if models:
-        write_text(json.dumps({c: m.to_dict() for c, m in models.items()}, indent=1),
-                   s.output_dir / "color_models.json")
+        write_text(json.dumps({c: m.to_dict() for c, m in models.items()}, indent=1), s.output("color_models"))
     shutil.rmtree(parts, ignore_errors=True)
     return out
 
@@ -279,25 +296,19 @@ def run_track(session, *, progress: bool = False) -> Path:
     with _stage(session, labels=True) as s:
         cfg = s.config
         det = read_parquet(s.output("detections"), list(DETECTIONS))
-        tracks = track(det, s.labels(), stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames,
-                       method=cfg.track.method, snap_tolerance=cfg.labels.snap_tolerance,
-                       max_distance=cfg.track.max_distance, cameras=s.calibration, gate=cfg.track.gate,
-                       refine_gate=cfg.track.refine_gate, spacing=cfg.hair.stripe_spacing,
-                       corrections=s.corrections(), progress=progress)
+        tracks = track(det, s.labels(), hair=cfg.hair, n_frames=s.n_frames, cameras=s.calibration,
+                       options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
+                       outlier_threshold=cfg.triangulate.outlier_threshold, corrections=s.corrections(),
+                       progress=progress)
         return write_parquet(tracks, s.output("tracks2d"))
 
 
 def run_triangulate(session, *, progress: bool = False) -> Path:
     """Triangulate and fill gaps; writes ``output/points3d.parquet``."""
     with _stage(session, labels=False) as s:
-        cfg = s.config
         tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
-        pts = triangulate_tracks(tracks, s.calibration, strands=cfg.hair.strands,
-                                 stripes_per_strand=cfg.hair.stripes_per_strand, n_frames=s.n_frames,
-                                 method=cfg.triangulate.method, stereo_pair=cfg.triangulate.stereo_pair or None,
-                                 threshold=cfg.triangulate.outlier_threshold)
-        pts = fill_gaps(pts, method=cfg.triangulate.fill, max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
-                        spacing=cfg.hair.stripe_spacing)
+        pts = triangulate(tracks, s.calibration, hair=s.config.hair, n_frames=s.n_frames,
+                          options=s.config.triangulate)
         return write_parquet(pts, s.output("points3d"))
 
 
@@ -310,18 +321,9 @@ def run_review(session, *, progress: bool = False) -> Path:
         tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
         pts = read_parquet(s.output("points3d"), list(POINTS3D))
         det = read_parquet(s.output("detections"), list(DETECTIONS))
-        rev = review_list(tracks, pts, s.calibration, spacing=s.config.hair.stripe_spacing,
-                          reprojection_px=s.config.triangulate.outlier_threshold, detections=det,
-                          stripe_colors=s.config.hair.stripe_colors)
-        return write_csv(rev, s.output_dir / "review.csv")
-
-
-def pixel_size(cameras, points: np.ndarray) -> float:
-    """Metres per pixel at the capture: median over cameras of distance / focal length."""
-    c = np.nanmean(points.reshape(-1, 3), axis=0)
-    sizes = [np.linalg.norm(cam.rotation_matrix @ c + cam.tvec) / (0.5 * (cam.matrix[0, 0] + cam.matrix[1, 1]))
-             for cam in cameras.cameras]
-    return float(np.median(sizes))
+        rev = review_list(tracks, pts, s.calibration, hair=s.config.hair, detections=det,
+                          reprojection_px=s.config.triangulate.outlier_threshold)
+        return write_csv(rev, s.output("review"))
 
 
 def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
@@ -333,17 +335,15 @@ def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
     from .strands import build_cards, build_strands, head_center
 
     with _stage(session, labels=None) as s:
-        cfg, st = s.config, s.config.strands
+        cfg, options = s.config, s.config.strands
         pts = read_parquet(s.output("points3d"), list(POINTS3D))
-        px = pixel_size(s.calibration, pts[["x", "y", "z"]].to_numpy()) if st.smoothing > 0 else None
+        px = pixel_size(s.calibration, pts[["x", "y", "z"]].to_numpy()) if options.smoothing > 0 else None
         with tqdm(total=2, desc="strands", unit="step", disable=not progress) as bar:
-            strands, _, roots = build_strands(
-                pts, spacing=cfg.hair.stripe_spacing, method=st.method, nodes=st.nodes,
-                angle_threshold=st.angle_threshold, root_offset=st.root_offset or None, smoothing=st.smoothing,
-                pixel_size=px, densify_count=st.densify, layers=st.layers, layer_depth=st.layer_depth,
-                max_interpolated_gap=cfg.triangulate.max_interpolated_gap, return_parts=True)
+            strands, _, roots = build_strands(pts, hair=cfg.hair, options=options, pixel_size=px,
+                                              max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
+                                              return_parts=True)
             bar.update()
-            cards = build_cards(strands, head_center(roots), width=st.card_width, taper=st.card_taper)
+            cards = build_cards(strands, head_center(roots), options=options)
             bar.update()
         return {
             "strands": write_parquet(strands, s.output("strands")),
@@ -355,7 +355,7 @@ def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
 def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Path]:
     """Export the strands and cards: ``usd`` -> ``output/hair.usda`` (or ``.usdc``),
     ``gltf`` -> ``output/hair.glb``, ``csv`` -> ``output/strands.csv``."""
-    from .config import EXPORT_FORMATS
+    from .config import export_formats
     from .export import write_gltf, write_strands_csv, write_usd
     from .strands import head_center
 
@@ -363,21 +363,21 @@ def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Pa
         cfg = s.config
         formats = list(formats or cfg.export.formats)
         for f in formats:
-            if f not in EXPORT_FORMATS:
-                raise ValueError(f"formats: unknown export format {f!r} (known: {', '.join(EXPORT_FORMATS)})")
+            if f not in export_formats():
+                raise ValueError(f"formats: unknown export format {f!r} (known: {', '.join(export_formats())})")
         strands = read_parquet(s.output("strands"), list(STRANDS))
         out = {}
         for f in tqdm(formats, desc="export", unit="file", disable=not progress):
             if f == "usd":
                 cards = read_parquet(s.output("cards"), list(CARDS))
-                out["usd"] = write_usd(s.root / "output" / f"hair.{cfg.export.usd_format}", strands, cards,
+                out["usd"] = write_usd(s.output("usd"), strands, cards,
                                        fps=cfg.capture.fps)
             elif f == "gltf":
                 roots = read_parquet(s.output("roots"), list(ROOTS))
-                out["gltf"] = write_gltf(s.root / "output" / "hair.glb", strands, head_center(roots),
+                out["gltf"] = write_gltf(s.output("gltf"), strands, head_center(roots),
                                          fps=cfg.capture.fps, width=cfg.strands.card_width, taper=cfg.strands.card_taper)
             else:
-                out["csv"] = write_strands_csv(s.root / "output" / "strands.csv", strands)
+                out["csv"] = write_strands_csv(s.output("csv"), strands)
         return out
 
 
@@ -407,17 +407,16 @@ class RunReport:
 
 
 def run(session, *, progress: bool = False) -> RunReport:
-    """Run every stage in order: detect, track, triangulate, strands, export (``[export] formats``)."""
+    """Run every stage of :data:`hairlab.registry.STAGES` in order: detect, track, triangulate, review,
+    strands, export (``[export] formats``)."""
+    from .registry import STAGES
+
     t0 = time.perf_counter()
     with _stage(session, labels=True) as s:
-        outputs = {
-            "detections": run_detect(s, progress=progress),
-            "tracks2d": run_track(s, progress=progress),
-            "points3d": run_triangulate(s, progress=progress),
-        }
-        outputs["review"] = run_review(s, progress=progress)
-        outputs.update(run_strands(s, progress=progress))
-        outputs.update(run_export(s, progress=progress))
+        outputs = {}
+        for stage in STAGES:
+            written = stage.run(s, progress=progress)
+            outputs.update(written if isinstance(written, dict) else {stage.writes[0]: written})
         pts = read_parquet(outputs["points3d"], list(POINTS3D))
         measured = pts.status == "measured"
         med = float(np.nanmedian(pts.reprojection_error[measured])) if measured.any() else float("nan")

@@ -29,16 +29,17 @@ import numpy as np
 import pandas as pd
 
 from .camera import CameraGroup
+from .config import HairConfig, TriangulateConfig
 from .tables import REVIEW, conform, empty
 
 __all__ = ["review_list"]
 
 
-def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraGroup, *, spacing: float,
-                reprojection_px: float = 3.0, jump_factor: float = 4.0, min_jump_px: float = 12.0,
-                spacing_tolerance: float = 0.25, min_score: float = 1.0, detections: pd.DataFrame | None = None,
-                stripe_colors: dict[str, list[str]] | None = None) -> pd.DataFrame:
-    """Rank the 2D points most likely wrong.
+def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfig,
+                detections: pd.DataFrame | None = None,
+                reprojection_px: float = TriangulateConfig.outlier_threshold, jump_factor: float = 4.0,
+                min_jump_px: float = 12.0, spacing_tolerance: float = 0.25, min_score: float = 1.0) -> pd.DataFrame:
+    """Rank the 2D points most likely wrong: the ``review`` stage.
 
     Parameters
     ----------
@@ -47,16 +48,16 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
     points3d : pandas.DataFrame
         :data:`~hairlab.tables.POINTS3D` triangulated from them.
     cameras : CameraGroup
-    spacing : float
-        Stripe spacing (metres).
-    reprojection_px, jump_factor, min_jump_px, spacing_tolerance : float
-        The scale of each check (see the module docstring).
-    min_score : float
-        Rows scoring below this are left out.
+    hair : HairConfig
+        ``[hair]``: the stripe spacing (metres) and each stripe's dye (for the ``lost`` check).
     detections : pandas.DataFrame, optional
         :data:`~hairlab.tables.DETECTIONS`, for the ``lost`` check.
-    stripe_colors : dict, optional
-        Strand -> dye per stripe, for the ``lost`` check.
+    reprojection_px : float
+        ``[triangulate] outlier_threshold``: the scale of the reprojection check (pixels).
+    jump_factor, min_jump_px, spacing_tolerance : float
+        The scale of each other check (see the module docstring).
+    min_score : float
+        Rows scoring below this are left out.
 
     Returns
     -------
@@ -66,6 +67,7 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
     """
     if not len(tracks2d):
         return empty(REVIEW)
+    spacing, stripe_colors = hair.stripe_spacing, hair.stripe_colors
     t = tracks2d[tracks2d.camera.isin(cameras.names)].sort_values(["camera", "strand", "stripe", "frame"])
     t = t.reset_index(drop=True)
     key = ["frame", "strand", "stripe"]

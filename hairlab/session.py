@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from . import registry
 from .camera import CameraGroup
 from .config import Config, load_config
 from .checks import (MAX_LINES, camera_problems, correction_problems, first_labelled_frame, label_problems,
@@ -33,14 +34,7 @@ from .video import VideoReader
 
 __all__ = ["Session"]
 
-OUTPUTS = {
-    "detections": "detections.parquet",
-    "tracks2d": "tracks2d.parquet",
-    "points3d": "points3d.parquet",
-    "strands": "strands.parquet",
-    "roots": "roots.parquet",
-    "cards": "cards.parquet",
-}
+OUTPUTS = registry.OUTPUTS  # every file a stage writes, by name
 
 
 class Session:
@@ -76,8 +70,12 @@ class Session:
         return self.root / "output"
 
     def output(self, name: str) -> Path:
-        """Path of an output table: ``detections``, ``tracks2d``, ``points3d``, ``strands``, ``roots``, ``cards``."""
-        return self.output_dir / OUTPUTS[name]
+        """Path of an output, by its name in :data:`hairlab.registry.OUTPUTS`: ``detections``,
+        ``color_models``, ``tracks2d``, ``points3d``, ``review``, ``strands``, ``roots``, ``cards``,
+        and the exports ``usd`` (``hair.usda`` or ``.usdc``), ``gltf``, ``csv``."""
+        if name not in OUTPUTS:
+            raise ValueError(f"name: unknown output {name!r} (known: {', '.join(OUTPUTS)})")
+        return self.output_dir / OUTPUTS[name].format(usd_format=self.config.export.usd_format)
 
     def video_path(self, camera: str) -> Path:
         return self.path(self.config.capture.videos[camera])

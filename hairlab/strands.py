@@ -33,7 +33,9 @@ Example
 ...                     "z": np.tile(1.5 - 0.04 * (np.arange(J) + 1), F),
 ...                     "reprojection_error": 0.2, "n_cameras": 3, "status": "measured",
 ...                     "cameras": "cam0,cam1,cam2"})
->>> strands = build_strands(pts, spacing=0.04, nodes=9, densify_count=0)
+>>> from hairlab.config import HairConfig, StrandsConfig
+>>> hair = HairConfig(strands=["s00"], stripe_colors={"s00": ["red"] * J}, stripes_per_strand=J)
+>>> strands = build_strands(pts, hair=hair, options=StrandsConfig(nodes=9, densify=0))
 >>> strands.groupby("frame").size().tolist(), round(float(strands.z.max()), 3)
 ([9, 9, 9], 1.5)
 """
@@ -46,8 +48,9 @@ import numpy as np
 import pandas as pd
 from scipy.interpolate import CubicSpline
 
+from .config import HairConfig, StrandsConfig, TriangulateConfig
 from .tables import CARDS, POINTS3D, ROOTS, STRANDS, conform, empty
-from .triangulate import fill_gaps
+from .triangulate import fill_spline
 
 __all__ = ["clean_points", "strand_roots", "resample_strands", "neighbour_order", "densify",
            "build_strands", "build_cards", "head_center", "segment_angles"]
@@ -101,23 +104,25 @@ def _turn(a, b, c):
 # ---------------------------------------------------------------------------
 # 1. cleanup
 # ---------------------------------------------------------------------------
-def clean_points(points3d: pd.DataFrame, *, method: str = "default", angle_threshold: float = 60.0,
-                 spacing: float | None = None, max_interpolated_gap: int = 4, smoothing: float = 0.0,
-                 pixel_size: float | None = None) -> pd.DataFrame:
+def clean_points(points3d: pd.DataFrame, *, method: str = StrandsConfig.method,
+                 angle_threshold: float = StrandsConfig.angle_threshold, spacing: float | None = None,
+                 max_interpolated_gap: int = TriangulateConfig.max_interpolated_gap,
+                 smoothing: float = StrandsConfig.smoothing, pixel_size: float | None = None) -> pd.DataFrame:
     """Reject stripe points that bend their strand implausibly (§5.1, eq. 4).
 
     Parameters
     ----------
     points3d : pandas.DataFrame
         :data:`~hairlab.tables.POINTS3D` after gap filling, one row per frame x strand x stripe.
-    method : {"default", "paper"}
-        Where the angle at stripe j between segments (j-1, j) and (j, j+1) exceeds
-        `angle_threshold`, one point is rejected. ``"paper"``: stripe j + 1 (the root
-        side is the more reliable one), which takes its previous frame's cleaned
-        position (status ``"held"``). ``"default"``: stripe j if the strand is straight
-        without it (a spike), else stripe j + 1, working from the root out; it is
-        refilled by :func:`~hairlab.triangulate.fill_gaps` from its own track and its
-        neighbours (``"interpolated"`` or ``"pattern"``).
+    method : str
+        The strand cleanup (:mod:`hairlab.registry`): where the angle at stripe j between
+        segments (j-1, j) and (j, j+1) exceeds `angle_threshold`, one point is rejected.
+        ``"paper"`` (:func:`reject_paper`): stripe j + 1 (the root side is the more reliable
+        one), which takes its previous frame's cleaned position (status ``"held"``).
+        ``"default"`` (:func:`reject_default`): stripe j if the strand is straight without
+        it (a spike), else stripe j + 1, working from the root out; it is refilled by
+        :func:`~hairlab.triangulate.fill_spline` from its own track and its neighbours
+        (``"interpolated"`` or ``"pattern"``).
     angle_threshold : float
         Degrees.
     spacing : float, optional
@@ -137,8 +142,9 @@ def clean_points(points3d: pd.DataFrame, *, method: str = "default", angle_thres
         :data:`~hairlab.tables.POINTS3D`, same rows, cleaned; a ``rejected`` column
         (bool) marks the points the angle test replaced.
     """
-    if method not in ("default", "paper"):
-        raise ValueError(f"method: unknown cleanup method {method!r} (known: 'default', 'paper')")
+    from . import registry
+
+    reject = registry.method("strand_cleanup", method).load()
     if not 0 < angle_threshold <= 180:
         raise ValueError(f"angle_threshold: expected degrees in (0, 180], got {angle_threshold}")
     if smoothing < 0:
@@ -151,42 +157,8 @@ def clean_points(points3d: pd.DataFrame, *, method: str = "default", angle_thres
     F, S, J, _ = xyz.shape
     xyz = xyz.copy()
     status = status.copy()
-    rejected = np.zeros((F, S, J), bool)
-    if J >= 3:
-        if method == "paper":
-            # sequential in time: a rejected point takes the previous frame's cleaned value
-            for f in range(F):
-                for j in range(2, J):
-                    bad = segment_angles(xyz[f, :, j - 2:j + 1])[:, 0] > angle_threshold
-                    if f > 0 and bad.any():
-                        xyz[f, bad, j] = xyz[f - 1, bad, j]
-                        status[f, bad, j] = "held"
-                        rejected[f, bad, j] = True
-        else:
-            X = xyz.copy()
-            for k in range(1, J - 1):  # the angle at stripe k, root side first
-                bad = _turn(X[:, :, k - 1], X[:, :, k], X[:, :, k + 1]) > angle_threshold
-                # blame k if the strand is straight again without it, else k + 1 (a spike at k
-                # bends both angles next to it; a wrong k + 1 leaves the chain bent without k)
-                before = _turn(X[:, :, k - 2], X[:, :, k - 1], X[:, :, k + 1]) if k >= 2 else np.zeros(bad.shape)
-                after = (_turn(X[:, :, k - 1], X[:, :, k + 1], X[:, :, k + 2]) if k + 2 < J
-                         else np.zeros(bad.shape))
-                k_is_wrong = (np.nan_to_num(before) <= angle_threshold) & (np.nan_to_num(after) <= angle_threshold)
-                for idx, sel in ((k, bad & k_is_wrong), (k + 1, bad & ~k_is_wrong)):
-                    rejected[:, :, idx] |= sel
-                    X[:, :, idx][sel] = np.nan  # a rejected point judges nothing further out
-            if rejected.any():
-                holed = df.copy()
-                flat = rejected.reshape(-1)
-                holed.loc[flat, ["x", "y", "z"]] = np.nan
-                # the refill treats every non-measured point as a hole; keep earlier fills as data
-                holed.loc[~flat & holed.status.isin(["interpolated", "pattern", "held"]), "status"] = "measured"
-                holed.loc[flat, "status"] = "missing"
-                refilled = fill_gaps(holed, method="spline", max_interpolated_gap=max_interpolated_gap,
-                                     spacing=spacing).sort_values(["frame", "strand", "stripe"])
-                new = refilled[["x", "y", "z"]].to_numpy().reshape(F, S, J, 3)
-                xyz[rejected] = new[rejected]
-                status[rejected] = refilled.status.to_numpy(dtype=object).reshape(F, S, J)[rejected]
+    rejected = reject(xyz, status, df, angle_threshold=angle_threshold, spacing=spacing,
+                      max_interpolated_gap=max_interpolated_gap)
     if smoothing > 0 and F > 1:
         from scipy.ndimage import gaussian_filter1d
 
@@ -208,6 +180,68 @@ def clean_points(points3d: pd.DataFrame, *, method: str = "default", angle_thres
     out["status"] = status.reshape(-1)
     out["rejected"] = rejected.reshape(-1)
     return conform(out, POINTS3D)
+
+
+def reject_paper(xyz: np.ndarray, status: np.ndarray, df: pd.DataFrame, *, angle_threshold: float,
+                 spacing: float | None, max_interpolated_gap: int) -> np.ndarray:
+    """``[strands] method = "paper"`` (§5.1): stripe j + 1 of a bend over `angle_threshold` takes its
+    previous frame's cleaned position (``"held"``).
+
+    `xyz` (F, S, J, 3) and `status` (F, S, J) are changed in place; returns the (F, S, J) bool
+    array of the points replaced. The signature of every strand cleanup (:mod:`hairlab.registry`).
+    """
+    F, S, J, _ = xyz.shape
+    rejected = np.zeros((F, S, J), bool)
+    if J < 3:
+        return rejected
+    # sequential in time: a rejected point takes the previous frame's cleaned value
+    for f in range(F):
+        for j in range(2, J):
+            bad = segment_angles(xyz[f, :, j - 2:j + 1])[:, 0] > angle_threshold
+            if f > 0 and bad.any():
+                xyz[f, bad, j] = xyz[f - 1, bad, j]
+                status[f, bad, j] = "held"
+                rejected[f, bad, j] = True
+    return rejected
+
+
+def reject_default(xyz: np.ndarray, status: np.ndarray, df: pd.DataFrame, *, angle_threshold: float,
+                   spacing: float | None, max_interpolated_gap: int) -> np.ndarray:
+    """``[strands] method = "default"``: of a bend over `angle_threshold`, the spike (stripe j, if
+    the strand is straight without it) or else stripe j + 1 is rejected, root side first, and
+    refilled from its own track and its neighbours (:func:`~hairlab.triangulate.fill_spline`).
+
+    In place like :func:`reject_paper`; `df` is the points' table (frame, strand, stripe order).
+    """
+    F, S, J, _ = xyz.shape
+    rejected = np.zeros((F, S, J), bool)
+    if J < 3:
+        return rejected
+    X = xyz.copy()
+    for k in range(1, J - 1):  # the angle at stripe k, root side first
+        bad = _turn(X[:, :, k - 1], X[:, :, k], X[:, :, k + 1]) > angle_threshold
+        # blame k if the strand is straight again without it, else k + 1 (a spike at k
+        # bends both angles next to it; a wrong k + 1 leaves the chain bent without k)
+        before = _turn(X[:, :, k - 2], X[:, :, k - 1], X[:, :, k + 1]) if k >= 2 else np.zeros(bad.shape)
+        after = (_turn(X[:, :, k - 1], X[:, :, k + 1], X[:, :, k + 2]) if k + 2 < J
+                 else np.zeros(bad.shape))
+        k_is_wrong = (np.nan_to_num(before) <= angle_threshold) & (np.nan_to_num(after) <= angle_threshold)
+        for idx, sel in ((k, bad & k_is_wrong), (k + 1, bad & ~k_is_wrong)):
+            rejected[:, :, idx] |= sel
+            X[:, :, idx][sel] = np.nan  # a rejected point judges nothing further out
+    if rejected.any():
+        holed = df.copy()
+        flat = rejected.reshape(-1)
+        holed.loc[flat, ["x", "y", "z"]] = np.nan
+        # the refill treats every non-measured point as a hole; keep earlier fills as data
+        holed.loc[~flat & holed.status.isin(["interpolated", "pattern", "held"]), "status"] = "measured"
+        holed.loc[flat, "status"] = "missing"
+        refilled = fill_spline(holed, max_interpolated_gap=max_interpolated_gap,
+                               spacing=spacing).sort_values(["frame", "strand", "stripe"])
+        new = refilled[["x", "y", "z"]].to_numpy().reshape(F, S, J, 3)
+        xyz[rejected] = new[rejected]
+        status[rejected] = refilled.status.to_numpy(dtype=object).reshape(F, S, J)[rejected]
+    return rejected
 
 
 # ---------------------------------------------------------------------------
@@ -372,7 +406,7 @@ def _eval_pairs(spline, s, i, w, offset):
 
 
 def resample_strands(points3d: pd.DataFrame, roots: pd.DataFrame, *, spacing: float, root_offset: float,
-                     nodes: int = 16, fix_spacing: bool = True) -> pd.DataFrame:
+                     nodes: int = StrandsConfig.nodes, fix_spacing: bool = True) -> pd.DataFrame:
     """Captured strands: root + stripes, spacing fixed, spline-resampled into `nodes` points.
 
     Parameters
@@ -477,8 +511,8 @@ def neighbour_order(roots: pd.DataFrame) -> tuple[list[str], list[tuple[str, str
     return order, pairs
 
 
-def densify(strands: pd.DataFrame, roots: pd.DataFrame, *, count: int = 1, layers: int = 0,
-            layer_depth: float = 0.01) -> pd.DataFrame:
+def densify(strands: pd.DataFrame, roots: pd.DataFrame, *, count: int = StrandsConfig.densify,
+            layers: int = StrandsConfig.layers, layer_depth: float = StrandsConfig.layer_depth) -> pd.DataFrame:
     """Add densified strands between neighbours (eq. 6) and interior layers (eq. 7).
 
     Parameters
@@ -559,28 +593,28 @@ def _head_motion(roots: pd.DataFrame, frames: np.ndarray):
 # ---------------------------------------------------------------------------
 # all of it
 # ---------------------------------------------------------------------------
-def build_strands(points3d: pd.DataFrame, *, spacing: float, method: str = "default", nodes: int = 16,
-                  angle_threshold: float = 60.0, root_offset: float | None = None, smoothing: float = 0.0,
-                  pixel_size: float | None = None, densify_count: int = 1, layers: int = 0,
-                  layer_depth: float = 0.01, max_interpolated_gap: int = 4,
-                  return_parts: bool = False):
-    """Filled 3D points -> captured, densified and interior strands.
+def build_strands(points3d: pd.DataFrame, *, hair: HairConfig, options: StrandsConfig = StrandsConfig(),
+                  max_interpolated_gap: int = TriangulateConfig.max_interpolated_gap,
+                  pixel_size: float | None = None, return_parts: bool = False):
+    """Filled 3D points -> captured, densified and interior strands: the ``strands`` stage (with :func:`build_cards`).
 
     Parameters
     ----------
     points3d : pandas.DataFrame
         Filled :data:`~hairlab.tables.POINTS3D`.
-    spacing : float
-        Stripe spacing (metres).
-    method : {"default", "paper"}
-        ``"paper"``: the angle test puts back the previous frame, the root stays still.
-        ``"default"``: rejected points are refilled, the root follows the head.
-    nodes, angle_threshold, smoothing, pixel_size, max_interpolated_gap
-        See :func:`clean_points` and :func:`resample_strands`.
-    root_offset : float, optional
-        Root to stripe 0 (metres); default one `spacing`.
-    densify_count, layers, layer_depth
-        See :func:`densify`.
+    hair : HairConfig
+        ``[hair]``: its ``stripe_spacing`` (metres).
+    options : StrandsConfig
+        ``[strands]``: the cleanup ``method`` (``"default"``: rejected points are refilled,
+        the root follows the head; ``"paper"``: the angle test puts back the previous frame,
+        the root stays still), ``nodes``, ``angle_threshold``, ``smoothing`` (see
+        :func:`clean_points`, :func:`resample_strands`), ``root_offset`` (0: one stripe
+        spacing), ``densify``, ``layers``, ``layer_depth`` (see :func:`densify`).
+    max_interpolated_gap : int
+        ``[triangulate] max_interpolated_gap``, for the refill of rejected points.
+    pixel_size : float, optional
+        Metres per pixel at the capture (:func:`hairlab.geometry.pixel_size`); needed when
+        ``options.smoothing`` > 0.
     return_parts : bool
         Also return the cleaned points and the roots.
 
@@ -591,12 +625,17 @@ def build_strands(points3d: pd.DataFrame, *, spacing: float, method: str = "defa
     cleaned, roots : pandas.DataFrame
         Only with `return_parts`.
     """
-    root_offset = spacing if root_offset is None else root_offset
-    cleaned = clean_points(points3d, method=method, angle_threshold=angle_threshold, spacing=spacing,
-                           max_interpolated_gap=max_interpolated_gap, smoothing=smoothing, pixel_size=pixel_size)
-    roots = strand_roots(cleaned, root_offset=root_offset, follow_head=(method == "default"))
-    captured = resample_strands(cleaned, roots, spacing=spacing, root_offset=root_offset, nodes=nodes)
-    out = densify(captured, roots, count=densify_count, layers=layers, layer_depth=layer_depth)
+    from . import registry
+
+    spacing = hair.stripe_spacing
+    root_offset = options.root_offset or spacing
+    cleaned = clean_points(points3d, method=options.method, angle_threshold=options.angle_threshold, spacing=spacing,
+                           max_interpolated_gap=max_interpolated_gap, smoothing=options.smoothing,
+                           pixel_size=pixel_size)
+    follow_head = registry.method("strand_cleanup", options.method).flag("follow_head")
+    roots = strand_roots(cleaned, root_offset=root_offset, follow_head=follow_head)
+    captured = resample_strands(cleaned, roots, spacing=spacing, root_offset=root_offset, nodes=options.nodes)
+    out = densify(captured, roots, count=options.densify, layers=options.layers, layer_depth=options.layer_depth)
     return (out, cleaned, roots) if return_parts else out
 
 
@@ -633,7 +672,7 @@ def card_frames(strands: pd.DataFrame, centers: np.ndarray):
     return frames, names, xyz, np.stack([side, T, n], axis=-1)
 
 
-def build_cards(strands: pd.DataFrame, centers: np.ndarray, *, width: float = 0.02, taper: float = 0.5) -> pd.DataFrame:
+def build_cards(strands: pd.DataFrame, centers: np.ndarray, *, options: StrandsConfig = StrandsConfig()) -> pd.DataFrame:
     """Hair cards: a strip of quads per strand, two vertices per node.
 
     Parameters
@@ -641,11 +680,10 @@ def build_cards(strands: pd.DataFrame, centers: np.ndarray, *, width: float = 0.
     strands : pandas.DataFrame
         :data:`~hairlab.tables.STRANDS`.
     centers : (F, 3) array
-        Head centre per frame; cards face away from it.
-    width : float
-        Card width at the root (metres).
-    taper : float
-        Width at the tip as a fraction of the root width.
+        Head centre per frame (:func:`head_center`); cards face away from it.
+    options : StrandsConfig
+        ``[strands]``: ``card_width`` at the root (metres) and ``card_taper``, the width at
+        the tip as a fraction of the root width.
 
     Returns
     -------
@@ -653,6 +691,7 @@ def build_cards(strands: pd.DataFrame, centers: np.ndarray, *, width: float = 0.
         :data:`~hairlab.tables.CARDS`: vertex ``2 k`` / ``2 k + 1`` is node k's left / right
         edge, driven by joint k; u is 0 / 1 across, v is 0 at the root and 1 at the tip.
     """
+    width, taper = options.card_width, options.card_taper
     if width <= 0 or not 0 < taper <= 1:
         raise ValueError(f"width, taper: expected width > 0 and taper in (0, 1], got {width}, {taper}")
     if not len(strands):

@@ -11,7 +11,9 @@ Example
 ...                     "area": 50, "color": "red"})
 >>> lab = pd.DataFrame({"camera": ["c"], "frame": [0], "strand": ["s00"], "stripe": [0],
 ...                     "x": [11.0], "y": [5.5]})
->>> t = track(det, lab, stripe_colors={"s00": ["red"]}, n_frames=2)
+>>> from hairlab.config import HairConfig, TrackConfig
+>>> hair = HairConfig(strands=["s00"], stripe_colors={"s00": ["red"]}, stripes_per_strand=1)
+>>> t = track(det, lab, hair=hair, n_frames=2, options=TrackConfig(method="nearest"))
 >>> t[["frame", "x", "y", "status"]].values.tolist()
 [[0, 10.0, 5.0, 'labelled'], [1, 12.0, 6.0, 'tracked']]
 """
@@ -26,13 +28,14 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 
 from ._first_frame import SUPPORT_PX, discover_strands, min_distance, place_single_labels
+from .config import HairConfig, LabelsConfig, TrackConfig, TriangulateConfig
 from .tables import DETECTIONS, LABELS, TRACKS2D, conform, empty
 
 __all__ = ["snap_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker", "make_tracker"]
 
 
 def snap_labels(labels: pd.DataFrame, detections: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
-                tolerance: float = 12.0) -> pd.DataFrame:
+                tolerance: float = LabelsConfig.snap_tolerance) -> pd.DataFrame:
     """Snap the user's clicks to detected stripe centroids.
 
     Each click moves to a detection of the stripe's dye in the same camera and
@@ -84,7 +87,7 @@ def snap_labels(labels: pd.DataFrame, detections: pd.DataFrame, *, stripe_colors
 
 
 def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: int,
-                  max_distance: float = 30.0, corrections: pd.DataFrame | None = None) -> pd.DataFrame:
+                  max_distance: float = TrackConfig.max_distance, corrections: pd.DataFrame | None = None) -> pd.DataFrame:
     """The paper's tracker: each point takes the nearest detection of the next frame.
 
     A point with no detection within `max_distance` pixels of its last known
@@ -383,8 +386,9 @@ def _chain_swaps(X, Xp, good, dye, chain_prev, chain_next, spacing, radius_facto
 
 
 def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, points: pd.MultiIndex,
-                    stripe_colors: dict[str, list[str]], n_frames: int, gate: float = 0.02,
-                    refine_gate: float = 0.008, threshold: float = 3.0, spacing: float | None = None,
+                    stripe_colors: dict[str, list[str]], n_frames: int, gate: float = TrackConfig.gate,
+                    refine_gate: float = TrackConfig.refine_gate,
+                    threshold: float = TriangulateConfig.outlier_threshold, spacing: float | None = None,
                     corrections: pd.DataFrame | None = None, progress: bool = False) -> pd.DataFrame:
     """Track every point in 3D and name it in every camera (:class:`MultiviewTracker`).
 
@@ -469,7 +473,8 @@ class MultiviewTracker:
     """
 
     def __init__(self, detections, seeds, cameras, *, points: pd.MultiIndex, stripe_colors, n_frames: int,
-                 gate: float = 0.02, refine_gate: float = 0.008, threshold: float = 3.0,
+                 gate: float = TrackConfig.gate, refine_gate: float = TrackConfig.refine_gate,
+                 threshold: float = TriangulateConfig.outlier_threshold,
                  spacing: float | None = None, corrections: pd.DataFrame | None = None,
                  chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1):
         from .triangulate import tracks_to_array, triangulate_points
@@ -811,28 +816,55 @@ def _seeds(labels, detections, stripe_colors, snap_tolerance):
     return seeds.sort_values("frame").drop_duplicates(["camera", "strand", "stripe"], keep="first")
 
 
-def make_tracker(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
-                 n_frames: int, cameras, snap_tolerance: float = 12.0, gate: float = 0.02,
-                 refine_gate: float = 0.008, spacing: float | None = None,
+def _points(hair: HairConfig) -> pd.MultiIndex:
+    """(strand, stripe) of every point, strands in their order round the head."""
+    colors = hair.stripe_colors
+    return pd.MultiIndex.from_tuples([(s, j) for s in colors for j in range(len(colors[s]))],
+                                     names=["strand", "stripe"])
+
+
+def make_tracker(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n_frames: int, cameras,
+                 options: TrackConfig = TrackConfig(), snap_tolerance: float = LabelsConfig.snap_tolerance,
+                 outlier_threshold: float = TriangulateConfig.outlier_threshold,
                  corrections: pd.DataFrame | None = None) -> "MultiviewTracker":
     """A :class:`MultiviewTracker` for these inputs (labels snapped), not yet run.
 
-    The napari plugin keeps one, runs it once, and applies each correction with
-    :meth:`MultiviewTracker.correct`, which retracks only the frames it changes.
+    The arguments are those of :func:`track`. The napari plugin keeps one, runs it
+    once, and applies each correction with :meth:`MultiviewTracker.set_corrections`,
+    which retracks only the frames it changes.
     """
-    points = pd.MultiIndex.from_tuples(
-        [(s, j) for s in stripe_colors for j in range(len(stripe_colors[s]))], names=["strand", "stripe"])
-    return MultiviewTracker(detections, _seeds(labels, detections, stripe_colors, snap_tolerance), cameras,
-                            points=points, stripe_colors=stripe_colors, n_frames=n_frames, gate=gate,
-                            refine_gate=refine_gate, spacing=spacing, corrections=corrections)
+    seeds = _seeds(labels, detections, hair.stripe_colors, snap_tolerance)
+    return _multiview(detections, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
+                      outlier_threshold=outlier_threshold, corrections=corrections)
 
 
-def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
-          n_frames: int, method: str = "nearest", snap_tolerance: float = 12.0,
-          max_distance: float = 30.0, cameras=None, gate: float = 0.02, refine_gate: float = 0.008,
-          spacing: float | None = None, corrections: pd.DataFrame | None = None,
-          progress: bool = False) -> pd.DataFrame:
-    """Name and track stripe points in every camera.
+def _multiview(detections, seeds, *, hair, n_frames, cameras, options, outlier_threshold, corrections):
+    return MultiviewTracker(detections, seeds, cameras, points=_points(hair), stripe_colors=hair.stripe_colors,
+                            n_frames=n_frames, gate=options.gate, refine_gate=options.refine_gate,
+                            threshold=outlier_threshold, spacing=hair.stripe_spacing, corrections=corrections)
+
+
+def _multiview_tracker(detections, seeds, *, hair, n_frames, cameras, options, outlier_threshold, corrections,
+                       progress):
+    """The ``"multiview"`` tracker (registered in :mod:`hairlab.registry`): :class:`MultiviewTracker`, run."""
+    trk = _multiview(detections, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
+                     outlier_threshold=outlier_threshold, corrections=corrections)
+    trk.run(progress=progress)
+    return trk.tracks()
+
+
+def _nearest_tracker(detections, seeds, *, hair, n_frames, cameras, options, outlier_threshold, corrections,
+                     progress):
+    """The ``"nearest"`` tracker (registered in :mod:`hairlab.registry`): :func:`track_nearest`."""
+    return track_nearest(detections, seeds, n_frames=n_frames, max_distance=options.max_distance,
+                         corrections=corrections)
+
+
+def track(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n_frames: int, cameras=None,
+          options: TrackConfig = TrackConfig(), snap_tolerance: float = LabelsConfig.snap_tolerance,
+          outlier_threshold: float = TriangulateConfig.outlier_threshold,
+          corrections: pd.DataFrame | None = None, progress: bool = False) -> pd.DataFrame:
+    """Name and track stripe points in every camera: the ``track`` stage.
 
     Parameters
     ----------
@@ -840,41 +872,37 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, stripe_colors: dict
         :data:`~hairlab.tables.DETECTIONS`.
     labels : pandas.DataFrame
         The user's clicks, :data:`~hairlab.tables.LABELS`.
-    stripe_colors : dict
-        Strand -> dye per stripe, strands in their order round the head (``hair.strands``; the
-        multi-view tracker finds a strand nobody labelled between its neighbours in this order).
+    hair : HairConfig
+        ``[hair]``: the strands in their order round the head (the multi-view tracker finds a
+        strand nobody labelled between its neighbours in this order), their dyes and spacing.
     n_frames : int
         Frames per video.
-    method : {"multiview", "nearest"}
-        ``"multiview"``: 3D prediction, one-to-one matching by dye in every camera
-        (:class:`MultiviewTracker`, needs `cameras`); ``"nearest"``: the paper's tracker.
-    snap_tolerance, max_distance : float
-        Pixels; see :func:`snap_labels` and :func:`track_nearest`.
     cameras : CameraGroup, optional
-        Calibration, for ``"multiview"``.
-    gate, refine_gate : float
-        Metres; see :class:`MultiviewTracker`.
-    spacing : float, optional
-        Stripe spacing (metres), for the chain checks of ``"multiview"``.
+        Calibration; needed by ``"multiview"``.
+    options : TrackConfig
+        ``[track]``: the method (``"multiview"``: 3D prediction, one-to-one matching by dye in
+        every camera, :class:`MultiviewTracker`; ``"nearest"``: the paper's tracker,
+        :func:`track_nearest`; or one registered in :mod:`hairlab.registry`) and its gates.
+    snap_tolerance : float
+        ``[labels] snap_tolerance``: pixels, see :func:`snap_labels`.
+    outlier_threshold : float
+        ``[triangulate] outlier_threshold``: pixels, the multi-view tracker's own triangulation.
     corrections : pandas.DataFrame, optional
         :data:`~hairlab.tables.CORRECTIONS`; each holds at its frame (status
         ``"corrected"``) and tracking continues from it.
+    progress : bool
+        Show a tqdm bar.
 
     Returns
     -------
     pandas.DataFrame
         :data:`~hairlab.tables.TRACKS2D`.
     """
-    if method not in ("multiview", "nearest"):
-        raise ValueError(f"method: unknown tracking method {method!r} (known: 'multiview', 'nearest')")
-    if method == "nearest":
-        seeds = _seeds(labels, detections, stripe_colors, snap_tolerance)
-        return track_nearest(detections, seeds, n_frames=n_frames, max_distance=max_distance,
-                             corrections=corrections)
-    if cameras is None:
-        raise ValueError("cameras: method 'multiview' needs the calibrated cameras")
-    trk = make_tracker(detections, labels, stripe_colors=stripe_colors, n_frames=n_frames, cameras=cameras,
-                       snap_tolerance=snap_tolerance, gate=gate, refine_gate=refine_gate, spacing=spacing,
-                       corrections=corrections)
-    trk.run(progress=progress)
-    return trk.tracks()
+    from . import registry
+
+    tracker = registry.method("tracker", options.method)
+    if tracker.flag("needs_cameras") and cameras is None:
+        raise ValueError(f"cameras: method {options.method!r} needs the calibrated cameras")
+    seeds = _seeds(labels, detections, hair.stripe_colors, snap_tolerance)
+    return tracker.load()(detections, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
+                          outlier_threshold=outlier_threshold, corrections=corrections, progress=progress)

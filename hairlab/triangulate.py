@@ -1,9 +1,13 @@
 """Named 2D tracks to 3D points, and filling frames a point was not measured in.
 
-``triangulate_tracks`` runs linear N-view DLT (on undistorted coordinates)
-over every camera that holds the point in that frame; ``fill_gaps`` with
-``method="paper"`` interpolates gaps shorter than 5 frames linearly and holds
-the last value over longer ones (§4.4).
+:func:`triangulate` is the stage: :func:`triangulate_tracks` triangulates each
+frame x strand x stripe with the ``[triangulate] method`` (by default ``"robust"``:
+N-view DLT on undistorted coordinates, views reprojecting beyond
+``outlier_threshold`` rejected, then refined; ``"dlt"`` and the paper's
+``"parallel"`` stereo are the others), then :func:`fill_gaps` fills the frames a
+point was not measured in with the ``fill`` method (by default ``"spline"``:
+Hermite curves over short gaps, the neighbours' motion over long ones; the
+paper's ``"paper"``: linear under 5 frames, then hold, §4.4).
 
 Example
 -------
@@ -23,9 +27,11 @@ import numpy as np
 import pandas as pd
 
 from .camera import CameraGroup
+from .config import HairConfig, TriangulateConfig
 from .tables import POINTS3D, conform, empty
 
-__all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "fill_gaps"]
+__all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "triangulate", "fill_gaps", "fill_spline",
+           "fill_paper", "triangulate_robust", "triangulate_dlt", "triangulate_stereo"]
 
 
 def tracks_to_array(tracks2d: pd.DataFrame, cameras: list[str], points: pd.MultiIndex,
@@ -59,7 +65,8 @@ def tracks_to_array(tracks2d: pd.DataFrame, cameras: list[str], points: pd.Multi
     return out
 
 
-def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bool = True, threshold: float = 3.0,
+def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bool = True,
+                       threshold: float = TriangulateConfig.outlier_threshold,
                        refine: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """N-view triangulation, robust to wrong views, vectorised over all points.
 
@@ -119,9 +126,8 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
     return X, used
 
 
-def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, strands: list[str],
-                       stripes_per_strand: int, n_frames: int, method: str = "dlt",
-                       stereo_pair: tuple[str, str] | None = None, threshold: float = 3.0) -> pd.DataFrame:
+def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfig, n_frames: int,
+                       options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
     """Triangulate every frame x strand x stripe seen by at least two cameras.
 
     Parameters
@@ -130,17 +136,15 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, strands:
         :data:`~hairlab.tables.TRACKS2D`; rows with NaN x, y (lost) and ``predicted`` rows are ignored.
     cameras : CameraGroup
         Calibrated cameras; rows of cameras it lacks are ignored.
-    strands : list of str
-    stripes_per_strand : int
+    hair : HairConfig
+        ``[hair]``: the strands and their stripes.
     n_frames : int
-    method : {"robust", "dlt", "parallel"}
-        ``"robust"``: DLT, outlier views rejected, then refined (:func:`triangulate_points`);
-        ``"dlt"``: linear N-view triangulation over every camera holding the point;
-        ``"parallel"``: the paper's parallel stereo (eq. 2) on the rectified `stereo_pair`.
-    stereo_pair : (str, str), optional
-        The cameras of ``"parallel"`` (default: the first two).
-    threshold : float
-        Outlier-view threshold of ``"robust"`` (pixels).
+    options : TriangulateConfig
+        ``[triangulate]``: the method (``"robust"``: DLT, outlier views farther than
+        ``outlier_threshold`` rejected, then refined, :func:`triangulate_points`; ``"dlt"``:
+        linear N-view triangulation over every camera holding the point; ``"parallel"``:
+        the paper's parallel stereo, eq. 2, on the rectified ``stereo_pair``, default the
+        first two cameras; or one registered in :mod:`hairlab.registry`).
 
     Returns
     -------
@@ -150,29 +154,15 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, strands:
         ``reprojection_error`` is the mean pixel distance over the cameras used, ``n_cameras``
         their number and ``cameras`` their names (comma-separated).
     """
-    if method not in ("robust", "dlt", "parallel"):
-        raise ValueError(f"method: unknown triangulation method {method!r} (known: 'robust', 'dlt', 'parallel')")
-    points = pd.MultiIndex.from_product([strands, range(stripes_per_strand)], names=["strand", "stripe"])
+    from . import registry
+
+    triangulator = registry.method("triangulator", options.method).load()
+    points = pd.MultiIndex.from_product([hair.strands, range(hair.stripes_per_strand)], names=["strand", "stripe"])
     M = len(points)
     if n_frames <= 0 or M == 0:
         return empty(POINTS3D)
-    if method == "parallel":
-        from .calibration import rectify_stereo, triangulate_parallel
-
-        pair = list(stereo_pair or cameras.names[:2])
-        if len(pair) != 2 or any(p not in cameras.names for p in pair):
-            raise ValueError(f"stereo_pair: expected two calibrated cameras, got {pair}")
-        cameras = cameras.subset(pair)
-        obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
-        X = triangulate_parallel(obs[0], obs[1], rectify_stereo(cameras.cameras[0], cameras.cameras[1]))
-        used = np.isfinite(obs).all(axis=-1)
-    elif method == "dlt":
-        obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
-        X = cameras.triangulate(obs)
-        used = np.isfinite(obs).all(axis=-1)
-    else:
-        obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
-        X, used = triangulate_points(cameras, obs, robust=True, threshold=threshold)
+    obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
+    X, used = triangulator(obs, cameras, options)
     err = cameras.reprojection_errors(X, obs)  # (C, N), NaN where not observed
     n_cam = used.sum(axis=0)
     seen = np.isfinite(err) & used
@@ -193,6 +183,47 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, strands:
     return conform(df, POINTS3D)
 
 
+# -- the triangulators (registered in hairlab.registry): (C, N, 2) observations -> X (N, 3), used (C, N)
+def triangulate_robust(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):
+    """``"robust"``: :func:`triangulate_points` with outlier views rejected beyond ``outlier_threshold``."""
+    return triangulate_points(cameras, obs, robust=True, threshold=options.outlier_threshold)
+
+
+def triangulate_dlt(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):
+    """``"dlt"``: linear N-view triangulation over every camera holding the point."""
+    return cameras.triangulate(obs), np.isfinite(obs).all(axis=-1)
+
+
+def triangulate_stereo(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):
+    """``"parallel"``: the paper's parallel stereo (eq. 2) on the rectified ``stereo_pair``."""
+    from .calibration import rectify_stereo, triangulate_parallel
+
+    pair = list(options.stereo_pair or cameras.names[:2])
+    if len(pair) != 2 or any(p not in cameras.names for p in pair):
+        raise ValueError(f"stereo_pair: expected two calibrated cameras, got {pair}")
+    a, b = (cameras.names.index(p) for p in pair)
+    X = triangulate_parallel(obs[a], obs[b], rectify_stereo(cameras.cameras[a], cameras.cameras[b]))
+    used = np.zeros(obs.shape[:2], bool)
+    used[[a, b]] = np.isfinite(obs[[a, b]]).all(axis=-1)
+    return X, used
+
+
+def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfig, n_frames: int,
+                options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
+    """The ``triangulate`` stage: :func:`triangulate_tracks`, then :func:`fill_gaps`.
+
+    Parameters are those of :func:`triangulate_tracks`; ``options.fill`` and
+    ``options.max_interpolated_gap`` choose the filling.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`~hairlab.tables.POINTS3D`, filled.
+    """
+    pts = triangulate_tracks(tracks2d, cameras, hair=hair, n_frames=n_frames, options=options)
+    return fill_gaps(pts, hair=hair, options=options)
+
+
 def _camera_lists(used: np.ndarray, names: list[str]) -> np.ndarray:
     """(C, N) bool -> (N,) comma-separated camera names, through the few distinct combinations."""
     if not used.size:
@@ -203,39 +234,56 @@ def _camera_lists(used: np.ndarray, names: list[str]) -> np.ndarray:
     return labels[inv]
 
 
-def fill_gaps(points3d: pd.DataFrame, *, method: str = "spline", max_interpolated_gap: int = 4,
-              spacing: float | None = None) -> pd.DataFrame:
+def fill_gaps(points3d: pd.DataFrame, *, hair: HairConfig | None = None,
+              options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
     """Fill frames in which a point was not measured, flagging how each was filled.
 
     Parameters
     ----------
     points3d : pandas.DataFrame
         :data:`~hairlab.tables.POINTS3D`, one row per frame x strand x stripe.
-    method : {"spline", "paper"}
-        ``"paper"`` (§4.4): a gap of at most `max_interpolated_gap` frames between two
-        measurements is interpolated linearly (status ``"interpolated"``); a longer gap,
-        or one at either end, holds the nearest measured value (``"held"``).
-        ``"spline"`` (default): a short gap is bridged by a cubic (Hermite) curve that
-        matches the position and velocity of the measurements on either side
-        (``"interpolated"``); a long or end gap follows the motion of the point's
-        neighbours, the adjacent stripes of its strand and the same stripe of the two
-        nearest strands (``"pattern"``): from each side of the gap the point moves as
-        its known neighbours moved since that side, and the two estimates are blended
-        across the gap; where no neighbour is known, the nearest value is held
-        (``"held"``). A point never measured stays ``"missing"``.
-    max_interpolated_gap : int
-        The longest gap (frames) interpolated in time; the paper's "under 5 frames".
-    spacing : float, optional
-        Stripe spacing (metres). With ``"spline"``, a pattern-filled stripe is put back
-        at this distance from its root-side neighbour, as the strand holds it.
+    hair : HairConfig, optional
+        ``[hair]``: with ``"spline"``, a pattern-filled stripe is put back at
+        ``stripe_spacing`` from its root-side neighbour, as the strand holds it.
+    options : TriangulateConfig
+        ``[triangulate]``: ``fill`` (:func:`fill_spline`, :func:`fill_paper` or one registered
+        in :mod:`hairlab.registry`) and ``max_interpolated_gap``.
 
     Returns
     -------
     pandas.DataFrame
         The same rows, filled; measured rows are unchanged.
     """
-    if method not in ("spline", "paper"):
-        raise ValueError(f"method: unknown fill method {method!r} (known: 'spline', 'paper')")
+    from . import registry
+
+    fill = registry.method("fill", options.fill).load()
+    return fill(points3d, max_interpolated_gap=options.max_interpolated_gap,
+                spacing=hair.stripe_spacing if hair is not None else None)
+
+
+def fill_paper(points3d: pd.DataFrame, *, max_interpolated_gap: int = TriangulateConfig.max_interpolated_gap,
+               spacing: float | None = None) -> pd.DataFrame:
+    """``fill = "paper"`` (§4.4): a gap of at most `max_interpolated_gap` frames between two
+    measurements is interpolated linearly (status ``"interpolated"``); a longer gap, or one
+    at either end, holds the nearest measured value (``"held"``). `spacing` is not used."""
+    return _fill(points3d, hermite=False, pattern=False, max_interpolated_gap=max_interpolated_gap, spacing=spacing)
+
+
+def fill_spline(points3d: pd.DataFrame, *, max_interpolated_gap: int = TriangulateConfig.max_interpolated_gap,
+                spacing: float | None = None) -> pd.DataFrame:
+    """``fill = "spline"``: a gap of at most `max_interpolated_gap` frames is bridged by a cubic
+    (Hermite) curve that matches the position and velocity of the measurements on either side
+    (``"interpolated"``); a long or end gap follows the motion of the point's neighbours, the
+    adjacent stripes of its strand and the same stripe of the two nearest strands
+    (``"pattern"``): from each side of the gap the point moves as its known neighbours moved
+    since that side, and the two estimates are blended across the gap, each stripe put back
+    at `spacing` (metres) from its root-side neighbour; where no neighbour is known, the
+    nearest value is held (``"held"``). A point never measured stays ``"missing"``."""
+    return _fill(points3d, hermite=True, pattern=True, max_interpolated_gap=max_interpolated_gap, spacing=spacing)
+
+
+def _fill(points3d, *, hermite: bool, pattern: bool, max_interpolated_gap: int, spacing) -> pd.DataFrame:
+    """The filling both methods share: short gaps in time (linear or Hermite), long ones by the pattern or held."""
     if max_interpolated_gap < 0:
         raise ValueError(f"max_interpolated_gap: expected >= 0, got {max_interpolated_gap}")
     if not len(points3d):
@@ -259,13 +307,13 @@ def fill_gaps(points3d: pd.DataFrame, *, method: str = "spline", max_interpolate
     cols = np.broadcast_to(np.arange(M), (F, M))
     pv, nv = xyz[np.clip(prev, 0, F - 1), cols], xyz[np.clip(nxt, 0, F - 1), cols]
     t = ((np.arange(F)[:, None] - prev) / np.maximum(nxt - prev, 1))[..., None]
-    if method == "paper":
-        out[short] = (pv + (nv - pv) * t)[short]
-    else:
+    if hermite:
         out[short] = _hermite(xyz, valid, prev, nxt, t)[short]
+    else:
+        out[short] = (pv + (nv - pv) * t)[short]
     status[short] = "interpolated"
     todo = ~valid & ~short & ((prev >= 0) | (nxt < F))
-    if method == "spline" and todo.any():
+    if pattern and todo.any():
         strands = df.strand.to_numpy()[:M]
         stripes = df.stripe.to_numpy()[:M]
         filled = _pattern_fill(out, todo, strands, stripes, spacing)

@@ -2,6 +2,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from hairlab.config import HairConfig, StrandsConfig
 from hairlab.export import gltf_skinned_positions, read_usd_summary, write_gltf, write_strands_csv, write_usd
 from hairlab.strands import build_cards, build_strands, head_center
 from hairlab.synth import SynthOptions, simulate
@@ -17,10 +18,11 @@ def model():
         "stripe": np.tile(np.arange(J), F * S), "x": P[..., 0].ravel(), "y": P[..., 1].ravel(),
         "z": P[..., 2].ravel(), "reprojection_error": 0.3, "n_cameras": 3, "status": "measured", "cameras": "a,b",
     })
-    strands, _, roots = build_strands(pts, spacing=0.04, root_offset=0.03, nodes=12, densify_count=2, layers=1,
-                                      return_parts=True)
+    hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripes_per_strand=J)
+    options = StrandsConfig(root_offset=0.03, nodes=12, densify=2, layers=1, card_width=0.02, card_taper=0.5)
+    strands, _, roots = build_strands(pts, hair=hair, options=options, return_parts=True)
     centers = head_center(roots)
-    return strands, centers, build_cards(strands, centers, width=0.02, taper=0.5)
+    return strands, centers, build_cards(strands, centers, options=options)
 
 
 def test_usd_reads_back_with_one_sample_per_frame(model, tmp_path):

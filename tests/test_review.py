@@ -1,6 +1,7 @@
 import numpy as np
 import pandas as pd
 
+from hairlab.config import HairConfig, TriangulateConfig
 from hairlab.review import review_list
 from hairlab.synth import SynthOptions, simulate
 from hairlab.tables import REVIEW
@@ -30,15 +31,15 @@ def test_a_swap_in_one_camera_tops_the_list():
     tracks.loc[a, ["x", "y"]], tracks.loc[b, ["x", "y"]] = xb, xa
     tracks.loc[(tracks.camera == "cam5") & (tracks.strand == "s01") & (tracks.frame == 4), "status"] = "lost"
     tracks.loc[(tracks.camera == "cam5") & (tracks.strand == "s01") & (tracks.frame == 4), ["x", "y"]] = np.nan
-    pts = triangulate_tracks(tracks, cap.cameras, strands=cap.strand_names, stripes_per_strand=6, n_frames=20,
-                             method="robust")
+    hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripe_spacing=0.04)
+    pts = triangulate_tracks(tracks, cap.cameras, hair=hair, n_frames=20, options=TriangulateConfig(method="robust"))
     # the detections: every true point, so the lost one in cam5 was visible and missed
     det = tracks.assign(area=50, color=[cap.stripe_colors[s][j] for s, j in zip(tracks.strand, tracks.stripe)])
     exact = _exact_tracks(cap)
     det[["x", "y"]] = exact[["x", "y"]].to_numpy()
     det = det[["camera", "frame", "x", "y", "area", "color"]]
-    rev = review_list(tracks, pts, cap.cameras, spacing=0.04, detections=det, stripe_colors=cap.stripe_colors)
-    assert len(review_list(tracks, pts, cap.cameras, spacing=0.04).query("reason == 'lost'")) == 0  # no detections
+    rev = review_list(tracks, pts, cap.cameras, hair=hair, detections=det)
+    assert len(review_list(tracks, pts, cap.cameras, hair=hair).query("reason == 'lost'")) == 0  # no detections
     assert list(rev.columns) == list(REVIEW)
     top = rev.head(16)
     assert set(top.camera) == {"cam2"} and set(top.strand) == {"s03", "s07"} and set(top.frame) <= set(range(12, 20))
@@ -53,5 +54,6 @@ def test_a_swap_in_one_camera_tops_the_list():
 def test_empty_tracks_give_a_typed_empty_list():
     cap = simulate(SynthOptions(frames=2, size=(320, 180), cameras=2, seed=1))
     out = review_list(pd.DataFrame(columns=["camera", "frame", "strand", "stripe", "x", "y", "status"]),
-                      pd.DataFrame(), cap.cameras, spacing=0.04)
+                      pd.DataFrame(), cap.cameras,
+                      hair=HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors))
     assert len(out) == 0 and list(out.columns) == list(REVIEW)

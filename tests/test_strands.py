@@ -2,6 +2,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from hairlab.config import HairConfig, StrandsConfig
 from hairlab.strands import (build_cards, build_strands, card_faces, clean_points, densify, head_center,
                              neighbour_order, resample_strands, segment_angles, strand_roots)
 from hairlab.synth import SynthOptions, simulate
@@ -141,9 +142,11 @@ def test_densify_follows_equations_6_and_7():
 
 def test_cards_face_away_from_the_head_with_width_and_uvs():
     cap, df, ro = _capture(frames=10)
-    st, _, roots = build_strands(df, spacing=0.04, root_offset=ro, nodes=10, densify_count=1, return_parts=True)
+    hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripe_spacing=0.04)
+    options = StrandsConfig(root_offset=ro, nodes=10, densify=1, card_width=0.02, card_taper=0.5)
+    st, _, roots = build_strands(df, hair=hair, options=options, return_parts=True)
     c = head_center(roots)
-    cards = build_cards(st, c, width=0.02, taper=0.5)
+    cards = build_cards(st, c, options=options)
     assert list(cards.columns) == list(CARDS)
     S = st.strand.nunique()
     assert len(cards) == 10 * S * 20

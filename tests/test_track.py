@@ -2,9 +2,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from hairlab.config import HairConfig, TrackConfig, TriangulateConfig
 from hairlab.session import Session
 from hairlab.tables import TRACKS2D
 from hairlab.track import snap_labels, track, track_nearest
+from hairlab.triangulate import triangulate
 
 
 def _det(rows):
@@ -42,7 +44,8 @@ def test_nearest_follows_and_loses():
 def test_empty_inputs():
     empty_det = _det([])
     assert len(track(empty_det, pd.DataFrame(columns=["camera", "frame", "strand", "stripe", "x", "y"]),
-                     stripe_colors={}, n_frames=5)) == 0
+                     hair=HairConfig(strands=[], stripe_colors={}), n_frames=5,
+                     options=TrackConfig(method="nearest"))) == 0
 
 
 def test_tracking_synthetic_first_frames(ran_capture):
@@ -76,20 +79,19 @@ def test_multiview_beats_nearest_and_names_unlabelled_cameras(small_capture):
     truth = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
     seen = truth[truth.in_frame & (truth.visible >= 0.5)]
     labels = s.labels()
-    kw = dict(stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames)
-    mv = track(det, labels, method="multiview", cameras=s.calibration, spacing=cfg.hair.stripe_spacing, **kw)
-    nn = track(det, labels, method="nearest", **kw)
+    kw = dict(hair=cfg.hair, n_frames=s.n_frames)
+    mv = track(det, labels, options=TrackConfig(method="multiview"), cameras=s.calibration, **kw)
+    nn = track(det, labels, options=TrackConfig(method="nearest"), **kw)
     share = {name: (_truth_errors(t, seen).err < 3).mean() for name, t in (("multiview", mv), ("nearest", nn))}
     # at 640x360 a stripe is a few pixels: 3D matching still holds far more points than nearest
     assert share["multiview"] > 0.76 and share["multiview"] > share["nearest"] + 0.18, share  # measured 0.79 vs 0.56
     with pytest.raises(ValueError, match="cameras"):
-        track(det, labels, method="multiview", **kw)
+        track(det, labels, options=TrackConfig(method="multiview"), **kw)
 
 
 @pytest.mark.parametrize("pair", [("cam0", "cam1"), ("cam2", "cam3")])
 def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, small_capture, pair):
     from hairlab.evaluate import compare_points3d
-    from hairlab.triangulate import fill_gaps, triangulate_tracks
 
     s, det, kw = tracked_small
     cfg = s.config
@@ -100,9 +102,9 @@ def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, s
     assert (per_point == 1).sum() >= 10
     out = {}
     for method in ("multiview", "nearest"):
-        t = track(det, two, method=method, **kw)
-        pts = fill_gaps(triangulate_tracks(t, s.calibration, strands=cfg.hair.strands, stripes_per_strand=6,
-                                           n_frames=s.n_frames, method="robust"), spacing=cfg.hair.stripe_spacing)
+        t = track(det, two, options=TrackConfig(method=method), **kw)
+        pts = triangulate(t, s.calibration, hair=cfg.hair, n_frames=s.n_frames,
+                          options=TriangulateConfig(method="robust", fill="spline"))
         out[method] = compare_points3d(pts, pd.read_parquet(small_capture["truth"] / "points3d.parquet"))["within"]
         if method == "multiview":  # names points in every camera (nearest: in the labelled ones only)
             assert set(t.camera) == set(cfg.cameras)
@@ -156,7 +158,6 @@ def windy_capture(tmp_path_factory):
 def test_identity_in_3d_on_a_windy_capture_with_a_moving_head(windy_capture):
     from hairlab.evaluate import compare_points3d
     from hairlab.pipeline import run_detect
-    from hairlab.triangulate import fill_gaps, triangulate_tracks
 
     s = Session(windy_capture["session"])
     cfg = s.config
@@ -165,10 +166,10 @@ def test_identity_in_3d_on_a_windy_capture_with_a_moving_head(windy_capture):
     truth = pd.read_parquet(windy_capture["truth"] / "points3d.parquet")
     within = {}
     for method in ("multiview", "nearest"):
-        t = track(det, s.labels(), stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames, method=method,
-                  cameras=s.calibration, spacing=cfg.hair.stripe_spacing)
-        pts = fill_gaps(triangulate_tracks(t, s.calibration, strands=cfg.hair.strands, stripes_per_strand=6,
-                                           n_frames=s.n_frames, method="robust"), spacing=cfg.hair.stripe_spacing)
+        t = track(det, s.labels(), hair=cfg.hair, n_frames=s.n_frames, options=TrackConfig(method=method),
+                  cameras=s.calibration)
+        pts = triangulate(t, s.calibration, hair=cfg.hair, n_frames=s.n_frames,
+                          options=TriangulateConfig(method="robust", fill="spline"))
         within[method] = compare_points3d(pts, truth)["within"]
     assert within["multiview"] > 0.85 and within["multiview"] > within["nearest"] + 0.3, within  # measured 0.88 vs 0.32
 
@@ -185,8 +186,7 @@ def tracked_small(small_capture):
     run_detect(s)
     det = pd.read_parquet(s.output("detections"))
     cfg = s.config
-    kw = dict(stripe_colors=cfg.hair.stripe_colors, n_frames=s.n_frames, cameras=s.calibration,
-              spacing=cfg.hair.stripe_spacing)
+    kw = dict(hair=cfg.hair, n_frames=s.n_frames, cameras=s.calibration)
     return s, det, kw
 
 
@@ -216,7 +216,7 @@ def test_a_correction_holds_and_is_retracked_like_a_full_run(tracked_small, smal
         # which must hold all the same
         ok = before[(before.status == "tracked") & (before.frame >= 4)].sort_values(["frame", "camera"])
         bad = ok.iloc[len(ok) // 2]
-        dye = kw["stripe_colors"][bad.strand][int(bad.stripe)]
+        dye = kw["hair"].stripe_colors[bad.strand][int(bad.stripe)]
         d = det[(det.camera == bad.camera) & (det.frame == bad.frame) & (det.color == dye)]
         near = d.iloc[int(np.argsort(np.hypot(d.x - bad.x, d.y - bad.y).to_numpy())[1])]
     corr = pd.DataFrame([{"camera": bad.camera, "frame": int(bad.frame), "strand": bad.strand,
@@ -231,7 +231,7 @@ def test_a_correction_holds_and_is_retracked_like_a_full_run(tracked_small, smal
     pd.testing.assert_frame_equal(before[before.frame < bad.frame].reset_index(drop=True),
                                   after[after.frame < bad.frame].reset_index(drop=True))
     # and the result is the one a full run with the correction gives
-    full = track(det, labels, method="multiview", corrections=corr, **kw)
+    full = track(det, labels, options=TrackConfig(method="multiview"), corrections=corr, **kw)
     pd.testing.assert_frame_equal(full.reset_index(drop=True), after.reset_index(drop=True))
 
 
@@ -263,12 +263,12 @@ def test_a_lost_correction_and_the_nearest_tracker(tracked_small):
     cam, strand = "cam2", "s05"
     corr = pd.DataFrame([{"camera": cam, "frame": 5, "strand": strand, "stripe": 1, "x": np.nan, "y": np.nan,
                           "lost": True}])
-    mv = track(det, labels, method="multiview", corrections=corr, **kw).set_index(
+    mv = track(det, labels, options=TrackConfig(method="multiview"), corrections=corr, **kw).set_index(
         ["camera", "frame", "strand", "stripe"])
     r = mv.loc[(cam, 5, strand, 1)]
     assert r.status == "corrected" and np.isnan(r.x)
-    nn = track(det, labels, method="nearest", corrections=corr.assign(lost=False, x=100.0, y=50.0),
-               stripe_colors=kw["stripe_colors"], n_frames=kw["n_frames"]).set_index(
+    nn = track(det, labels, options=TrackConfig(method="nearest"), corrections=corr.assign(lost=False, x=100.0, y=50.0),
+               hair=kw["hair"], n_frames=kw["n_frames"]).set_index(
         ["camera", "frame", "strand", "stripe"])
     assert nn.loc[(cam, 5, strand, 1)].status == "corrected" and nn.loc[(cam, 5, strand, 1)].x == 100.0
     # tracking continues from the correction: the next frame starts from (100, 50)
@@ -279,7 +279,7 @@ def test_statuses_and_confidence(tracked_small):
     from hairlab.tables import TRACK_STATUS
 
     s, det, kw = tracked_small
-    t = track(det, s.labels(), method="multiview", **kw)
+    t = track(det, s.labels(), options=TrackConfig(method="multiview"), **kw)
     assert set(t.status) <= set(TRACK_STATUS)
     assert {"labelled", "tracked", "predicted"} <= set(t.status)
     assert (t.loc[t.status == "labelled", "confidence"] == 1).all()
@@ -290,7 +290,6 @@ def test_statuses_and_confidence(tracked_small):
 
 def test_a_strand_nobody_labelled_is_found_between_its_neighbours(tracked_small, small_capture):
     from hairlab.evaluate import point_errors
-    from hairlab.triangulate import fill_gaps, triangulate_tracks
 
     s, det, kw = tracked_small
     cfg = s.config
@@ -300,9 +299,9 @@ def test_a_strand_nobody_labelled_is_found_between_its_neighbours(tracked_small,
         lab = labels[labels.strand != hidden]
         if pair:
             lab = lab[lab.camera.isin(pair)]
-        t = track(det, lab, method="multiview", **kw)
-        pts = fill_gaps(triangulate_tracks(t, s.calibration, strands=cfg.hair.strands, stripes_per_strand=6,
-                                           n_frames=s.n_frames, method="robust"), spacing=cfg.hair.stripe_spacing)
+        t = track(det, lab, options=TrackConfig(method="multiview"), **kw)
+        pts = triangulate(t, s.calibration, hair=cfg.hair, n_frames=s.n_frames,
+                          options=TriangulateConfig(method="robust", fill="spline"))
         e = point_errors(pts, truth)
         share = (e[e.strand == hidden].error_mm <= 20).mean()
         overall = (e.error_mm <= 20).mean()

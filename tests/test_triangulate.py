@@ -1,11 +1,18 @@
 import numpy as np
 import pandas as pd
 
+from hairlab.config import HairConfig, TriangulateConfig
 from hairlab.evaluate import compare_points3d
 from hairlab.session import Session
 from hairlab.synth import make_cameras
 from hairlab.tables import POINTS3D
 from hairlab.triangulate import fill_gaps, triangulate_tracks
+
+
+def _hair(stripes: int, spacing: float = 0.04) -> HairConfig:
+    """One strand "s" of `stripes` stripes."""
+    return HairConfig(strands=["s"], stripe_colors={"s": ["red"] * stripes}, stripes_per_strand=stripes,
+                      stripe_spacing=spacing)
 
 
 def _series(xs):
@@ -20,7 +27,7 @@ def test_paper_fill_rules():
     nan = np.nan
     # gap of 4 (interpolated), gap of 5 (held), a leading gap and a trailing gap (held)
     xs = np.array([nan, 0.0, nan, nan, nan, nan, 5.0, nan, nan, nan, nan, nan, 6.0, nan])
-    out = fill_gaps(_series(xs), method="paper", max_interpolated_gap=4)
+    out = fill_gaps(_series(xs), options=TriangulateConfig(fill="paper", max_interpolated_gap=4))
     assert out.status.tolist() == (["held", "measured"] + ["interpolated"] * 4 + ["measured"]
                                    + ["held"] * 5 + ["measured", "held"])
     np.testing.assert_allclose(out.x, [0, 0, 1, 2, 3, 4, 5, 5, 5, 5, 5, 5, 6, 6])
@@ -47,7 +54,7 @@ def test_triangulate_tracks_exact_projections():
                 rows.append((cam.name, f, "s", j, *p[f, j], "tracked"))
     tracks = pd.DataFrame(rows, columns=["camera", "frame", "strand", "stripe", "x", "y", "status"])
     tracks.loc[(tracks.camera != "cam0") & (tracks.frame == 2) & (tracks.stripe == 1), ["x", "y"]] = np.nan
-    pts = triangulate_tracks(tracks, group, strands=["s"], stripes_per_strand=2, n_frames=3)
+    pts = triangulate_tracks(tracks, group, hair=_hair(2), n_frames=3, options=TriangulateConfig(method="dlt"))
     assert list(pts.columns) == list(POINTS3D) and len(pts) == 6
     got = pts.set_index(["frame", "stripe"])
     assert got.loc[(1, 0), "n_cameras"] == 3 and got.loc[(0, 0), "n_cameras"] == 4
@@ -79,8 +86,8 @@ def test_parallel_stereo_method_matches_dlt_on_exact_projections():
         for j, p in enumerate(cam.project(X)):
             rows.append((cam.name, 0, "s", j, *p, "tracked"))
     tracks = pd.DataFrame(rows, columns=["camera", "frame", "strand", "stripe", "x", "y", "status"])
-    par = triangulate_tracks(tracks, group, strands=["s"], stripes_per_strand=5, n_frames=1, method="parallel",
-                             stereo_pair=("cam1", "cam2"))
+    par = triangulate_tracks(tracks, group, hair=_hair(5), n_frames=1,
+                             options=TriangulateConfig(method="parallel", stereo_pair=["cam1", "cam2"]))
     assert (par.n_cameras == 2).all()
     np.testing.assert_allclose(par[["x", "y", "z"]].to_numpy(), X, atol=1e-6)
 
@@ -145,7 +152,7 @@ def test_spline_fill_beats_linear_on_short_gaps():
         e = []
         for strand, start in (("s02", 10), ("s05", 25), ("s09", 40)):
             holed, sel = _knock_out(truth, strand, [3, 4, 5], range(start, start + 4))
-            out = fill_gaps(holed, method=method, spacing=spacing)
+            out = fill_gaps(holed, hair=_hair(6, spacing), options=TriangulateConfig(fill=method))
             assert (out.loc[sel, "status"] == "interpolated").all()
             assert (out.loc[~sel, "status"] == "measured").all()
             np.testing.assert_array_equal(out.loc[~sel, "x"], truth.loc[~sel, "x"])  # measured rows untouched
@@ -160,8 +167,8 @@ def test_pattern_fill_follows_neighbours_and_holds_spacing():
     holed, sel1 = _knock_out(truth, "s04", [3, 4, 5], range(15, 40))
     holed, sel2 = _knock_out(holed, "s08", [2], range(35, 60))
     sel = sel1 | sel2
-    paper = fill_gaps(holed, method="paper")
-    ours = fill_gaps(holed, method="spline", spacing=spacing)
+    paper = fill_gaps(holed, options=TriangulateConfig(fill="paper"))
+    ours = fill_gaps(holed, hair=_hair(6, spacing), options=TriangulateConfig(fill="spline"))
     assert set(ours.loc[sel, "status"]) == {"pattern"}
     assert set(paper.loc[sel, "status"]) == {"held"}
     e_ours, e_paper = _error_mm(ours, truth, sel), _error_mm(paper, truth, sel)
@@ -214,9 +221,9 @@ def test_identities_right_accuracy_small_capture(small_capture, tmp_path):
     truth3d = read_parquet(small_capture["truth"] / "points3d.parquet", list(TRUTH3D))
     cfg = s.config
     tracks = oracle_tracks(det, truth2d, stripe_colors=cfg.hair.stripe_colors)
-    pts = triangulate_tracks(tracks, s.calibration, strands=cfg.hair.strands,
-                             stripes_per_strand=cfg.hair.stripes_per_strand, n_frames=s.n_frames, method="robust")
-    m = point_errors(fill_gaps(pts, spacing=cfg.hair.stripe_spacing), truth3d)
+    pts = triangulate_tracks(tracks, s.calibration, hair=cfg.hair, n_frames=s.n_frames,
+                             options=TriangulateConfig(method="robust"))
+    m = point_errors(fill_gaps(pts, hair=cfg.hair, options=TriangulateConfig(fill="spline")), truth3d)
     meas = m.status == "measured"
     e = m.error_mm[meas]
     assert meas.mean() > 0.85

@@ -396,6 +396,7 @@ class SessionState:
         frames : range or None
             The frames that changed (None: all).
         """
+        from hairlab import registry
         from hairlab.track import make_tracker, track
 
         corrections = self.corrections if corrections is None else corrections
@@ -404,15 +405,14 @@ class SessionState:
         if det is None:
             raise HairlabError(self.session.output("detections"), "no detections yet: run detect first")
         cfg = self.config
-        if cfg.track.method != "multiview":  # the paper's tracker is quick: rerun it whole
-            rows, frames = track(det, self.labels, stripe_colors=self.colors, n_frames=self.session.n_frames,
-                                 method=cfg.track.method, snap_tolerance=cfg.labels.snap_tolerance,
-                                 max_distance=cfg.track.max_distance, corrections=corrections), None
+        # the options of the pipeline's track stage (hairlab.pipeline.run_track)
+        kw = dict(hair=cfg.hair, n_frames=self.session.n_frames,
+                  cameras=self.session.calibration, options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
+                  outlier_threshold=cfg.triangulate.outlier_threshold, corrections=corrections)
+        if not registry.method("tracker", cfg.track.method).flag("incremental"):  # rerun it whole
+            rows, frames = track(det, self.labels, **kw), None
         elif trk is None:
-            trk = make_tracker(det, self.labels, stripe_colors=self.colors, n_frames=self.session.n_frames,
-                               cameras=self.session.calibration, snap_tolerance=cfg.labels.snap_tolerance,
-                               gate=cfg.track.gate, refine_gate=cfg.track.refine_gate,
-                               spacing=cfg.hair.stripe_spacing, corrections=corrections)
+            trk = make_tracker(det, self.labels, **kw)
             trk.run()
             self.tracker = trk
             rows, frames = trk.tracks(), None

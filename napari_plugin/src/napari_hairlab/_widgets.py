@@ -31,6 +31,7 @@ from qtpy.QtWidgets import (QAbstractItemView, QCheckBox, QComboBox, QHBoxLayout
                             QProgressBar, QPushButton, QTableWidget, QTableWidgetItem, QTabWidget, QVBoxLayout,
                             QWidget)
 
+from hairlab import registry
 from hairlab.errors import HairlabError
 from hairlab.labels import next_unnamed
 
@@ -988,28 +989,25 @@ class _Progress(QObject):
     step = Signal(str, float)
 
 
-STAGES = ("detect", "track", "triangulate", "review", "strands", "export")
+STAGES = tuple(stage.name for stage in registry.STAGES)
 
 
 def run_stages(session, stages, report=lambda stage, fraction: None):
     """Run hairlab's pipeline `stages` in order on `session`; `report(stage, fraction)` as they go."""
-    from hairlab import pipeline
-
     for i, stage in enumerate(stages):
         report(stage, i / len(stages))
+        kwargs = {}
         if stage == "detect":
-            pipeline.run_detect(session, on_progress=lambda d, t, i=i: report(stage, (i + d / t) / len(stages)))
-        else:
-            getattr(pipeline, f"run_{stage}")(session)
+            kwargs["on_progress"] = lambda d, t, i=i: report(stage, (i + d / t) / len(stages))
+        registry.stage(stage).run(session, **kwargs)
     report("done", 1.0)
 
 
 def models_stale(state) -> bool:
-    """True if the default detector has not yet learnt its colour models from the current names."""
-    if state.config.detect.method != "default" or not state.session.labels_path.exists():
-        return False
-    models = state.session.output_dir / "color_models.json"
-    return not models.exists() or models.stat().st_mtime < state.session.labels_path.stat().st_mtime
+    """True if the detector has not yet learnt its colour models from the current names."""
+    from hairlab.pipeline import color_models_stale
+
+    return color_models_stale(state.session)
 
 
 class PipelineWidget(_SessionWidget):

@@ -1,0 +1,102 @@
+"""The stage contract: every public stage called with its section's defaults does what ``hairlab run`` does."""
+
+import dataclasses
+import os
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from hairlab.cli import main
+from hairlab.config import Config, load_config, save_config
+from hairlab.detect import background_plate, detect_video, learn_color_model
+from hairlab.io import read_csv, read_parquet
+from hairlab.registry import OUTPUTS, STAGES
+from hairlab.review import review_list
+from hairlab.session import Session
+from hairlab.strands import build_cards, build_strands, head_center
+from hairlab.synth import SynthOptions, synthesize
+from hairlab.tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, REVIEW, ROOTS, STRANDS, TRACKS2D, conform
+from hairlab.track import track
+from hairlab.triangulate import triangulate
+from hairlab.video import VideoReader
+
+
+@pytest.fixture(scope="module")
+def ran(tmp_path_factory) -> Session:
+    """A capture whose hairlab.toml leaves every option at its default, run by ``hairlab run``."""
+    out = tmp_path_factory.mktemp("defaults")
+    paths = synthesize(out, SynthOptions(frames=10, size=(480, 270), cameras=4, seed=2), progress=False)
+    cfg = load_config(paths["config"])
+    # synth writes [strands] root_offset; here every section but capture and hair is the default
+    save_config(Config(capture=cfg.capture, hair=cfg.hair), paths["config"])
+    result = CliRunner().invoke(main, ["-q", "run", str(paths["session"])])
+    assert result.exit_code == 0, result.output
+    return Session(paths["session"])
+
+
+def _same(got: pd.DataFrame, written: pd.DataFrame, schema: dict, **kw) -> None:
+    pd.testing.assert_frame_equal(conform(got.reset_index(drop=True), schema),
+                                  conform(written.reset_index(drop=True), schema), **kw)
+
+
+def _detections(s: Session) -> pd.DataFrame:
+    """``detect`` from its public functions with ``DetectConfig()``: colours learnt from the labels, then each video."""
+    cfg, labels = s.config, s.labels()
+    tables = []
+    for cam in cfg.cameras:
+        plate = background_plate(s.path(cfg.capture.background[cam]))
+        named = labels[labels.camera == cam]
+        named = named[named.frame == named.frame.min()]
+        with VideoReader(s.video_path(cam)) as v:
+            image = v.read(int(named.frame.iloc[0]))
+        dyes = [cfg.hair.stripe_colors[a][int(b)] for a, b in zip(named.strand, named.stripe)]
+        model = learn_color_model(image, named.assign(color=dyes), background=plate)
+        tables.append(detect_video(s.video_path(cam), camera=cam, background=plate, color_model=model))
+    return pd.concat(tables, ignore_index=True)
+
+
+def test_the_configuration_is_every_default(ran):
+    cfg = ran.config
+    assert cfg == Config(capture=cfg.capture, hair=cfg.hair)
+
+
+def test_detect_with_defaults_is_the_run(ran):
+    written = read_parquet(ran.output("detections"), list(DETECTIONS))
+    _same(_detections(ran), written, {**DETECTIONS, **DETECTION_SHAPE})
+
+
+def test_track_triangulate_review_strands_with_defaults_are_the_run(ran):
+    s, hair = ran, ran.config.hair
+    det = read_parquet(s.output("detections"), list(DETECTIONS))
+    tracks = track(det, s.labels(), hair=hair, n_frames=s.n_frames, cameras=s.calibration,
+                   corrections=s.corrections())
+    _same(tracks, read_parquet(s.output("tracks2d")), TRACKS2D)
+    points = triangulate(tracks, s.calibration, hair=hair, n_frames=s.n_frames)
+    _same(points, read_parquet(s.output("points3d")), POINTS3D)
+    review = review_list(tracks, points, s.calibration, hair=hair, detections=det)
+    # CSV: the written floats are read back to within an ulp
+    _same(review, read_csv(s.output("review")), REVIEW, check_exact=False, rtol=1e-12)
+    strands, _, roots = build_strands(points, hair=hair, return_parts=True)
+    _same(strands, read_parquet(s.output("strands")), STRANDS)
+    _same(roots, read_parquet(s.output("roots")), ROOTS)
+    _same(build_cards(strands, head_center(roots)), read_parquet(s.output("cards")), CARDS)
+    assert len(tracks) and np.isfinite(points.x).mean() > 0.9
+
+
+def test_session_names_every_file_a_run_writes(ran):
+    named = {ran.output(name).name for name in OUTPUTS}
+    written = {p for p in os.listdir(ran.output_dir) if not p.startswith(".")}
+    assert written <= named, written - named
+    for stage in STAGES:  # each stage's outputs are named (export: the formats' files)
+        assert all(w in OUTPUTS or w == "exporter" for w in stage.writes), stage
+    assert ran.output("usd").name == "hair.usda" and ran.output("usd").exists()
+    usdc = dataclasses.replace(ran.config, export=dataclasses.replace(ran.config.export, usd_format="usdc"))
+    ran.config = usdc
+    try:
+        assert ran.output("usd").name == "hair.usdc"
+    finally:
+        ran.config = load_config(ran.config_path)
+    with pytest.raises(ValueError, match="name: unknown output 'hair'"):
+        ran.output("hair")

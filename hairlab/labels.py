@@ -215,7 +215,7 @@ def propose_strand(detections: pd.DataFrame, cameras, *, stripe_colors: dict[str
     >>> len(lab)
     12
     """
-    from ._first_frame import fill_names, propose_chain
+    from .track.proposals import fill_names, propose_chain
 
     if strand not in stripe_colors:
         raise ValueError(f"strand: {strand!r} is not one of {list(stripe_colors)}")
@@ -266,7 +266,7 @@ def propose_strand(detections: pd.DataFrame, cameras, *, stripe_colors: dict[str
                                  color=dyes[stripe], tolerance=tolerance)
     names_xy = np.full((C, J, 2), np.nan)
     if snapped:
-        from ._first_frame import min_distance
+        from .track.first_frame import min_distance
 
         obs[ci, stripe] = (sx, sy)
         # a detection already named (by another point, or by this strand's names) is not proposed again
@@ -327,7 +327,7 @@ def stripe_at_click(x: float, y: float, proposed: pd.DataFrame, detections: pd.D
     >>> stripe_at_click(60.0, 19.0, rows, det, dyes=["red", "green", "blue"]) is None
     True
     """
-    from ._first_frame import _between
+    from .track.proposals import _between
 
     if not len(detections):
         return None

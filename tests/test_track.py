@@ -114,7 +114,7 @@ def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, s
 
 
 def test_a_point_labelled_in_one_camera_is_found_on_its_ray():
-    from hairlab._first_frame import place_single_labels
+    from hairlab.track.first_frame import place_single_labels
     from hairlab.synth import HEAD_CENTER, make_cameras
 
     cams = make_cameras(8, (960, 540), np.random.default_rng(0))
@@ -310,7 +310,7 @@ def test_a_strand_nobody_labelled_is_found_between_its_neighbours(tracked_small,
 
 
 def test_discover_strands_follows_the_dye_sequence_and_the_order_round_the_head():
-    from hairlab._first_frame import discover_strands
+    from hairlab.track.first_frame import discover_strands
     from hairlab.synth import HEAD_CENTER, make_cameras
 
     cams = make_cameras(8, (960, 540), np.random.default_rng(0))

@@ -1,179 +1,16 @@
-"""2D identity: first-frame labels snapped to detections, then tracked through time.
-
-The paper (§4.2.3) names every point in the first frame by hand and follows it
-through later frames by the nearest detection in the next frame. That tracker
-is ``method = "nearest"``.
-
-Example
--------
->>> import pandas as pd
->>> det = pd.DataFrame({"camera": "c", "frame": [0, 1], "x": [10.0, 12.0], "y": [5.0, 6.0],
-...                     "area": 50, "color": "red"})
->>> lab = pd.DataFrame({"camera": ["c"], "frame": [0], "strand": ["s00"], "stripe": [0],
-...                     "x": [11.0], "y": [5.5]})
->>> from hairlab.config import HairConfig, TrackConfig
->>> hair = HairConfig(strands=["s00"], stripe_colors={"s00": ["red"]}, stripes_per_strand=1)
->>> t = track(det, lab, hair=hair, n_frames=2, options=TrackConfig(method="nearest"))
->>> t[["frame", "x", "y", "status"]].values.tolist()
-[[0, 10.0, 5.0, 'labelled'], [1, 12.0, 6.0, 'tracked']]
-"""
+"""The multi-view tracker: every point tracked in 3D and named in every camera (:class:`MultiviewTracker`)."""
 
 from __future__ import annotations
-
-import warnings
 
 import numpy as np
 import pandas as pd
 from scipy.optimize import linear_sum_assignment
-from scipy.spatial import cKDTree
 
-from ._first_frame import SUPPORT_PX, discover_strands, min_distance, place_single_labels
-from .config import HairConfig, LabelsConfig, TrackConfig, TriangulateConfig
-from .tables import DETECTIONS, LABELS, TRACKS2D, conform, empty
-
-__all__ = ["snap_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker", "make_tracker"]
-
-
-def snap_labels(labels: pd.DataFrame, detections: pd.DataFrame, *, stripe_colors: dict[str, list[str]],
-                tolerance: float = LabelsConfig.snap_tolerance) -> pd.DataFrame:
-    """Snap the user's clicks to detected stripe centroids.
-
-    Each click moves to a detection of the stripe's dye in the same camera and
-    frame, one click per detection (assignment by distance), if one lies within
-    `tolerance` pixels; otherwise the click is kept as it is, with a warning.
-
-    Parameters
-    ----------
-    labels : pandas.DataFrame
-        :data:`~hairlab.tables.LABELS` rows.
-    detections : pandas.DataFrame
-        :data:`~hairlab.tables.DETECTIONS` rows.
-    stripe_colors : dict
-        Strand name -> dye per stripe, root to tip.
-    tolerance : float
-        Largest click-to-centroid distance in pixels.
-
-    Returns
-    -------
-    pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D` rows with status ``"labelled"``.
-    """
-    if not len(labels):
-        return empty(TRACKS2D)
-    lab = conform(labels, LABELS)
-    lab["color"] = [stripe_colors[s][j] for s, j in zip(lab.strand, lab.stripe)]
-    out = lab.copy()
-    unsnapped = 0
-    det_groups = {k: g for k, g in detections.groupby(["camera", "frame", "color"], sort=False)}
-    for key, g in lab.groupby(["camera", "frame", "color"], sort=False):
-        d = det_groups.get(key)
-        if d is None or not len(d):
-            unsnapped += len(g)
-            continue
-        cost = np.hypot(g.x.values[:, None] - d.x.values[None], g.y.values[:, None] - d.y.values[None])
-        big = 1e6
-        r, c = linear_sum_assignment(np.where(cost <= tolerance, cost, big))
-        ok = cost[r, c] <= tolerance
-        idx = g.index.values[r[ok]]
-        out.loc[idx, "x"] = d.x.values[c[ok]]
-        out.loc[idx, "y"] = d.y.values[c[ok]]
-        unsnapped += len(g) - int(ok.sum())
-    if unsnapped:
-        warnings.warn(f"{unsnapped} label(s) had no detection of their dye within {tolerance} px; "
-                      "kept where they were clicked", stacklevel=2)
-    out["status"] = "labelled"
-    out["confidence"] = 1.0
-    return conform(out, TRACKS2D)
-
-
-def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: int,
-                  max_distance: float = TrackConfig.max_distance, corrections: pd.DataFrame | None = None) -> pd.DataFrame:
-    """The paper's tracker: each point takes the nearest detection of the next frame.
-
-    A point with no detection within `max_distance` pixels of its last known
-    position is ``"lost"`` in that frame (x, y NaN) and searched for again
-    from its last known position in the next.
-
-    Parameters
-    ----------
-    detections : pandas.DataFrame
-        :data:`~hairlab.tables.DETECTIONS` of one or more cameras.
-    seeds : pandas.DataFrame
-        Snapped labels (:func:`snap_labels`), one row per camera and point, at the frame
-        tracking starts from.
-    n_frames : int
-        Frames in the videos; tracks run up to ``n_frames - 1``.
-    max_distance : float
-        Gate in pixels.
-    corrections : pandas.DataFrame, optional
-        :data:`~hairlab.tables.CORRECTIONS`: in its camera and frame a correction replaces
-        the match (status ``"corrected"``), and tracking goes on from it.
-
-    Returns
-    -------
-    pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D`, one row per camera, frame from the seed on, and point;
-        confidence 1 for the user's points, ``1 - distance / max_distance`` for tracked ones.
-    """
-    if not len(seeds) or n_frames <= 0:
-        return empty(TRACKS2D)
-    det = conform(detections, DETECTIONS) if len(detections) else empty(DETECTIONS)
-    parts = []
-    for cam, s in seeds.groupby("camera", sort=False):
-        d = det[det.camera == cam]
-        by_frame = {f: g[["x", "y"]].to_numpy() for f, g in d.groupby("frame")}
-        s = s.sort_values(["frame", "strand", "stripe"]).reset_index(drop=True)
-        start = s.frame.to_numpy()
-        pos = s[["x", "y"]].to_numpy(dtype=np.float64).copy()  # last known positions
-        f0 = int(start.min())
-        xs = np.full((n_frames - f0, len(s)), np.nan)
-        ys = np.full_like(xs, np.nan)
-        conf = np.zeros_like(xs)
-        status = np.full(xs.shape, "", dtype=object)
-        fix = {}
-        if corrections is not None and len(corrections):
-            key = {(a, int(b)): i for i, (a, b) in enumerate(zip(s.strand, s.stripe))}
-            for r in corrections[corrections.camera == cam].itertuples(index=False):
-                i = key.get((r.strand, int(r.stripe)))
-                if i is not None:
-                    fix.setdefault(int(r.frame), []).append((i, bool(r.lost), r.x, r.y))
-        for f in range(f0, n_frames):
-            i = f - f0
-            seeded = start == f
-            active = start < f
-            xs[i, seeded], ys[i, seeded] = pos[seeded, 0], pos[seeded, 1]
-            status[i, seeded] = "labelled"
-            conf[i, seeded] = 1.0
-            pts = by_frame.get(f)
-            if active.any():
-                status[i, active] = "lost"
-                if pts is not None and len(pts):
-                    dist, j = cKDTree(pts).query(pos[active], distance_upper_bound=max_distance)
-                    hit = np.isfinite(dist)
-                    rows = np.flatnonzero(active)[hit]
-                    pos[rows] = pts[j[hit]]
-                    xs[i, rows], ys[i, rows] = pos[rows, 0], pos[rows, 1]
-                    status[i, rows] = "tracked"
-                    conf[i, rows] = 1.0 - dist[hit] / max_distance
-            for k, lost, x, y in fix.get(f, []):
-                if start[k] > f:
-                    continue
-                if lost:  # the user says it is not visible: searched for again from where it was
-                    xs[i, k] = ys[i, k] = np.nan
-                else:
-                    pos[k] = (x, y)
-                    xs[i, k], ys[i, k] = x, y
-                status[i, k], conf[i, k] = "corrected", 1.0
-        frames = np.arange(f0, n_frames)
-        keep = frames[:, None] >= start[None, :]
-        fi, pi = np.nonzero(keep)
-        parts.append(pd.DataFrame({
-            "camera": cam, "frame": frames[fi], "strand": s.strand.to_numpy()[pi],
-            "stripe": s.stripe.to_numpy()[pi], "x": xs[fi, pi], "y": ys[fi, pi], "status": status[fi, pi],
-            "confidence": conf[fi, pi],
-        }))
-    out = pd.concat(parts, ignore_index=True).sort_values(["camera", "frame", "strand", "stripe"])
-    return conform(out, TRACKS2D)
+from ..config import HairConfig, LabelsConfig, TrackConfig, TriangulateConfig
+from ..tables import TRACKS2D, conform, empty
+from .chains import _broken_chain, _chain_guess, _chain_motion, _chain_swaps, _onto_label_rays
+from .first_frame import SUPPORT_PX, discover_strands, min_distance, place_single_labels
+from .seeds import seeds_from_labels
 
 
 def _assign(pred: np.ndarray, scale: np.ndarray, dets: np.ndarray, gate, *, with_confidence: bool = False):
@@ -201,188 +38,6 @@ def _assign(pred: np.ndarray, scale: np.ndarray, dets: np.ndarray, gate, *, with
     gr = g[r, 0]
     conf = np.clip(1 - d1 / gr, 0, 1) * np.clip((d2 - d1) / gr, 0, 1)
     return r, c, conf
-
-
-def _chain_neighbours(V: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray):
-    """Rows of `V` (M, 3) at each point's chain neighbours: j-1, j+1, j-2, j+2 (NaN where none)."""
-    def at(idx):
-        return np.where((idx >= 0)[:, None], V[np.where(idx >= 0, idx, 0)], np.nan)
-
-    def second(nb):
-        return np.where(nb >= 0, nb[np.where(nb >= 0, nb, 0)], -1)
-
-    return at(chain_prev), at(chain_next), at(second(chain_prev)), at(second(chain_next))
-
-
-def _chain_motion(moved: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray) -> np.ndarray:
-    """(M, 3) motion of each point predicted from its chain neighbours' motion `moved` (NaN if unknown).
-
-    Inside the chain the mean of the two neighbours'; at an end (or next to a gap) the
-    nearer neighbour's, extrapolated linearly from the one beyond it when that is known
-    (a tip swings further than the stripe above it).
-    """
-    prev1, next1, prev2, next2 = _chain_neighbours(moved, chain_prev, chain_next)
-    both = np.isfinite(prev1).all(1) & np.isfinite(next1).all(1)
-    out = np.where(both[:, None], 0.5 * (prev1 + next1), np.nan)
-    for near, far in ((prev1, prev2), (next1, next2)):
-        ext = np.where(np.isfinite(far).all(1)[:, None], 2 * near - far, near)
-        out = np.where(np.isnan(out) & np.isfinite(near).all(1)[:, None], ext, out)
-    return out
-
-
-def _chain_guess(X: np.ndarray, chain_prev: np.ndarray, chain_next: np.ndarray, spacing: float,
-                 passes: int = 6) -> np.ndarray:
-    """Where the strand puts each point whose position is unknown (NaN rows of `X`).
-
-    Between two known neighbours: their midpoint. After two known stripes: one spacing
-    further along their direction. Next to a single known stripe: one spacing below it
-    (root side known) or above it (tip side known): hair hangs. Repeated so that guesses
-    extend along the chain.
-    """
-    X = X.copy()
-    for _ in range(passes):
-        unknown = ~np.isfinite(X).all(axis=1)
-        if not unknown.any():
-            break
-
-        p1, n1, p2, n2 = _chain_neighbours(X, chain_prev, chain_next)
-
-        def ahead(a, b):  # one spacing beyond a, away from b
-            d = a - b
-            return a + spacing * d / np.linalg.norm(d, axis=1, keepdims=True)
-
-        fin = lambda v: np.isfinite(v).all(axis=1)  # noqa: E731
-        g = np.where((fin(p1) & fin(n1))[:, None], 0.5 * (p1 + n1), np.nan)
-        for cand, ok in ((ahead(p1, p2), fin(p1) & fin(p2)), (ahead(n1, n2), fin(n1) & fin(n2)),
-                         (p1 - [0.0, 0.0, spacing], fin(p1)), (n1 + [0.0, 0.0, spacing], fin(n1))):
-            g = np.where((~fin(g) & ok)[:, None], cand, g)
-        new = unknown & fin(g)
-        if not new.any():
-            break
-        X[new] = g[new]
-    return X
-
-
-def _onto_label_rays(X: np.ndarray, seed_obs: np.ndarray, cameras) -> np.ndarray:
-    """Move each point labelled in exactly one camera to the nearest point of that label's ray."""
-    X = X.copy()
-    has = np.isfinite(seed_obs).all(axis=-1)  # (C, M)
-    one = has.sum(axis=0) == 1
-    for ci, cam in enumerate(cameras.cameras):
-        sel = one & has[ci] & np.isfinite(X).all(axis=1)
-        if not sel.any():
-            continue
-        ray = np.c_[cam.undistort_points(seed_obs[ci, sel]), np.ones(sel.sum())] @ cam.rotation_matrix  # world dirs
-        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
-        c = cam.center
-        t = np.maximum(((X[sel] - c) * ray).sum(axis=1), 0.0)
-        X[sel] = c + t[:, None] * ray
-    return X
-
-
-def _broken_chain(X, chain_prev, chain_next, spacing, tolerance):
-    """True where every known segment from a point to its chain neighbours is off the spacing by more
-    than `tolerance` (a fraction of it)."""
-    bad = np.ones(len(X), bool)
-    seen = np.zeros(len(X), bool)
-    for nb in (chain_prev, chain_next):
-        ok = nb >= 0
-        L = np.linalg.norm(X - X[np.where(ok, nb, 0)], axis=1)
-        known = ok & np.isfinite(L)
-        bad &= ~known | (np.abs(L - spacing) > tolerance * spacing)
-        seen |= known
-    return bad & seen
-
-
-_BEND_SCALE = 1.0 - np.cos(np.radians(20.0))  # hair bends gently between stripes
-
-
-def _config_cost(X, pts, Xp, chain_prev, chain_next, spacing):
-    """How badly the points `pts` sit in their strands: segment lengths off the spacing, bends at
-    them and their chain neighbours (zigzags between two strands), and distance from `Xp`."""
-    pts = np.asarray(pts)
-    nb = np.concatenate([chain_prev[pts], chain_next[pts]])
-    around = np.unique(np.concatenate([pts, nb[nb >= 0]]))
-    cost = 0.0
-    # segments touching pts, each once
-    segs = {(int(min(p, q)), int(max(p, q))) for p in pts for q in (chain_prev[p], chain_next[p]) if q >= 0}
-    if segs:
-        a, b = np.array(sorted(segs)).T
-        L = np.linalg.norm(X[a] - X[b], axis=1)
-        cost += np.nansum(((L - spacing) / spacing) ** 2)
-    # bends at pts and their neighbours
-    a, b = chain_prev[around], chain_next[around]
-    ok = (a >= 0) & (b >= 0)
-    if ok.any():
-        u = X[around[ok]] - X[a[ok]]
-        v = X[b[ok]] - X[around[ok]]
-        cos = (u * v).sum(1) / (np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1))
-        cost += np.nansum((1.0 - cos) / _BEND_SCALE)
-    motion = (np.linalg.norm(X[pts] - Xp[pts], axis=1) / spacing) ** 2
-    return cost + np.nansum(motion)
-
-
-def _chain_swaps(X, Xp, good, dye, chain_prev, chain_next, spacing, radius_factor=0.75, far_factor=2.0,
-                 gain=0.6):
-    """Runs of same-dye point pairs to swap between two strands: close together, and better swapped.
-
-    Candidate pairs are measured points of one dye within `radius_factor` spacings of
-    each other, or within `far_factor` spacings if either's chain is broken. Pairs whose chain successors also form a pair make a run (two strands
-    lying against each other over several stripes). For every contiguous part of a
-    run, the cost of swapping all its pairs at once (chain segment lengths off the
-    spacing, bends, distance from the chain's prediction `Xp`) is compared with keeping them;
-    the best part is swapped if it cuts the cost to below `gain` of it.
-
-    Returns
-    -------
-    list of (i, k)
-        Point pairs to swap, each point at most once.
-    """
-    from scipy.spatial import cKDTree
-
-    idx = np.flatnonzero(good & np.isfinite(X).all(axis=1))
-    if len(idx) < 2:
-        return []
-    # close pairs; and, where a chain is already broken, pairs further apart (a swap made while
-    # two strands touched shows only once they part)
-    broken = _broken_chain(X, chain_prev, chain_next, spacing, 0.25)
-    raw = np.array(sorted(cKDTree(X[idx]).query_pairs(far_factor * spacing)), dtype=int).reshape(-1, 2)
-    a, b = idx[raw[:, 0]], idx[raw[:, 1]]
-    d = np.linalg.norm(X[a] - X[b], axis=1)
-    keep = (dye[a] == dye[b]) & ((d <= radius_factor * spacing) | broken[a] | broken[b])
-    pairs = {(int(min(i, k)), int(max(i, k))) for i, k in zip(a[keep], b[keep])}
-    if not pairs:
-        return []
-
-    def succ(p):
-        a, b = chain_next[p[0]], chain_next[p[1]]
-        q = (int(min(a, b)), int(max(a, b)))
-        return q if a >= 0 and b >= 0 and q in pairs else None
-
-    has_pred = {q for p in pairs if (q := succ(p)) is not None}
-    runs = []
-    for p in sorted(pairs - has_pred):
-        run = [p]
-        while (q := succ(run[-1])) is not None and len(run) < len(pairs):
-            run.append(q)
-        runs.append(run)
-    out, used = [], set()
-    for run in runs:
-        pts = np.array(sorted({i for p in run for i in p}))
-        now = _config_cost(X, pts, Xp, chain_prev, chain_next, spacing)
-        best, best_cost = None, gain * now
-        for a in range(len(run)):
-            for b in range(a + 1, len(run) + 1):
-                Y = X.copy()
-                for i, k in run[a:b]:
-                    Y[[i, k]] = X[[k, i]]
-                c = _config_cost(Y, pts, Xp, chain_prev, chain_next, spacing)
-                if c < best_cost:
-                    best, best_cost = run[a:b], c
-        if best and not any(i in used or k in used for i, k in best):
-            out += best
-            used.update(i for p in best for i in p)
-    return out
 
 
 def track_multiview(detections: pd.DataFrame, seeds: pd.DataFrame, cameras, *, points: pd.MultiIndex,
@@ -447,11 +102,11 @@ class MultiviewTracker:
 
     In the first frame, a point labelled in one camera is found on its label's ray by
     the other cameras' detections of its dye, chosen along its strand
-    (:func:`hairlab._first_frame.place_single_labels`); a point labelled nowhere on a
+    (:func:`hairlab.track.first_frame.place_single_labels`); a point labelled nowhere on a
     labelled strand is placed by the chain and searched for; and a strand labelled
     nowhere is found among the detections nothing else explains, by its dye sequence and
     its place between its neighbours in ``hair.strands``
-    (:func:`hairlab._first_frame.discover_strands`); then the frame is tracked again.
+    (:func:`hairlab.track.first_frame.discover_strands`); then the frame is tracked again.
 
     Status of a 2D point: ``labelled`` (the user's first-frame click), ``corrected``
     (the user's correction; x, y NaN if they marked it lost), ``tracked`` (a matched
@@ -477,7 +132,7 @@ class MultiviewTracker:
                  threshold: float = TriangulateConfig.outlier_threshold,
                  spacing: float | None = None, corrections: pd.DataFrame | None = None,
                  chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1):
-        from .triangulate import tracks_to_array, triangulate_points
+        from ..triangulate import tracks_to_array, triangulate_points
 
         self._triangulate = triangulate_points
         self.cameras, self.points, self.n_frames = cameras, points, n_frames
@@ -810,12 +465,6 @@ def _group_detections(det: pd.DataFrame) -> dict:
     return {(str(keys[a][0]), int(keys[a][1]), str(keys[a][2])): xy[a:b] for a, b in zip(starts, ends)}
 
 
-def _seeds(labels, detections, stripe_colors, snap_tolerance):
-    seeds = snap_labels(labels, detections, stripe_colors=stripe_colors, tolerance=snap_tolerance)
-    # several labels of one point in one camera: tracking starts from the earliest
-    return seeds.sort_values("frame").drop_duplicates(["camera", "strand", "stripe"], keep="first")
-
-
 def _points(hair: HairConfig) -> pd.MultiIndex:
     """(strand, stripe) of every point, strands in their order round the head."""
     colors = hair.stripe_colors
@@ -833,7 +482,7 @@ def make_tracker(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairCo
     once, and applies each correction with :meth:`MultiviewTracker.set_corrections`,
     which retracks only the frames it changes.
     """
-    seeds = _seeds(labels, detections, hair.stripe_colors, snap_tolerance)
+    seeds = seeds_from_labels(labels, detections, hair.stripe_colors, snap_tolerance)
     return _multiview(detections, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
                       outlier_threshold=outlier_threshold, corrections=corrections)
 
@@ -851,58 +500,3 @@ def _multiview_tracker(detections, seeds, *, hair, n_frames, cameras, options, o
                      outlier_threshold=outlier_threshold, corrections=corrections)
     trk.run(progress=progress)
     return trk.tracks()
-
-
-def _nearest_tracker(detections, seeds, *, hair, n_frames, cameras, options, outlier_threshold, corrections,
-                     progress):
-    """The ``"nearest"`` tracker (registered in :mod:`hairlab.registry`): :func:`track_nearest`."""
-    return track_nearest(detections, seeds, n_frames=n_frames, max_distance=options.max_distance,
-                         corrections=corrections)
-
-
-def track(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n_frames: int, cameras=None,
-          options: TrackConfig = TrackConfig(), snap_tolerance: float = LabelsConfig.snap_tolerance,
-          outlier_threshold: float = TriangulateConfig.outlier_threshold,
-          corrections: pd.DataFrame | None = None, progress: bool = False) -> pd.DataFrame:
-    """Name and track stripe points in every camera: the ``track`` stage.
-
-    Parameters
-    ----------
-    detections : pandas.DataFrame
-        :data:`~hairlab.tables.DETECTIONS`.
-    labels : pandas.DataFrame
-        The user's clicks, :data:`~hairlab.tables.LABELS`.
-    hair : HairConfig
-        ``[hair]``: the strands in their order round the head (the multi-view tracker finds a
-        strand nobody labelled between its neighbours in this order), their dyes and spacing.
-    n_frames : int
-        Frames per video.
-    cameras : CameraGroup, optional
-        Calibration; needed by ``"multiview"``.
-    options : TrackConfig
-        ``[track]``: the method (``"multiview"``: 3D prediction, one-to-one matching by dye in
-        every camera, :class:`MultiviewTracker`; ``"nearest"``: the paper's tracker,
-        :func:`track_nearest`; or one registered in :mod:`hairlab.registry`) and its gates.
-    snap_tolerance : float
-        ``[labels] snap_tolerance``: pixels, see :func:`snap_labels`.
-    outlier_threshold : float
-        ``[triangulate] outlier_threshold``: pixels, the multi-view tracker's own triangulation.
-    corrections : pandas.DataFrame, optional
-        :data:`~hairlab.tables.CORRECTIONS`; each holds at its frame (status
-        ``"corrected"``) and tracking continues from it.
-    progress : bool
-        Show a tqdm bar.
-
-    Returns
-    -------
-    pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D`.
-    """
-    from . import registry
-
-    tracker = registry.method("tracker", options.method)
-    if tracker.flag("needs_cameras") and cameras is None:
-        raise ValueError(f"cameras: method {options.method!r} needs the calibrated cameras")
-    seeds = _seeds(labels, detections, hair.stripe_colors, snap_tolerance)
-    return tracker.load()(detections, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
-                          outlier_threshold=outlier_threshold, corrections=corrections, progress=progress)

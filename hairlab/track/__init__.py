@@ -1,0 +1,83 @@
+"""2D identity: first-frame labels snapped to detections, then tracked through time (the ``track`` stage).
+
+:func:`track` is the stage: the user's clicks are snapped to detections
+(:mod:`.seeds`), then the ``[track] method`` follows every point: ``"multiview"``
+(default, :mod:`.multiview`) predicts each point in 3D and matches detections by dye
+in every camera, so that cameras without labels are named too; ``"nearest"``
+(:mod:`.nearest`) is the paper's tracker (§4.2.3), the nearest detection in the next
+frame. :mod:`.first_frame` names, in the first frame, points labelled in one camera or
+none; :mod:`.proposals` turns one click into a whole strand for the napari plugin.
+
+Example
+-------
+>>> import pandas as pd
+>>> from hairlab.config import HairConfig, TrackConfig
+>>> det = pd.DataFrame({"camera": "c", "frame": [0, 1], "x": [10.0, 12.0], "y": [5.0, 6.0],
+...                     "area": 50, "color": "red"})
+>>> lab = pd.DataFrame({"camera": ["c"], "frame": [0], "strand": ["s00"], "stripe": [0],
+...                     "x": [11.0], "y": [5.5]})
+>>> hair = HairConfig(strands=["s00"], stripe_colors={"s00": ["red"]}, stripes_per_strand=1)
+>>> t = track(det, lab, hair=hair, n_frames=2, options=TrackConfig(method="nearest"))
+>>> t[["frame", "x", "y", "status"]].values.tolist()
+[[0, 10.0, 5.0, 'labelled'], [1, 12.0, 6.0, 'tracked']]
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+
+from ..config import HairConfig, LabelsConfig, TrackConfig, TriangulateConfig
+from .multiview import MultiviewTracker, make_tracker, track_multiview
+from .nearest import track_nearest
+from .seeds import seeds_from_labels, snap_labels
+
+__all__ = ["snap_labels", "seeds_from_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker",
+           "make_tracker"]
+
+
+def track(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n_frames: int, cameras=None,
+          options: TrackConfig = TrackConfig(), snap_tolerance: float = LabelsConfig.snap_tolerance,
+          outlier_threshold: float = TriangulateConfig.outlier_threshold,
+          corrections: pd.DataFrame | None = None, progress: bool = False) -> pd.DataFrame:
+    """Name and track stripe points in every camera: the ``track`` stage.
+
+    Parameters
+    ----------
+    detections : pandas.DataFrame
+        :data:`~hairlab.tables.DETECTIONS`.
+    labels : pandas.DataFrame
+        The user's clicks, :data:`~hairlab.tables.LABELS`.
+    hair : HairConfig
+        ``[hair]``: the strands in their order round the head (the multi-view tracker finds a
+        strand nobody labelled between its neighbours in this order), their dyes and spacing.
+    n_frames : int
+        Frames per video.
+    cameras : CameraGroup, optional
+        Calibration; needed by ``"multiview"``.
+    options : TrackConfig
+        ``[track]``: the method (``"multiview"``: 3D prediction, one-to-one matching by dye in
+        every camera, :class:`MultiviewTracker`; ``"nearest"``: the paper's tracker,
+        :func:`track_nearest`; or one registered in :mod:`hairlab.registry`) and its gates.
+    snap_tolerance : float
+        ``[labels] snap_tolerance``: pixels, see :func:`snap_labels`.
+    outlier_threshold : float
+        ``[triangulate] outlier_threshold``: pixels, the multi-view tracker's own triangulation.
+    corrections : pandas.DataFrame, optional
+        :data:`~hairlab.tables.CORRECTIONS`; each holds at its frame (status
+        ``"corrected"``) and tracking continues from it.
+    progress : bool
+        Show a tqdm bar.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`~hairlab.tables.TRACKS2D`.
+    """
+    from .. import registry
+
+    tracker = registry.method("tracker", options.method)
+    if tracker.flag("needs_cameras") and cameras is None:
+        raise ValueError(f"cameras: method {options.method!r} needs the calibrated cameras")
+    seeds = seeds_from_labels(labels, detections, hair.stripe_colors, snap_tolerance)
+    return tracker.load()(detections, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
+                          outlier_threshold=outlier_threshold, corrections=corrections, progress=progress)

@@ -85,12 +85,11 @@ class DetectConfig:
     median_size: int = 3
     #: connected regions smaller than this (pixels) are noise
     min_area: int = 12
-    #: default detector: a pixel is of a dye within this many standard deviations of its colour (6 found 0.2
-    #: points more stripes at full HD, but lost strands in the windy 960x540 capture: 8 it is)
+    #: default detector: a pixel is of a dye within this many standard deviations of its colour
+    #: (docs/tuning.md: why 8)
     color_distance: float = 8.0
     #: default detector: a region this many times the upper quartile of its frame's region areas holds
-    #: several stripes (0: never split; of 1.2, 1.3 and 1.4, 1.3 gave the best recall over five full-HD and
-    #: two 960x540 captures, benchmarks/detect_accuracy.py)
+    #: several stripes (0: never split; docs/tuning.md: why 1.3)
     split_factor: float = 1.3
     #: default detector: regions are found at half resolution (and measured at full) in a camera whose
     #: named stripes cover at least this many pixels (0: always at full resolution)

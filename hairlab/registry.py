@@ -176,9 +176,9 @@ def choices(section: str, key: str) -> tuple[str, ...] | None:
 
 # -- the built-in methods (import paths: nothing is imported until a method is used) ---------------
 for _kind, _name, _target, _summary, _flags in (
-    ("detector", "default", "hairlab.detect:default_regions",
+    ("detector", "default", "hairlab.detect.default:default_regions",
      "colour models from the labels, weighted moments, split and merged stripes", {"learns_colors": True}),
-    ("detector", "paper", "hairlab.detect:paper_regions", "the paper's RGB ratios and centroids (§4.2)", {}),
+    ("detector", "paper", "hairlab.detect.paper:paper_regions", "the paper's RGB ratios and centroids (§4.2)", {}),
     ("tracker", "multiview", "hairlab.track.multiview:_multiview_tracker",
      "3D prediction, one-to-one matching by dye in every camera", {"needs_cameras": True, "incremental": True}),
     ("tracker", "nearest", "hairlab.track.nearest:_nearest_tracker",

@@ -1,0 +1,166 @@
+"""The detect stage over frames and videos: the configured detector's regions as a DETECTIONS table."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import cv2
+import numpy as np
+import pandas as pd
+from tqdm.auto import tqdm
+
+from ..config import DetectConfig
+from ..tables import DETECTION_SHAPE, DETECTIONS, DYES, empty
+from ..video import VideoReader
+from .color import ColorModel
+from .default import _is_coarse, _regions
+from .paper import _cleaned_masks
+from .pixels import _crop_to_hair
+from .regions import Regions
+
+
+def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
+                 options: DetectConfig = DetectConfig(), frame: int = 0, camera: str = "",
+                 roi: bool = True, color_model: "ColorModel | None" = None) -> pd.DataFrame:
+    """Detect dyed stripe regions in one RGB frame.
+
+    Parameters
+    ----------
+    rgb : (H, W, 3) uint8 array
+        The frame, RGB order.
+    background : (H, W, 3) uint8 array, optional
+        The empty backdrop as this camera sees it; without it a white-backdrop model is used.
+    options : DetectConfig
+        Thresholds and filter sizes (``[detect]`` in hairlab.toml).
+    frame : int
+        Frame index written to the table.
+    camera : str
+        Camera name written to the table.
+    roi : bool
+        Work only inside the box around the dyed pixels found on every k-th pixel (k the
+        opening's size; see :func:`_hair_box`): the same regions, several times faster on
+        a full-HD view. ``False`` runs on every pixel.
+    color_model : ColorModel, optional
+        This camera's dye colours (:func:`learn_color_model`), for ``method = "default"``;
+        without one the default detector classifies dyes by the ratio test.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per region: columns of :data:`hairlab.tables.DETECTIONS`
+        (camera, frame, x, y, area, color; x is the column and y the row) and of
+        :data:`hairlab.tables.DETECTION_SHAPE` (confidence, orientation, elongation;
+        NaN for the paper's detector, which does not measure them).
+    """
+    r = _detect_regions(rgb, background, options, roi, color_model)
+    return _table(camera, np.full(len(r), frame, np.int64), r)
+
+
+def _table(camera, frame: np.ndarray, r: Regions) -> pd.DataFrame:
+    """DETECTIONS from arrays, built once (pandas per frame would cost more than the detection)."""
+    if not len(r):
+        return empty({**DETECTIONS, **DETECTION_SHAPE})
+    df = pd.DataFrame({"camera": pd.array(np.full(len(r), camera, dtype=object), dtype="str"), "frame": frame,
+                       "x": r.x, "y": r.y, "area": r.area.astype(np.int64),
+                       "color": pd.array(np.asarray(DYES, dtype=object)[r.dye], dtype="str"),
+                       "confidence": r.confidence, "orientation": r.orientation, "elongation": r.elongation})
+    return df
+
+
+def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
+               options: DetectConfig = DetectConfig(), color_model: "ColorModel | None" = None) -> np.ndarray:
+    """The detected stripe regions of one frame as an image: 0 none, 1 red, 2 green, 3 blue.
+
+    The regions :func:`detect_frame` takes centroids of (regions under `min_area` left out),
+    for display (the napari plugin's Labels layer).
+
+    Returns
+    -------
+    (H, W) uint8 array
+    """
+    rgb = np.asarray(rgb)
+    out = np.zeros(rgb.shape[:2], np.uint8)
+    cropped = _crop_to_hair(rgb, background, options, _is_coarse(options, color_model))
+    if cropped is None:
+        return out
+    crop, bg, (x0, y0) = cropped
+    view = out[y0:y0 + crop.shape[0], x0:x0 + crop.shape[1]]
+    if options.method != "paper":
+        for k, lab, _, _, stats, _ in _regions(crop, bg, options, color_model):
+            big = stats[:, cv2.CC_STAT_AREA] >= options.min_area
+            big[0] = False
+            view[big[lab]] = k + 1
+        return out
+    for ch, m in enumerate(_cleaned_masks(crop, bg, options)):
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        big = np.r_[False, stats[1:, cv2.CC_STAT_AREA] >= options.min_area]
+        view[big[lab]] = ch + 1
+    return out
+
+
+def _detect_regions(rgb, background, options, roi, model=None) -> Regions:
+    """The regions of `options.method`'s detector (:func:`hairlab.registry.method`)."""
+    from .. import registry
+
+    return registry.method("detector", options.method).load()(rgb, background, options, roi=roi, color_model=model)
+
+
+#: the frames of an empty-backdrop video that make its plate (:func:`background_plate`)
+BACKGROUND_FRAMES = 15
+
+
+def background_plate(path: str | os.PathLike, *, max_frames: int = BACKGROUND_FRAMES) -> np.ndarray:
+    """The per-pixel median of the first frames of an empty-backdrop video, (H, W, 3) uint8."""
+    with VideoReader(path) as video:
+        frames = [img for _, img in video.frames(0, max_frames)]
+    if not frames:
+        from ..errors import HairlabError
+
+        raise HairlabError(path, "background video has no frames")
+    return np.median(np.stack(frames), axis=0).astype(np.uint8)
+
+
+def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray | None = None,
+                 options: DetectConfig = DetectConfig(), start: int = 0, stop: int | None = None,
+                 progress: bool = False, color_model: "ColorModel | None" = None) -> pd.DataFrame:
+    """Detect stripes in every frame of one video, streaming.
+
+    Parameters
+    ----------
+    path : path-like
+        The camera's video.
+    camera : str
+        Camera name for the table.
+    background : (H, W, 3) uint8 array, optional
+        Background plate (see :func:`background_plate`).
+    options : DetectConfig
+    start, stop : int
+        Frame range.
+    progress : bool
+        Show a tqdm bar.
+    color_model : ColorModel, optional
+        This camera's dye colours, for ``method = "default"`` (see :func:`detect_frame`).
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`~hairlab.tables.DETECTIONS` (+ :data:`~hairlab.tables.DETECTION_SHAPE`) rows for all frames.
+    """
+    parts = []
+    with VideoReader(path) as video:
+        n = (stop if stop is not None else video.frame_count) - start
+        for i, img in tqdm(video.frames(start, stop), total=n, desc=f"detect {camera}", unit="frame",
+                           disable=not progress, leave=False):
+            r = _detect_regions(img, background, options, True, color_model)
+            parts.append((i, r))
+    if len(parts) < n:
+        from ..errors import HairlabError
+
+        raise HairlabError(path, f"decoded {len(parts)} of frames {start}..{start + n - 1}: the video ends early "
+                                 f"(hairlab check --deep tells more)")
+    if not parts:
+        return empty({**DETECTIONS, **DETECTION_SHAPE})
+    frames = np.concatenate([np.full(len(r), i, np.int64) for i, r in parts])
+    fields = [f.name for f in dataclasses.fields(Regions)]
+    return _table(camera, frames, Regions(*(np.concatenate([getattr(r, f) for _, r in parts]) for f in fields)))

@@ -1,0 +1,156 @@
+"""The scene of a synthetic capture: its options, the head, the cameras on a circle, the wind."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera import Camera, CameraGroup, look_at
+
+HEAD_CENTER = np.array([0.0, 0.0, 1.60])
+HEAD_RADIUS = 0.09
+NODE_SPACING = 0.01  # metres between simulation nodes; stripe centres fall on nodes
+BEND_STIFFNESS = 0.01  # per iteration; PBD stiffness depends on the iteration count
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    """What to synthesise.
+
+    Parameters
+    ----------
+    frames : int
+        Frames to render.
+    size : (int, int)
+        Image width and height.
+    cameras : int
+        Cameras on the circle.
+    seed : int
+        Seed for everything random (scene, wind, noise, clicks).
+    strands, stripes : int
+        Strand count and dyed stripes per strand.
+    spacing : float
+        Stripe centre spacing along a strand (metres).
+    band_length : float
+        Length of one dyed band (metres).
+    width : float
+        Strand (ribbon) width (metres).
+    wind : float
+        Wind strength multiplier (1 = gusty breeze, 2 = strong).
+    head_motion : float
+        Head motion multiplier (0 = still; 1 = a few cm and +-10 degrees of yaw).
+    fps : float
+    label_cameras : tuple of str or None
+        Cameras that get first-frame labels (None = all).
+    click_noise : float
+        Standard deviation of the simulated user's clicks (pixels).
+    noise : float
+        Sensor noise standard deviation (8-bit levels).
+    supersample : int
+        Samples per pixel along each axis when rasterising.
+    """
+
+    frames: int = 60
+    size: tuple[int, int] = (1920, 1080)
+    cameras: int = 8
+    seed: int = 0
+    strands: int = 13
+    stripes: int = 6
+    spacing: float = 0.04
+    band_length: float = 0.02
+    width: float = 0.012
+    wind: float = 1.0
+    head_motion: float = 0.0
+    fps: float = 29.97
+    label_cameras: tuple[str, ...] | None = None
+    click_noise: float = 0.7
+    noise: float = 2.0
+    supersample: int = 4
+    crf: int = 16
+
+    def __post_init__(self):
+        for name in ("frames", "cameras", "strands", "stripes", "supersample"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        w, h = self.size
+        if w < 64 or h < 64 or w % 2 or h % 2:
+            raise ValueError(f"size must be even and at least 64x64, got {w}x{h}")
+        if self.band_length >= self.spacing:
+            raise ValueError("band_length must be shorter than spacing")
+
+
+@dataclass
+class SynthCapture:
+    """A simulated capture before it is written to disk."""
+
+    options: SynthOptions
+    strand_names: list[str]
+    stripe_colors: dict[str, list[str]]
+    nodes: np.ndarray  # (F, S, P, 3) simulation nodes
+    stripe_nodes: np.ndarray  # (J,) node index of each stripe centre
+    band_nodes: np.ndarray  # (J, 2) first and last node of each band
+    head: np.ndarray  # (F, 4) head centre x, y, z and yaw (radians)
+    cameras: CameraGroup
+    appearance: dict = field(default_factory=dict)
+
+    @property
+    def stripe_points(self) -> np.ndarray:
+        """(F, S, J, 3) true stripe centres."""
+        return self.nodes[:, :, self.stripe_nodes]
+
+
+# ---------------------------------------------------------------------------
+# scene
+# ---------------------------------------------------------------------------
+def make_cameras(n: int, size: tuple[int, int], rng: np.random.Generator) -> CameraGroup:
+    """`n` cameras on a circle around the head, with realistic intrinsics and distortion."""
+    w, h = size
+    cams = []
+    target = HEAD_CENTER + np.array([0.0, 0.0, -0.13])  # the hair hangs below the head centre
+    for i in range(n):
+        az = 2 * np.pi * i / n + rng.uniform(-0.03, 0.03)
+        radius = 1.1 + rng.uniform(-0.05, 0.05)
+        eye = np.array([radius * np.cos(az), radius * np.sin(az), HEAD_CENTER[2] - 0.08 + rng.uniform(-0.04, 0.04)])
+        rvec, tvec = look_at(eye, target + rng.uniform(-0.02, 0.02, 3))
+        f = 2.0 * h * (1 + rng.uniform(-0.03, 0.03))
+        K = np.array([[f, 0, (w - 1) / 2 + rng.uniform(-0.01, 0.01) * w],
+                      [0, f * (1 + rng.uniform(-0.002, 0.002)), (h - 1) / 2 + rng.uniform(-0.01, 0.01) * h],
+                      [0, 0, 1]])
+        dist = np.array([rng.uniform(-0.14, -0.05), rng.uniform(0.0, 0.08), rng.uniform(-5e-4, 5e-4),
+                         rng.uniform(-5e-4, 5e-4), 0.0])
+        cams.append(Camera(f"cam{i}", (w, h), K, dist, rvec, tvec))
+    return CameraGroup(cams, {"source": "hairlab.synth (ground truth)"})
+
+
+def _root_directions(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Unit vectors (head frame) of the strand roots: around the back and sides of the scalp."""
+    az = np.linspace(np.radians(40), np.radians(320), n) + rng.uniform(-0.05, 0.05, n)
+    el = np.where(np.arange(n) % 2 == 0, np.radians(22), np.radians(42)) + rng.uniform(-0.05, 0.05, n)
+    return np.stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)], axis=1)
+
+
+def _head_pose(t: np.ndarray, amount: float) -> tuple[np.ndarray, np.ndarray]:
+    """Head centre (T, 3) and yaw (T,) at times `t` (seconds)."""
+    offset = amount * np.stack([0.025 * np.sin(2 * np.pi * 0.35 * t),
+                                0.03 * np.sin(2 * np.pi * 0.23 * t + 1.0),
+                                0.01 * np.sin(2 * np.pi * 0.5 * t)], axis=1)
+    yaw = amount * np.radians(10) * np.sin(2 * np.pi * 0.3 * t)
+    return HEAD_CENTER + offset, yaw
+
+
+def _yaw_matrix(yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+
+
+def _wind(t: float, phases: np.ndarray, strength: float) -> np.ndarray:
+    """Gusty wind velocity (S, 3) at time t: a slowly turning mean flow plus per-strand turbulence."""
+    gust = 1.1 + 0.7 * np.sin(2 * np.pi * 0.45 * t) + 0.45 * np.sin(2 * np.pi * 1.3 * t + 0.7) \
+        + 0.25 * np.sin(2 * np.pi * 2.9 * t + 2.1)
+    heading = np.radians(20) + 0.6 * np.sin(2 * np.pi * 0.17 * t)
+    base = strength * 1.5 * max(gust, 0.05) * np.array([np.cos(heading), np.sin(heading), 0.05])
+    turb = strength * 0.5 * np.stack([np.sin(2 * np.pi * 1.7 * t + phases),
+                                      np.cos(2 * np.pi * 1.1 * t + 2 * phases),
+                                      0.5 * np.sin(2 * np.pi * 2.3 * t + 3 * phases)], axis=1)
+    return base[None] + turb

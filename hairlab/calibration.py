@@ -1,9 +1,9 @@
-"""Camera calibration: Zhang intrinsics, extrinsics, multi-camera bundle adjustment, parallel stereo.
+"""Camera calibration: Zhang intrinsics, extrinsics, multi-camera bundle adjustment.
 
 The paper (§4.1, §4.3) calibrates intrinsics with Zhang's method, takes
 extrinsics from known world/image correspondences, and triangulates with
-parallel stereo (eq. 2). hairlab does all of that and also calibrates a whole
-rig from board views the cameras share:
+parallel stereo (eq. 2, :mod:`hairlab.stereo`). hairlab does all of that and also
+calibrates a whole rig from board views the cameras share:
 
 1. corners per camera and view (:func:`detect_board`), from an image glob or a video
    (:func:`views_from_images`, :func:`views_from_video`);
@@ -43,12 +43,15 @@ from scipy.sparse import lil_matrix
 
 from .camera import Camera, CameraGroup, distort_normalized
 from .errors import HairlabError
+from .geometry import rigid_fit, rotation_matrices
+from .stereo import StereoRectification, rectify_stereo, triangulate_parallel
 
 __all__ = [
     "Board", "CameraViews", "detect_board", "views_from_images", "views_from_video",
     "calibrate_intrinsics", "calibrate_rig", "RigCalibration", "extrinsics_from_points",
-    "align_to_board", "align_to_points", "StereoRectification", "rectify_stereo",
-    "triangulate_parallel", "write_report",
+    "align_to_board", "align_to_points", "write_report",
+    # moved to hairlab.stereo, importable from here as before
+    "StereoRectification", "rectify_stereo", "triangulate_parallel",
 ]
 
 MIN_VIEWS = 3
@@ -295,21 +298,6 @@ def calibrate_intrinsics(cv: CameraViews, board: Board, *, reject: float = 3.0) 
 # ---------------------------------------------------------------------------
 # geometry helpers (vectorised)
 # ---------------------------------------------------------------------------
-def _rodrigues(r: np.ndarray) -> np.ndarray:
-    """(N, 3) rotation vectors -> (N, 3, 3) matrices."""
-    r = np.asarray(r, dtype=np.float64).reshape(-1, 3)
-    theta = np.linalg.norm(r, axis=1)
-    k = r / np.where(theta > 1e-12, theta, 1.0)[:, None]
-    K = np.zeros((len(r), 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -k[:, 2], k[:, 1], -k[:, 0]
-    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = k[:, 2], -k[:, 1], k[:, 0]
-    s, c = np.sin(theta)[:, None, None], np.cos(theta)[:, None, None]
-    R = np.eye(3)[None] + s * K + (1 - c) * (K @ K)
-    small = theta < 1e-12
-    R[small] = np.eye(3)
-    return R
-
-
 def _project(Xc: np.ndarray, intr: np.ndarray) -> np.ndarray:
     """Camera-frame points (N, 3) with per-point intrinsics (N, 9) -> pixels (N, 2).
 
@@ -466,8 +454,8 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
         rc = cams[:, 0:3].copy()
         tc = cams[:, 3:6].copy()
         rc[0], tc[0] = x0[0:3], x0[3:6]
-        Rc = _rodrigues(rc)
-        Rv = _rodrigues(views[:, 0:3])
+        Rc = rotation_matrices(rc)
+        Rv = rotation_matrices(views[:, 0:3])
         Xw = np.einsum("nij,nj->ni", Rv[ov], objp[op]) + views[ov, 3:6]
         Xc = np.einsum("nij,nj->ni", Rc[oc], Xw) + tc[oc]
         ip = cams[oc, 6:15] if refine_intrinsics else fixed_intr[oc]
@@ -508,7 +496,7 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
     views_used = {c.name: len(intr[ci]["poses"]) for ci, c in enumerate(cameras)}
     meta = {"error": rms, "camera_errors": camera_rms, "views_used": views_used, "adjusted": True,
             "board": f"{board.kind}:{board.cols}x{board.rows}", "square": board.square}
-    poses = {k: (_rodrigues(views[vindex[k], 0:3])[0], views[vindex[k], 3:6].copy()) for k in view_keys}
+    poses = {k: (rotation_matrices(views[vindex[k], 0:3])[0], views[vindex[k], 3:6].copy()) for k in view_keys}
     return RigCalibration(CameraGroup(group_cams, meta), rms, camera_rms, views_used, view_errors, poses,
                           {c.name: c.views for c in cameras})
 
@@ -586,11 +574,9 @@ def align_to_points(group: CameraGroup, measured: np.ndarray, world: np.ndarray,
     if len(A) < 3 or len(A) != len(B):
         raise ValueError("measured, world: need at least 3 matching points")
     ma, mb = A.mean(0), B.mean(0)
-    H = (A - ma).T @ (B - mb)
-    U, S, Vt = np.linalg.svd(H)
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    s = float(np.trace(np.diag(S) @ D) / np.sum((A - ma) ** 2)) if scale else 1.0
+    R, _ = (v[0] for v in rigid_fit(A[None], B[None], np.ones((1, len(A)))))
+    # Umeyama's scale: trace(D S) of the SVD of the cross-covariance, = trace(R H)
+    s = float(np.trace(R @ ((A - ma).T @ (B - mb))) / np.sum((A - ma) ** 2)) if scale else 1.0
     if scale and abs(s - 1) > 1e-12:
         cams = []
         for c in group.cameras:  # scaling the world scales camera translations
@@ -598,76 +584,6 @@ def align_to_points(group: CameraGroup, measured: np.ndarray, world: np.ndarray,
         group = CameraGroup(cams, group.metadata)
         ma = ma * s
     return _transform_group(group, R, mb - R @ ma)
-
-
-# ---------------------------------------------------------------------------
-# parallel stereo (eq. 2)
-# ---------------------------------------------------------------------------
-@dataclass
-class StereoRectification:
-    """A rectified camera pair: both image planes parallel, rows (or columns) aligned."""
-
-    left: Camera
-    right: Camera
-    R1: np.ndarray
-    R2: np.ndarray
-    P1: np.ndarray
-    P2: np.ndarray
-    Q: np.ndarray
-    baseline: float
-    vertical: bool
-
-    def rectify(self, points: np.ndarray, which: str) -> np.ndarray:
-        """(N, 2) distorted pixels of the left or right camera -> rectified pixels."""
-        cam, R, P = (self.left, self.R1, self.P1) if which == "left" else (self.right, self.R2, self.P2)
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-        out = np.full_like(pts, np.nan)
-        ok = np.isfinite(pts).all(axis=1)
-        if ok.any():
-            out[ok] = cv2.undistortPoints(pts[ok].reshape(-1, 1, 2), cam.matrix, cam.dist, R=R, P=P).reshape(-1, 2)
-        return out
-
-
-def rectify_stereo(left: Camera, right: Camera) -> StereoRectification:
-    """Rectify a calibrated pair for parallel stereo (``cv2.stereoRectify``)."""
-    if left.size != right.size:
-        raise ValueError("left, right: parallel stereo needs cameras of the same image size")
-    R = right.rotation_matrix @ left.rotation_matrix.T
-    T = right.tvec - R @ left.tvec
-    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(left.matrix, left.dist, right.matrix, right.dist, left.size, R,
-                                                T.reshape(3, 1),
-                                                flags=cv2.CALIB_ZERO_DISPARITY, alpha=-1)
-    vertical = abs(P2[1, 3]) > abs(P2[0, 3])
-    b = -(P2[1, 3] if vertical else P2[0, 3]) / P2[0, 0]
-    return StereoRectification(left, right, R1, R2, P1, P2, Q, float(b), bool(vertical))
-
-
-def triangulate_parallel(left_px: np.ndarray, right_px: np.ndarray, rect: StereoRectification) -> np.ndarray:
-    """Parallel-stereo triangulation, eq. 2: ``X = b u / d, Y = b v / d, Z = b f / d``.
-
-    Parameters
-    ----------
-    left_px, right_px : (N, 2) arrays
-        Distorted pixels of the same points in the left and right cameras; NaN rows give NaN.
-    rect : StereoRectification
-
-    Returns
-    -------
-    (N, 3) array
-        World points.
-    """
-    a = rect.rectify(left_px, "left")
-    b = rect.rectify(right_px, "right")
-    f, cx, cy = rect.P1[0, 0], rect.P1[0, 2], rect.P1[1, 2]
-    u, v = a[:, 0] - cx, a[:, 1] - cy
-    with np.errstate(divide="ignore", invalid="ignore"):
-        d = (a[:, 1] - b[:, 1]) if rect.vertical else (a[:, 0] - b[:, 0])
-        X = np.stack([rect.baseline * u / d, rect.baseline * v / d, rect.baseline * f / d], axis=1)
-    X[~np.isfinite(d) | (d == 0)] = np.nan
-    # rectified left frame -> left camera frame -> world
-    Xc = X @ rect.R1  # R1^T x, row-wise
-    Rl, tl = rect.left.rotation_matrix, rect.left.tvec
-    return (Xc - tl) @ Rl
 
 
 # ---------------------------------------------------------------------------

@@ -49,6 +49,7 @@ import pandas as pd
 from scipy.interpolate import CubicSpline
 
 from .config import HairConfig, StrandsConfig, TriangulateConfig
+from .geometry import rigid_fit
 from .tables import CARDS, POINTS3D, ROOTS, STRANDS, conform, empty
 from .triangulate import fill_spline
 
@@ -247,22 +248,6 @@ def reject_default(xyz: np.ndarray, status: np.ndarray, df: pd.DataFrame, *, ang
 # ---------------------------------------------------------------------------
 # 2. roots and the head
 # ---------------------------------------------------------------------------
-def _kabsch(A: np.ndarray, B: np.ndarray, w: np.ndarray):
-    """Weighted rigid R, t per frame with R A_f + t ~ B_f; A, B (F, N, 3), w (F, N)."""
-    ws = np.maximum(w.sum(axis=1, keepdims=True), 1e-12)
-    ca = (w[..., None] * A).sum(1) / ws
-    cb = (w[..., None] * B).sum(1) / ws
-    H = np.einsum("fn,fni,fnj->fij", w, A - ca[:, None], B - cb[:, None])
-    U, _, Vt = np.linalg.svd(H)
-    d = np.sign(np.linalg.det(np.einsum("fij,fjk->fik", U, Vt).transpose(0, 2, 1)))
-    D = np.zeros_like(H)
-    D[:, 0, 0] = D[:, 1, 1] = 1.0
-    D[:, 2, 2] = d
-    R = np.einsum("fji,fjk,flk->fil", Vt, D, U)
-    t = cb - np.einsum("fij,fj->fi", R, ca)
-    return R, t
-
-
 def strand_roots(points3d: pd.DataFrame, *, root_offset: float, follow_head: bool = True) -> pd.DataFrame:
     """The scalp end of every strand in every frame.
 
@@ -298,7 +283,7 @@ def strand_roots(points3d: pd.DataFrame, *, root_offset: float, follow_head: boo
     if follow_head and S * K >= 3:
         ref = np.nanmean(np.where(ok[..., None], ring, np.nan), axis=0)
         good = ok & np.isfinite(ref).all(axis=-1)[None]
-        R, t = _kabsch(np.nan_to_num(np.broadcast_to(ref, ring.shape)), np.nan_to_num(ring), good.astype(np.float64))
+        R, t = rigid_fit(np.nan_to_num(np.broadcast_to(ref, ring.shape)), np.nan_to_num(ring), good.astype(np.float64))
         few = good.sum(axis=1) < 3  # a frame with too few points: no better guess than no motion
         R[few], t[few] = np.eye(3), 0.0
         # the reference is the mean pose, so the mean head motion is about the identity

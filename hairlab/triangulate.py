@@ -196,7 +196,7 @@ def triangulate_dlt(obs: np.ndarray, cameras: CameraGroup, options: TriangulateC
 
 def triangulate_stereo(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):
     """``"parallel"``: the paper's parallel stereo (eq. 2) on the rectified ``stereo_pair``."""
-    from .calibration import rectify_stereo, triangulate_parallel
+    from .stereo import rectify_stereo, triangulate_parallel
 
     pair = list(options.stereo_pair or cameras.names[:2])
     if len(pair) != 2 or any(p not in cameras.names for p in pair):

@@ -19,7 +19,7 @@ from . import _engine
 from .color import _LUT_LEVELS, _chroma_lut, _classified
 from .pixels import _check_frame, _crop_to_hair
 from .regions import Regions, _shape
-from .split import _all_subject, _merge_fragments, _split_merged
+from .split import RegionStats, _all_subject, _merge_fragments, _split_merged
 
 
 def _default_regions(rgb, background, options, model):
@@ -154,14 +154,11 @@ def default_regions(rgb, background, options, *, roi: bool = True, color_model=N
     cols = []
     for k, lab, like, stats, keep, (s, mx, my, cxx, cyy, cxy, cnt) in measured:
         ids = np.flatnonzero(keep) + 1
-        x, y, area = mx[keep], my[keep], cnt[keep].astype(np.int64)
-        conf = s[keep] / cnt[keep]
-        c_xx, c_yy, c_xy = cxx[keep], cyy[keep], cxy[keep]
+        r = RegionStats(mx[keep], my[keep], cnt[keep].astype(np.int64), s[keep] / cnt[keep], cxx[keep], cyy[keep],
+                        cxy[keep])
         if typical > 0 and options.split_factor > 0:
-            x, y, area, conf, c_xx, c_yy, c_xy = _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, c_xx, c_yy,
-                                                               c_xy, typical, upper, options.split_factor)
-            x, y, area, conf, c_xx, c_yy, c_xy = _merge_fragments(x, y, area, conf, c_xx, c_yy, c_xy, typical,
-                                                                   lambda p, q: _all_subject(rgb, background, options, p, q))
-        ang, elong = _shape(c_xx, c_yy, c_xy)
-        cols.append((x + ox, y + oy, area, np.full(len(x), k), conf, ang, elong))
+            r = _split_merged(rgb, lab, like, stats, ids, r, typical=typical, upper=upper, factor=options.split_factor)
+            r = _merge_fragments(r, typical, lambda p, q: _all_subject(rgb, background, options, p, q))
+        ang, elong = _shape(r.cxx, r.cyy, r.cxy)
+        cols.append((r.x + ox, r.y + oy, r.area, np.full(len(r), k), r.confidence, ang, elong))
     return Regions(*(np.concatenate(c) for c in zip(*cols)))

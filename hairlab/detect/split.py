@@ -10,6 +10,9 @@ strand in front cut in two are merged when only subject lies between them
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
@@ -18,12 +21,35 @@ from .pixels import _foreground
 from .regions import _shape
 
 
-def _columns(cols: list[list], gone: set) -> tuple:
-    """The region columns (x, y, area, conf, cxx, cyy, cxy) as arrays, without the rows in `gone`
-    (regions replaced by the rows appended after them)."""
-    keep = [j for j in range(len(cols[0])) if j not in gone]
-    return tuple(np.asarray([col[j] for j in keep], dtype=np.int64 if c == 2 else np.float64)
-                 for c, col in enumerate(cols))
+@dataclass(frozen=True)
+class RegionStats:
+    """One dye's regions as the default detector measures them: arrays of one entry per region.
+
+    The centre (x, y) and covariance (cxx, cyy, cxy) are weighted by the colour likelihood;
+    `area` is the pixel count (int64), `confidence` the mean likelihood.
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    area: np.ndarray
+    confidence: np.ndarray
+    cxx: np.ndarray
+    cyy: np.ndarray
+    cxy: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.x)
+
+    def columns(self) -> list[list]:
+        """The fields as lists, to append regions to (:meth:`from_columns`)."""
+        return [list(getattr(self, f.name)) for f in dataclasses.fields(self)]
+
+    @classmethod
+    def from_columns(cls, cols: list[list], gone: set) -> "RegionStats":
+        """From :meth:`columns` with rows appended, without the rows in `gone` (the regions replaced)."""
+        keep = [j for j in range(len(cols[0])) if j not in gone]
+        return cls(*(np.asarray([col[j] for j in keep], dtype=np.int64 if c == 2 else np.float64)
+                     for c, col in enumerate(cols)))
 
 
 #: a region over 1.15 times a typical stripe's area (up to the size rule, :func:`_split_merged`),
@@ -44,8 +70,12 @@ _ELONGATED = 1.35
 _CONTRAST = 2.0
 
 
-def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, typical, upper, factor):
+def _split_merged(rgb: np.ndarray, lab: np.ndarray, like: np.ndarray, stats: np.ndarray, ids: np.ndarray,
+                  regions: RegionStats, *, typical: float, upper: float, factor: float) -> RegionStats:
     """Regions that hold several stripes of one dye, parted into them (:func:`_best_partition`).
+
+    `lab` and `like` are the dye's region labels and colour likelihood, `stats` OpenCV's
+    statistics of the labels, `ids` the label of each of `regions`.
 
     A region over `factor` times the `upper` quartile of the frame's region areas holds about
     area / `typical` (the median) stripes, unless it is an elongated rectangle of one shade
@@ -53,6 +83,7 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
     typical stripe holds two if it is far from convex (`SOLIDITY`), or, if large, its two parts
     differ in brightness (`_TWO_SHADES`); else it is one stripe near the camera.
     """
+    area, cxx, cyy, cxy = regions.area, regions.cxx, regions.cyy, regions.cxy
     H_, W_ = lab.shape
 
     def pixels(i):  # inside the region's box (grown by the pixel the growth may add), with their R+G+B
@@ -104,8 +135,8 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
             if p[3] > _TWO_SHADES:
                 parts[int(i)] = p
     if not parts:
-        return x, y, area, conf, cxx, cyy, cxy
-    out = [list(a) for a in (x, y, area, conf, cxx, cyy, cxy)]
+        return regions
+    out = regions.columns()
     for pix, pts, part, _ in parts.values():
         k = int(part.max()) + 1
         w = like.ravel()[pix].astype(np.float64)
@@ -119,7 +150,7 @@ def _split_merged(rgb, lab, like, stats, ids, x, y, area, conf, cxx, cyy, cxy, t
             vals = (mx_, my_, int(cnt[c]), sw / cnt[c], sxx / sw - mx_ ** 2, syy / sw - my_ ** 2, sxy / sw - mx_ * my_)
             for col, v in zip(out, vals):
                 col.append(v)
-    return _columns(out, set(parts))
+    return RegionStats.from_columns(out, set(parts))
 
 
 def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tuple) -> tuple[np.ndarray, float]:
@@ -169,15 +200,17 @@ def _all_subject(rgb, background, options, p, q, n: int = 12) -> bool:
     return bool(_foreground(planes, bg, options.background_threshold).all())
 
 
-def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical, joined=None):
+def _merge_fragments(regions: RegionStats, typical: float, joined=None) -> RegionStats:
     """Two small regions of one dye close together are one stripe cut by a strand in front of it.
 
     ``joined(p, q)``, if given, says whether the two fragments' centres (x, y) are joined by
     the subject: two small stripes with backdrop between them are not one.
     """
+    x, y, area, conf = regions.x, regions.y, regions.area, regions.confidence
+    cxx, cyy, cxy = regions.cxx, regions.cyy, regions.cxy
     small = np.flatnonzero(area < 0.6 * typical)
     if len(small) < 2:
-        return x, y, area, conf, cxx, cyy, cxy
+        return regions
     reach = 1.3 * np.sqrt(typical)
     d = np.hypot(x[small, None] - x[None, small], y[small, None] - y[None, small])
     pairs = [(d[a, b], small[a], small[b]) for a in range(len(small)) for b in range(a + 1, len(small))
@@ -190,8 +223,8 @@ def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical, joined=None):
         used.update((i, j))
         merged.append((i, j))
     if not merged:
-        return x, y, area, conf, cxx, cyy, cxy
-    cols = [list(a) for a in (x, y, area, conf, cxx, cyy, cxy)]
+        return regions
+    cols = regions.columns()
     for i, j in merged:
         wi, wj = area[i] * conf[i], area[j] * conf[j]
         t = wi + wj
@@ -202,4 +235,4 @@ def _merge_fragments(x, y, area, conf, cxx, cyy, cxy, typical, joined=None):
         vxy = (wi * (cxy[i] + (x[i] - mx_) * (y[i] - my_)) + wj * (cxy[j] + (x[j] - mx_) * (y[j] - my_))) / t
         for col, v in zip(cols, (mx_, my_, area[i] + area[j], t / (area[i] + area[j]), vxx, vyy, vxy)):
             col.append(v)
-    return _columns(cols, {i for pair in merged for i in pair})
+    return RegionStats.from_columns(cols, {i for pair in merged for i in pair})

@@ -215,10 +215,10 @@ def strands(session, progress):
     from .tables import STRANDS
 
     out = run_strands(session, progress=progress)
-    st = read_parquet(out["strands"], list(STRANDS))
-    kinds = st.drop_duplicates("strand").kind.value_counts()
+    table = read_parquet(out["strands"], list(STRANDS))
+    kinds = table.drop_duplicates("strand").kind.value_counts()
     click.echo(", ".join(f"{kinds.get(k, 0)} {k}" for k in ("captured", "densified", "interior"))
-               + f" strands x {st.node.max() + 1} nodes x {st.frame.nunique()} frames")
+               + f" strands x {table.node.max() + 1} nodes x {table.frame.nunique()} frames")
     for p in out.values():
         click.echo(p)
 

@@ -104,13 +104,13 @@ def _coarse_regions(rgb, background, options, model):
                    anywhere, labs, like, sums)
     per_dye = []
     for k, n, stats in found:
-        st = stats.copy()
+        full = stats.copy()
         # the full-resolution box of the grown region (the callers add one pixel around it)
-        st[:, 0], st[:, 1] = 2 * stats[:, 0] - 1, 2 * stats[:, 1] - 1
-        st[:, 2], st[:, 3] = 2 * stats[:, 2] + 2, 2 * stats[:, 3] + 2
-        st[:, cv2.CC_STAT_AREA] = 4 * stats[:, cv2.CC_STAT_AREA]
+        full[:, 0], full[:, 1] = 2 * stats[:, 0] - 1, 2 * stats[:, 1] - 1
+        full[:, 2], full[:, 3] = 2 * stats[:, 2] + 2, 2 * stats[:, 3] + 2
+        full[:, cv2.CC_STAT_AREA] = 4 * stats[:, cv2.CC_STAT_AREA]
         sm = sums[k, :, :n]
-        per_dye.append((k, labs[k], like, n, st, _moments(*sm[:6], sm[6].astype(np.int64))))
+        per_dye.append((k, labs[k], like, n, full, _moments(*sm[:6], sm[6].astype(np.int64))))
     return per_dye
 
 

@@ -179,19 +179,19 @@ class MultiviewTracker:
             frames.append(int(r.frame))
         return frames
 
-    def _hold(self, obs, st, conf, f):
+    def _hold(self, obs, status, conf, f):
         """The user's points hold in their frame: labels at the start, corrections anywhere."""
         if f == self.start:
             lab = np.isfinite(self.seed_obs).all(axis=-1)
-            obs[lab], st[lab], conf[lab] = self.seed_obs[lab], "labelled", 1.0
+            obs[lab], status[lab], conf[lab] = self.seed_obs[lab], "labelled", 1.0
         for ci, m, xy in self.corr.get(f, []):
             if np.isfinite(xy).all():
                 # whoever had that detection in this camera lets go of it
                 taken = np.flatnonzero(np.hypot(*(obs[ci] - xy).T) < 0.5)
                 for k in taken:
                     if k != m:
-                        obs[ci, k], st[ci, k], conf[ci, k] = np.nan, "lost", 0.0
-            obs[ci, m], st[ci, m], conf[ci, m] = xy, "corrected", 1.0
+                        obs[ci, k], status[ci, k], conf[ci, k] = np.nan, "lost", 0.0
+            obs[ci, m], status[ci, m], conf[ci, m] = xy, "corrected", 1.0
 
     def _corrected(self, f) -> np.ndarray:
         """(M,) True where a point has a correction in frame `f` (swaps leave it alone)."""
@@ -227,75 +227,79 @@ class MultiviewTracker:
 
     def _step(self, f, prev, prev2, lost_for):
         """Track frame `f` from the state after f - 1; stores and returns the new state."""
-        M, spacing, gate = self.M, self.spacing, self.gate
-        cp, cn = self.chain_prev, self.chain_next
-        tri = lambda obs: self._triangulate(self.cameras, obs, threshold=self.threshold)[0]  # noqa: E731
+        n_points, spacing, gate = self.M, self.spacing, self.gate
+        chain_prev, chain_next = self.chain_prev, self.chain_next
+
+        def triangulate(views):
+            return self._triangulate(self.cameras, views, threshold=self.threshold)[0]
+
         if f == self.start:
-            Xp = self._start_positions()
+            predicted = self._start_positions()
         else:
             vel = np.where(np.isfinite(prev2), prev - prev2, 0.0)
-            Xp = prev + vel
+            predicted = prev + vel
         # points never found yet (labelled in fewer than two cameras): where their strand puts them,
         # on the ray of their one label if they have one, searched for with a wider gate
-        unknown = ~np.isfinite(Xp).all(axis=1)
-        g1 = np.full(M, gate)
+        unknown = ~np.isfinite(predicted).all(axis=1)
+        gates = np.full(n_points, gate)
         if spacing is not None and unknown.any():
-            guess = _chain_guess(Xp, cp, cn, spacing)
+            guess = _chain_guess(predicted, chain_prev, chain_next, spacing)
             if f == self.start:
                 guess = _onto_label_rays(guess, self.seed_obs, self.cameras)
-            Xp[unknown] = guess[unknown]
-            g1[unknown] = self.search_factor * spacing
-        obs, st, conf = self._match(Xp, f, g1)
-        self._hold(obs, st, conf, f)
-        Xf = tri(obs)
-        lost = ~np.isfinite(Xf).all(axis=1)
-        base = np.where(np.isfinite(prev), prev, Xp) if prev is not None else Xp
-        prev_ = prev if prev is not None else np.full_like(Xp, np.nan)
-        moved = np.where(np.isfinite(Xf).all(axis=1)[:, None] & np.isfinite(prev_), Xf - prev_, np.nan)
-        follow = _chain_motion(moved, cp, cn)
-        Xf[lost] = np.where(np.isfinite(follow[lost]), base[lost] + follow[lost], base[lost])
+            predicted[unknown] = guess[unknown]
+            gates[unknown] = self.search_factor * spacing
+        first_obs, first_status, first_conf = self._match(predicted, f, gates)
+        self._hold(first_obs, first_status, first_conf, f)
+        estimate = triangulate(first_obs)
+        lost = ~np.isfinite(estimate).all(axis=1)
+        base = np.where(np.isfinite(prev), prev, predicted) if prev is not None else predicted
+        previous = prev if prev is not None else np.full_like(predicted, np.nan)
+        measured = np.isfinite(estimate).all(axis=1)[:, None] & np.isfinite(previous)
+        moved = np.where(measured, estimate - previous, np.nan)
+        follow = _chain_motion(moved, chain_prev, chain_next)
+        estimate[lost] = np.where(np.isfinite(follow[lost]), base[lost] + follow[lost], base[lost])
         if spacing is not None and lost.any():
             # better still: where this frame's measured neighbours put it (a point lost for a while
             # has a stale last position; its strand has moved on)
-            guess = _chain_guess(np.where(lost[:, None], np.nan, Xf), cp, cn, spacing)
+            guess = _chain_guess(np.where(lost[:, None], np.nan, estimate), chain_prev, chain_next, spacing)
             stale = ~np.isfinite(follow).all(axis=1) | (lost_for >= self.stale_after)
             ok = lost & stale & np.isfinite(guess).all(axis=1)
-            Xf[ok] = guess[ok]
-        target, stray, Xc = Xf, np.zeros(M, bool), Xp
+            estimate[ok] = guess[ok]
+        target, stray, by_chain = estimate, np.zeros(n_points, bool), predicted
         if spacing is not None and f > self.start:
             # the chain's word: a point moves like its neighbours on the strand. Where a point's
             # own estimate strays from that (it took a same-dye stripe of the next strand), the
             # second pass looks where the chain says
-            Xc = np.where(np.isfinite(follow) & np.isfinite(prev_), prev_ + follow, Xp)
-            stray = (np.linalg.norm(Xf - Xc, axis=1) > self.chain_tolerance * spacing) & _broken_chain(
-                Xf, cp, cn, spacing, self.chain_tolerance)
-            target = np.where(stray[:, None] & np.isfinite(Xc), Xc, Xf)
+            by_chain = np.where(np.isfinite(follow) & np.isfinite(previous), previous + follow, predicted)
+            stray = (np.linalg.norm(estimate - by_chain, axis=1) > self.chain_tolerance * spacing) & _broken_chain(
+                estimate, chain_prev, chain_next, spacing, self.chain_tolerance)
+            target = np.where(stray[:, None] & np.isfinite(by_chain), by_chain, estimate)
         # second pass around the reprojection: recovers views the first pass missed or got wrong;
         # a point lost, or straying from its chain, is searched for with the wide gate (re-identified)
         wide = gate if spacing is None else max(gate, self.search_factor * spacing)
-        obs2, st2, conf2 = self._match(target, f, np.where(lost | stray, wide, self.refine_gate))
-        self._hold(obs2, st2, conf2, f)
-        X3 = tri(obs2)
-        good = np.isfinite(X3).all(axis=1)
-        Xf = np.where(good[:, None], X3, target)
+        obs, status, conf = self._match(target, f, np.where(lost | stray, wide, self.refine_gate))
+        self._hold(obs, status, conf, f)
+        refined = triangulate(obs)
+        good = np.isfinite(refined).all(axis=1)
+        estimate = np.where(good[:, None], refined, target)
         if spacing is not None and f > self.start:
             fixed = self._corrected(f)
-            for i, k in _chain_swaps(Xf, Xc, good & ~fixed, self.dye, cp, cn, spacing):
-                Xf[[i, k]] = Xf[[k, i]]
-                for arr in (obs2, st2, conf2):
+            for i, k in _chain_swaps(estimate, by_chain, good & ~fixed, self.dye, chain_prev, chain_next, spacing):
+                estimate[[i, k]] = estimate[[k, i]]
+                for arr in (obs, status, conf):
                     arr[:, [i, k]] = arr[:, [k, i]]
                 good[[i, k]] = good[[k, i]]
         if f == self.start and self._found is None:
-            self._found = self._discover(obs2, Xf, good, f) if spacing is not None else {}
+            self._found = self._discover(obs, estimate, good, f) if spacing is not None else {}
             if self._found:  # strands nobody labelled, found from the other cameras: the frame again
                 return self._step(f, prev, prev2, lost_for)
-        self._predict(obs2, st2, conf2, Xf, good)
+        self._predict(obs, status, conf, estimate, good)
         lost_for = np.where(good, 0, lost_for + 1)
         # a point measured this frame keeps its velocity; one still lost holds (no extrapolation)
-        prev2_new = np.where(good[:, None], prev_, Xf)
-        self.xs[f], self.status[f], self.conf[f] = obs2, st2, conf2
-        self.X[f], self.P2[f], self.lost_for[f] = Xf, prev2_new, lost_for
-        return Xf, prev2_new, lost_for
+        prev2_new = np.where(good[:, None], previous, estimate)
+        self.xs[f], self.status[f], self.conf[f] = obs, status, conf
+        self.X[f], self.P2[f], self.lost_for[f] = estimate, prev2_new, lost_for
+        return estimate, prev2_new, lost_for
 
     def _frame_dets(self, f) -> dict:
         """(camera index, dye) -> (K, 2) detections of frame `f`."""
@@ -333,10 +337,10 @@ class MultiviewTracker:
         return discover_strands(np.where(good[:, None], X, np.nan), free, every, self.cameras, self.dye, self.chains,
                                 missing, self.spacing)
 
-    def _predict(self, obs, st, conf, X, good):
+    def _predict(self, obs, status, conf, X, good):
         """Where a measured point has no detection in a camera, show its reprojection as ``predicted``."""
         for ci, cam in enumerate(self.cameras.cameras):
-            miss = (st[ci] == "lost") & good
+            miss = (status[ci] == "lost") & good
             if not miss.any():
                 continue
             uv = cam.project(X[miss])
@@ -344,7 +348,7 @@ class MultiviewTracker:
             inside = (cam.world_to_camera(X[miss])[:, 2] > 0) & (uv[:, 0] >= -0.5) & (uv[:, 0] < w - 0.5) \
                 & (uv[:, 1] >= -0.5) & (uv[:, 1] < h - 0.5)
             idx = np.flatnonzero(miss)[inside]
-            obs[ci, idx], st[ci, idx], conf[ci, idx] = uv[inside], "predicted", 0.0
+            obs[ci, idx], status[ci, idx], conf[ci, idx] = uv[inside], "predicted", 0.0
 
     # -- runs ---------------------------------------------------------------------------------
     def run(self, *, progress: bool = False) -> None:

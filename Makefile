@@ -13,7 +13,7 @@ DEBS := xvfb xauth libgl1 libegl1 libgl1-mesa-dri libglx-mesa0 libxkbcommon-x11-
         libxcb-image0 libxcb-keysyms1 libxcb-randr0 libxcb-render-util0 libxcb-xinerama0 libxcb-xfixes0 \
         libxcb-shape0 libxcb-cursor0 libdbus-1-3 libfontconfig1
 
-.PHONY: setup demo test debs benchmark bench-triangulate clean
+.PHONY: setup demo test lint debs benchmark bench-triangulate clean
 
 $(STAMP): pyproject.toml napari_plugin/pyproject.toml
 	@$(PYTHON) -c 'import venv, ensurepip' 2>/dev/null || { $(SUDO) apt-get update && $(SUDO) apt-get install -y python3-venv; }
@@ -38,7 +38,11 @@ demo: setup
 	$(BIN)/hairlab evaluate demo/session demo/truth
 
 test: setup debs
+	$(BIN)/ruff check .
 	$(BIN)/python -m pytest
+
+lint: setup
+	$(BIN)/ruff check .
 
 benchmark: setup
 	$(BIN)/python benchmarks/pipeline_stages.py

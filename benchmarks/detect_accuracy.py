@@ -33,7 +33,8 @@ from hairlab.pipeline import color_models
 from hairlab.session import Session
 
 
-def evaluate(capture: Path, frames: int, tolerance: float, methods: list[str], overrides: dict | None = None) -> list[str]:
+def evaluate(capture: Path, frames: int, tolerance: float, methods: list[str],
+             overrides: dict | None = None) -> list[str]:
     s = Session(capture / "session")
     cfg = s.config
     truth = pd.read_parquet(capture / "truth" / "points2d.parquet")

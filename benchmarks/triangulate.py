@@ -66,9 +66,9 @@ def main() -> None:
     ap.add_argument("--points", type=int, default=78)
     ap.add_argument("--aniposelib-python", default=None, help="An interpreter with aniposelib installed.")
     a = ap.parse_args()
-    from hairlab.triangulate import triangulate_points
-
     import numba
+
+    from hairlab.triangulate import triangulate_points
 
     group, truth, p = make_input(a.frames, a.points)
     triangulate_points(group, p[:, :100])  # compile (or load the cached machine code) outside the timing

@@ -490,7 +490,10 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
     for ci, c in enumerate(cameras):
         for k in sorted(c.views):
             used = k in intr[ci]["poses"]
-            e = float(np.sqrt(np.mean(sq[(oc == ci) & (ov == vindex[k])]))) if used else float(intr[ci]["view_errors"].get(k, np.nan))
+            if used:
+                e = float(np.sqrt(np.mean(sq[(oc == ci) & (ov == vindex[k])])))
+            else:
+                e = float(intr[ci]["view_errors"].get(k, np.nan))
             rows.append((c.name, k, c.sources.get(k, ""), e, used))
     view_errors = pd.DataFrame(rows, columns=["camera", "view", "source", "rms_px", "used"])
     views_used = {c.name: len(intr[ci]["poses"]) for ci, c in enumerate(cameras)}

@@ -251,8 +251,10 @@ def run(session, progress):
 @main.command(context_settings=CONTEXT)
 @SESSION
 @click.option("--frame", type=int, default=None, help="Frame to show (default: the first).")
-@click.option("--screenshot", type=click.Path(dir_okay=False, path_type=Path), help="Render FRAME to this PNG, off-screen.")
-@click.option("--movie", type=click.Path(dir_okay=False, path_type=Path), help="Render every frame to this MP4, off-screen.")
+@click.option("--screenshot", type=click.Path(dir_okay=False, path_type=Path),
+              help="Render FRAME to this PNG, off-screen.")
+@click.option("--movie", type=click.Path(dir_okay=False, path_type=Path),
+              help="Render every frame to this MP4, off-screen.")
 @click.option("--color-by", type=click.Choice(["dye", "status", "error"]), default="dye", show_default=True,
               help="Stripe point colours.")
 @click.option("--size", "window", default="1600x900", show_default=True, help="Window or image size, WIDTHxHEIGHT.")
@@ -288,17 +290,22 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".mts")
 
 
 @main.command(context_settings=CONTEXT)
-@click.option("--board", "board_spec", required=True, help="chessboard:COLSxROWS (inner corners) or charuco:COLSxROWS (squares).")
+@click.option("--board", "board_spec", required=True,
+              help="chessboard:COLSxROWS (inner corners) or charuco:COLSxROWS (squares).")
 @click.option("--square", required=True, type=float, help="Square side (metres; lengths come out in this unit).")
 @click.option("--marker", default=0.0, type=float, help="ChArUco marker side.")
 @click.option("--dict", "dictionary", default="DICT_4X4_50", show_default=True, help="ChArUco dictionary.")
 @click.option("--camera", "cameras", nargs=2, multiple=True, required=True, metavar="NAME SOURCE",
-              help="A camera and its images (a quoted glob) or video; repeat per camera. The first defines the world frame.")
-@click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path), help="calibration.toml to write.")
-@click.option("--report", type=click.Path(file_okay=False, path_type=Path), help="Write per-camera error tables and corner images here.")
+              help="A camera and its images (a quoted glob) or video; repeat per camera. "
+                   "The first defines the world frame.")
+@click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="calibration.toml to write.")
+@click.option("--report", type=click.Path(file_okay=False, path_type=Path),
+              help="Write per-camera error tables and corner images here.")
 @click.option("--every", default=5, show_default=True, help="Videos: examine every N-th frame.")
 @click.option("--fix-intrinsics", is_flag=True, help="Keep each camera's Zhang intrinsics in the bundle adjustment.")
-@click.option("--world-board", type=int, default=None, help="World frame = the board in this view (e.g. lying on the floor).")
+@click.option("--world-board", type=int, default=None,
+              help="World frame = the board in this view (e.g. lying on the floor).")
 @click.option("--world-points", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="World frame from named points: CSV camera,name,x,y,X,Y,Z.")
 @_command

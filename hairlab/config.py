@@ -40,6 +40,8 @@ REQUIRED = dataclasses.MISSING
 
 @dataclass(frozen=True)
 class CaptureConfig:
+    """``[capture]``: the frame rate, one video per camera, the calibration file, background plates."""
+
     fps: float
     videos: dict[str, str]
     calibration: str = "calibration.toml"
@@ -49,6 +51,8 @@ class CaptureConfig:
 
 @dataclass(frozen=True)
 class HairConfig:
+    """``[hair]``: the hair description every stage takes (strands, their dyes, the stripe spacing)."""
+
     #: strand names in their order round the head (tracking finds a strand nobody labelled between
     #: its neighbours in this list)
     strands: list[str]
@@ -60,6 +64,8 @@ class HairConfig:
 
 @dataclass(frozen=True)
 class LabelsConfig:
+    """``[labels]``: the user's files (first-frame names, corrections, not visible) and click snapping."""
+
     first_frame: str = "labels/first_frame.csv"
     #: the user's fixes of tracking failures (optional file): camera,frame,strand,stripe,x,y,lost
     corrections: str = "labels/corrections.csv"
@@ -71,6 +77,8 @@ class LabelsConfig:
 
 @dataclass(frozen=True)
 class DetectConfig:
+    """``[detect]``: the options of the detect stage (:mod:`hairlab.detect`)."""
+
     #: "default" (colour models from the labels, weighted moments, split and merged stripes) or "paper" (§4.2)
     method: str = "default"
     #: a pixel is of dye c when c's share of R+G+B exceeds this
@@ -98,6 +106,8 @@ class DetectConfig:
 
 @dataclass(frozen=True)
 class TrackConfig:
+    """``[track]``: the options of the track stage (:func:`hairlab.track.track`)."""
+
     #: "multiview" (3D prediction, one-to-one matching by dye in every camera) or
     #: "nearest" (the paper's 2D nearest neighbour)
     method: str = "multiview"
@@ -110,6 +120,8 @@ class TrackConfig:
 
 @dataclass(frozen=True)
 class TriangulateConfig:
+    """``[triangulate]``: the options of the triangulate stage (:func:`hairlab.triangulate.triangulate`)."""
+
     #: "robust" (N-view DLT, outlier views rejected, refined), "dlt" (plain N-view)
     #: or "parallel" (the paper's rectified two-camera stereo, eq. 2)
     method: str = "robust"
@@ -126,6 +138,8 @@ class TriangulateConfig:
 
 @dataclass(frozen=True)
 class StrandsConfig:
+    """``[strands]``: the options of the strands stage (:func:`hairlab.strands.build_strands`, ``build_cards``)."""
+
     #: "default" (rejected points refilled, the root follows the head) or "paper"
     #: (rejected points take the previous frame, the root stays still)
     method: str = "default"
@@ -151,6 +165,8 @@ class StrandsConfig:
 
 @dataclass(frozen=True)
 class ExportConfig:
+    """``[export]``: what ``hairlab run`` exports (:func:`hairlab.pipeline.run_export`)."""
+
     #: what ``hairlab run`` exports: any of "usd", "gltf", "csv"
     formats: list[str] = field(default_factory=lambda: ["usd"])
     #: "usda" (text) or "usdc" (binary)
@@ -159,6 +175,8 @@ class ExportConfig:
 
 @dataclass(frozen=True)
 class Config:
+    """A whole ``hairlab.toml``: one section per stage, each with its defaults (the only ones)."""
+
     capture: CaptureConfig
     hair: HairConfig
     labels: LabelsConfig = field(default_factory=LabelsConfig)
@@ -174,6 +192,7 @@ class Config:
         return list(self.capture.videos)
 
     def stripe_color(self, strand: str, stripe: int) -> str:
+        """The dye of `stripe` (0 at the root) of `strand`."""
         return self.hair.stripe_colors[strand][stripe]
 
 

@@ -31,6 +31,7 @@ class HairlabError(ValueError):
 
     @property
     def lines(self) -> list[str]:
+        """Every problem, each one line naming the file."""
         """Every problem, one line each (here just this one)."""
         return [str(self)]
 
@@ -54,4 +55,5 @@ class HairlabErrors(HairlabError):
 
     @property
     def lines(self) -> list[str]:
+        """Every problem, each one line naming the file."""
         return [p if self.path is None else f"{self.path}: {p}" for p in self.problems]

@@ -29,7 +29,8 @@ import pandas as pd
 
 from .tables import CORRECTIONS, LABELS, conform, empty
 
-__all__ = ["snap_click", "propose_strand", "stripe_at_click", "name_point", "unname_point", "unnamed", "next_unnamed", "add_correction"]
+__all__ = ["snap_click", "propose_strand", "stripe_at_click", "name_point", "unname_point", "unnamed", "next_unnamed",
+           "add_correction"]
 
 
 def snap_click(x: float, y: float, detections: pd.DataFrame, *, color: str,

@@ -23,11 +23,11 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .detect import background_plate, detect_video
+from .geometry import pixel_size
 from .io import read_parquet, write_parquet, write_text
 from .lock import session_lock
 from .session import Session
 from .tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
-from .geometry import pixel_size
 from .track import track
 from .triangulate import triangulate
 
@@ -375,7 +375,8 @@ def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Pa
             elif f == "gltf":
                 roots = read_parquet(s.output("roots"), list(ROOTS))
                 out["gltf"] = write_gltf(s.output("gltf"), strands, head_center(roots),
-                                         fps=cfg.capture.fps, width=cfg.strands.card_width, taper=cfg.strands.card_taper)
+                                         fps=cfg.capture.fps, width=cfg.strands.card_width,
+                                         taper=cfg.strands.card_taper)
             else:
                 out["csv"] = write_strands_csv(s.output("csv"), strands)
         return out
@@ -395,6 +396,7 @@ class RunReport:
     outputs: dict[str, Path] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
+        """The report as ``hairlab run`` prints it, one line each."""
         return [
             f"session           {self.session}",
             f"cameras           {self.cameras}",

@@ -87,6 +87,7 @@ class Method:
         return getattr(importlib.import_module(module), attr)
 
     def flag(self, key: str) -> bool:
+        """Whether the method has flag `key` (see the class docstring)."""
         return bool(self.flags.get(key, False))
 
 

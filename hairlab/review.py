@@ -84,7 +84,8 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
             proj[sel] = cam.project(XYZ[sel])
     reproj = np.linalg.norm(proj - xy, axis=1)
     # frame-to-frame jumps per camera track (rows are sorted by track, then frame)
-    same = ((m.camera.to_numpy()[1:] == m.camera.to_numpy()[:-1]) & (m.strand.to_numpy()[1:] == m.strand.to_numpy()[:-1])
+    same = ((m.camera.to_numpy()[1:] == m.camera.to_numpy()[:-1])
+            & (m.strand.to_numpy()[1:] == m.strand.to_numpy()[:-1])
             & (m.stripe.to_numpy()[1:] == m.stripe.to_numpy()[:-1])
             & (m.frame.to_numpy()[1:] == m.frame.to_numpy()[:-1] + 1))
     # the jump: how far the point lands from where its own motion would have taken it
@@ -114,7 +115,8 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
         np.nan_to_num(reproj / reprojection_px),
         np.nan_to_num(jump / jump_scale),
         # a broken chain is seen by every camera of the point: those that disagree with it rank first
-        np.nan_to_num(spacing_err / spacing_tolerance) * (0.5 + 0.5 * np.clip(np.nan_to_num(reproj) / reprojection_px, 0, 1)),
+        np.nan_to_num(spacing_err / spacing_tolerance)
+        * (0.5 + 0.5 * np.clip(np.nan_to_num(reproj) / reprojection_px, 0, 1)),
         lost.astype(np.float64),
     ], axis=1)
     # a lost point has no position to judge, a predicted one only the 3D point's own

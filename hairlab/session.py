@@ -24,9 +24,17 @@ import pandas as pd
 
 from . import registry
 from .camera import CameraGroup
+from .checks import (
+    MAX_LINES,
+    camera_problems,
+    correction_problems,
+    first_labelled_frame,
+    label_problems,
+    parse_lost,
+    read_rows,
+    video_problems,
+)
 from .config import Config, load_config
-from .checks import (MAX_LINES, camera_problems, correction_problems, first_labelled_frame, label_problems,
-                     parse_lost, read_rows, video_problems)
 from .errors import HairlabError, HairlabErrors
 from .io import read_csv
 from .tables import CORRECTIONS, LABELS, conform, empty
@@ -67,6 +75,7 @@ class Session:
 
     @property
     def output_dir(self) -> Path:
+        """``SESSION/output/``: everything hairlab writes."""
         return self.root / "output"
 
     def output(self, name: str) -> Path:
@@ -78,15 +87,18 @@ class Session:
         return self.output_dir / OUTPUTS[name].format(usd_format=self.config.export.usd_format)
 
     def video_path(self, camera: str) -> Path:
+        """The video of `camera` (``[capture.videos]``)."""
         return self.path(self.config.capture.videos[camera])
 
     @property
     def labels_path(self) -> Path:
+        """The first-frame labels (``[labels] first_frame``)."""
         return self.path(self.config.labels.first_frame)
 
     # -- inputs -----------------------------------------------------------
     @property
     def calibration_path(self) -> Path:
+        """The calibration file (``[capture] calibration``)."""
         return self.path(self.config.capture.calibration)
 
     @cached_property
@@ -131,6 +143,7 @@ class Session:
 
     @property
     def corrections_path(self) -> Path:
+        """The user's corrections (``[labels] corrections``; optional)."""
         return self.path(self.config.labels.corrections)
 
     @property
@@ -228,7 +241,7 @@ class Session:
             return [str(exc)]
 
     def _known(self) -> tuple[dict, int | None]:
-        """camera -> image size, and the frames per video, as far as the videos tell."""
+        """Camera -> image size, and the frames per video, as far as the videos tell."""
         if self._videos is None:
             try:
                 group = self.calibration

@@ -657,7 +657,8 @@ def card_frames(strands: pd.DataFrame, centers: np.ndarray):
     return frames, names, xyz, np.stack([side, T, n], axis=-1)
 
 
-def build_cards(strands: pd.DataFrame, centers: np.ndarray, *, options: StrandsConfig = StrandsConfig()) -> pd.DataFrame:
+def build_cards(strands: pd.DataFrame, centers: np.ndarray, *,
+                options: StrandsConfig = StrandsConfig()) -> pd.DataFrame:
     """Hair cards: a strip of quads per strand, two vertices per node.
 
     Parameters

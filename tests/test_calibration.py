@@ -9,9 +9,19 @@ import cv2
 import numpy as np
 import pytest
 
-from hairlab.calibration import (Board, CameraViews, align_to_board, align_to_points, calibrate_rig, detect_board,
-                                 extrinsics_from_points, rectify_stereo, triangulate_parallel, views_from_images,
-                                 views_from_video)
+from hairlab.calibration import (
+    Board,
+    CameraViews,
+    align_to_board,
+    align_to_points,
+    calibrate_rig,
+    detect_board,
+    extrinsics_from_points,
+    rectify_stereo,
+    triangulate_parallel,
+    views_from_images,
+    views_from_video,
+)
 from hairlab.camera import CameraGroup
 from hairlab.errors import HairlabError
 from hairlab.synth import SynthOptions, make_cameras, render_board_view, synthesize_board_sequence
@@ -115,7 +125,8 @@ def test_calibration_toml_round_trip(real_calibration, tmp_path):
 @needs_data
 def test_cli_calibrate_and_report(tmp_path):
     out = tmp_path / "calibration.toml"
-    r = subprocess.run([sys.executable, "-m", "hairlab.cli", "calibrate", "--board", "chessboard:9x6", "--square", "1.0",
+    r = subprocess.run([sys.executable, "-m", "hairlab.cli", "calibrate", "--board", "chessboard:9x6",
+                        "--square", "1.0",
                         "--camera", "left", str(DATA / "left*.jpg"), "--camera", "right", str(DATA / "right*.jpg"),
                         "--output", str(out), "--report", str(tmp_path / "qa"), "-q"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
@@ -167,7 +178,8 @@ def test_bad_input_names_the_camera(tmp_path):
     with pytest.raises(HairlabError, match="camera b: no board found in any image"):
         calibrate_rig([_views("a", range(6), cams.cameras[0], poses), CameraViews("b", (640, 480))], board)
     with pytest.raises(HairlabError, match="camera b: only 2 usable board view"):
-        calibrate_rig([_views("a", range(6), cams.cameras[0], poses), _views("b", [0, 1], cams.cameras[1], poses)], board)
+        calibrate_rig([_views("a", range(6), cams.cameras[0], poses), _views("b", [0, 1], cams.cameras[1], poses)],
+                      board)
     with pytest.raises(HairlabError, match="camera b: shares no board view"):
         calibrate_rig([_views("a", range(4), cams.cameras[0], poses),
                        _views("b", range(4, 8), cams.cameras[0], poses)], board)

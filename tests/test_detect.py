@@ -148,7 +148,7 @@ def test_region_of_interest_gives_the_full_frame_regions(small_capture):
     s = Session(small_capture["session"])
     plate = background_plate(s.path(s.config.capture.background["cam3"]))
     with VideoReader(s.video_path("cam3")) as v:
-        for i, img in v.frames(0, 6):
+        for _, img in v.frames(0, 6):
             for bg, o in ((None, PAPER), (plate, PAPER), (None, DetectConfig()), (plate, DetectConfig())):
                 full = detect_frame(img, background=bg, roi=False, options=o)
                 fast = detect_frame(img, background=bg, options=o)

@@ -15,13 +15,13 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 import tomli_w
-import tomllib
 from click.testing import CliRunner
 
 from hairlab.cli import main
@@ -56,7 +56,7 @@ def snapshot(session: Path) -> dict[str, bytes]:
     return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
 
 
-def invoke(*args) -> "click.testing.Result":
+def invoke(*args) -> "click.testing.Result":  # noqa: F821 (an annotation only)
     return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=True)
 
 
@@ -396,7 +396,8 @@ BREAKERS = [
     labels_at_another_frame, labels_half_stripe, labels_camera_empty, labels_x_not_a_number, labels_not_text,
     labels_column_twice, labels_missing_column,
     corrections_lost_maybe, corrections_without_lost_column, corrections_empty_fields, corrections_blank_row,
-    corrections_extra_field, corrections_unknown_strand, corrections_half_stripe, corrections_outside_image, corrections_frame_past_the_end,
+    corrections_extra_field, corrections_unknown_strand, corrections_half_stripe, corrections_outside_image,
+    corrections_frame_past_the_end,
     corrections_conflicting_duplicate, corrections_lost_with_position, corrections_not_lost_without_position,
 ]
 

@@ -21,7 +21,8 @@ def test_config_choices_are_the_registered_methods():
         assert registry.choices(section, key) == registry.names(kind)
         for name in registry.names(kind):
             config_from_dict({**BASE, section: {key: name}})  # every registered name is valid
-        with pytest.raises(HairlabError, match=f"{section}.{key} = 'magic' is not one of {', '.join(registry.names(kind))}"):
+        known = ", ".join(registry.names(kind))
+        with pytest.raises(HairlabError, match=f"{section}.{key} = 'magic' is not one of {known}"):
             config_from_dict({**BASE, section: {key: "magic"}})
     assert registry.names("detector") == ("default", "paper")
     assert registry.names("triangulator") == ("robust", "dlt", "parallel")

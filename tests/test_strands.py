@@ -3,8 +3,18 @@ import pandas as pd
 import pytest
 
 from hairlab.config import HairConfig, StrandsConfig
-from hairlab.strands import (build_cards, build_strands, card_faces, clean_points, densify, head_center,
-                             neighbour_order, resample_strands, segment_angles, strand_roots)
+from hairlab.strands import (
+    build_cards,
+    build_strands,
+    card_faces,
+    clean_points,
+    densify,
+    head_center,
+    neighbour_order,
+    resample_strands,
+    segment_angles,
+    strand_roots,
+)
 from hairlab.synth import SynthOptions, simulate
 from hairlab.tables import CARDS, STRANDS
 

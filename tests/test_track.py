@@ -68,8 +68,8 @@ def _truth_errors(tracks, truth2d):
 
 
 def test_multiview_beats_nearest_and_names_unlabelled_cameras(small_capture):
-    from hairlab.session import Session
     from hairlab.detect import background_plate, detect_video
+    from hairlab.session import Session
 
     s = Session(small_capture["session"])
     cfg = s.config
@@ -114,8 +114,8 @@ def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, s
 
 
 def test_a_point_labelled_in_one_camera_is_found_on_its_ray():
-    from hairlab.track.first_frame import place_single_labels
     from hairlab.synth import HEAD_CENTER, make_cameras
+    from hairlab.track.first_frame import place_single_labels
 
     cams = make_cameras(8, (960, 540), np.random.default_rng(0))
     rng = np.random.default_rng(1)
@@ -177,9 +177,10 @@ def test_identity_in_3d_on_a_windy_capture_with_a_moving_head(windy_capture):
 @pytest.fixture(scope="module")
 def tracked_small(small_capture):
     """The small capture's detections and a finished multi-view tracker."""
-    from hairlab.pipeline import run_detect
     import shutil
     import tempfile
+
+    from hairlab.pipeline import run_detect
 
     tmp = tempfile.mkdtemp()
     s = Session(shutil.copytree(small_capture["session"], f"{tmp}/s"))
@@ -310,8 +311,8 @@ def test_a_strand_nobody_labelled_is_found_between_its_neighbours(tracked_small,
 
 
 def test_discover_strands_follows_the_dye_sequence_and_the_order_round_the_head():
-    from hairlab.track.first_frame import discover_strands
     from hairlab.synth import HEAD_CENTER, make_cameras
+    from hairlab.track.first_frame import discover_strands
 
     cams = make_cameras(8, (960, 540), np.random.default_rng(0))
     rng = np.random.default_rng(2)

@@ -141,8 +141,8 @@ def _knock_out(df, strand, stripes, frames):
 
 
 def _error_mm(filled, truth, sel):
-    return 1000 * np.linalg.norm(filled.loc[sel, ["x", "y", "z"]].to_numpy() - truth.loc[sel, ["x", "y", "z"]].to_numpy(),
-                                 axis=1)
+    xyz = ["x", "y", "z"]
+    return 1000 * np.linalg.norm(filled.loc[sel, xyz].to_numpy() - truth.loc[sel, xyz].to_numpy(), axis=1)
 
 
 def test_spline_fill_beats_linear_on_short_gaps():
@@ -207,12 +207,12 @@ def test_robust_triangulation_rejects_wrong_views():
 
 def test_identities_right_accuracy_small_capture(small_capture, tmp_path):
     """Detector + oracle identities + robust triangulation: the error budget of the 3D stage at 640x360."""
+    import shutil
+
     from hairlab.evaluate import oracle_tracks, point_errors
     from hairlab.io import read_parquet
     from hairlab.pipeline import run_detect
     from hairlab.tables import DETECTIONS, TRUTH2D, TRUTH3D
-
-    import shutil
 
     s = Session(shutil.copytree(small_capture["session"], tmp_path / "s"))
     run_detect(s)

@@ -32,6 +32,7 @@ class ColorModel:
     stripe_area: float | None = None
 
     def to_dict(self) -> dict:
+        """The model as JSON-ready lists (``output/color_models.json``)."""
         d = {"mean": {k: list(map(float, v)) for k, v in self.mean.items()},
              "icov": {k: [list(map(float, r)) for r in v] for k, v in self.icov.items()}}
         if self.stripe_area is not None:
@@ -45,6 +46,7 @@ class ColorModel:
 
     @classmethod
     def from_dict(cls, d: dict) -> "ColorModel":
+        """Inverse of :meth:`to_dict`."""
         return cls({k: tuple(v) for k, v in d["mean"].items()},
                    {k: tuple(tuple(r) for r in v) for k, v in d["icov"].items()}, d.get("stripe_area"))
 
@@ -127,8 +129,8 @@ def _distances(chroma, model, options):
             d2[k] = a[0, 0] * u * u + 2 * a[0, 1] * u * v + a[1, 1] * v * v
         else:  # the ratio test, as a distance: 0 well inside, the threshold's distance at its edge
             excess = (chroma[k] - options.ratio_threshold) / 0.05
-            d2[k] = np.where(excess > 0, np.maximum(options.color_distance ** 2 - excess * options.color_distance ** 2, 0),
-                             np.inf)
+            top = options.color_distance ** 2
+            d2[k] = np.where(excess > 0, np.maximum(top - excess * top, 0), np.inf)
     return d2
 
 

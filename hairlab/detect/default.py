@@ -55,8 +55,8 @@ def _default_regions(rgb, background, options, model):
 
 def _is_coarse(options, model) -> bool:
     """Whether the default detector finds this camera's regions at half resolution (large stripes)."""
-    return (options.method != "paper" and model is not None and model.stripe_area is not None and options.coarse_area > 0
-            and model.stripe_area >= options.coarse_area)
+    return (options.method != "paper" and model is not None and model.stripe_area is not None
+            and options.coarse_area > 0 and model.stripe_area >= options.coarse_area)
 
 
 def _regions(rgb, background, options, model):
@@ -100,8 +100,8 @@ def _coarse_regions(rgb, background, options, model):
     anywhere = cv2.compare(coarse.max(axis=0), 0, cv2.CMP_GT)
     code_lut, like_lut = _chroma_lut(model, options)
     _engine.refine(rgb, background if background is not None else rgb, background is not None,
-                   int(options.background_threshold), int(options.min_brightness), code_lut, like_lut, _LUT_LEVELS, coarse,
-                   anywhere, labs, like, sums)
+                   int(options.background_threshold), int(options.min_brightness), code_lut, like_lut, _LUT_LEVELS,
+                   coarse, anywhere, labs, like, sums)
     per_dye = []
     for k, n, stats in found:
         full = stats.copy()

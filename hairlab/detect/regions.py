@@ -30,6 +30,7 @@ class Regions:
 
     @classmethod
     def empty(cls) -> "Regions":
+        """No regions (typed arrays of length 0)."""
         e = np.empty(0)
         return cls(e, e, np.empty(0, np.int64), np.empty(0, np.int64), e, e, e)
 

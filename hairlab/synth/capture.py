@@ -73,7 +73,7 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
         depth = cam.world_to_camera(P3.reshape(-1, 3))[:, 2].reshape(F, S, J)
         vis = np.zeros((F, S, J))
 
-        def frames():
+        def frames(ci=ci, vis=vis):  # consumed by write_video before the loop moves on
             for f in range(F):
                 img, vis[f] = render_frame(capture, ci, f)
                 bar.update(1)

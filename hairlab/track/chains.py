@@ -130,8 +130,9 @@ def _chain_swaps(X, Xp, good, dye, chain_prev, chain_next, spacing, radius_facto
     """Runs of same-dye point pairs to swap between two strands: close together, and better swapped.
 
     Candidate pairs are measured points of one dye within `radius_factor` spacings of
-    each other, or within `far_factor` spacings if either's chain is broken. Pairs whose chain successors also form a pair make a run (two strands
-    lying against each other over several stripes). For every contiguous part of a
+    each other, or within `far_factor` spacings if either's chain is broken. Pairs whose chain
+    successors also form a pair make a run (two strands lying against each other over several
+    stripes). For every contiguous part of a
     run, the cost of swapping all its pairs at once (chain segment lengths off the
     spacing, bends, distance from the chain's prediction `Xp`) is compared with keeping them;
     the best part is swapped if it cuts the cost to below `gain` of it.

@@ -11,7 +11,8 @@ from ..tables import DETECTIONS, TRACKS2D, conform, empty
 
 
 def track_nearest(detections: pd.DataFrame, seeds: pd.DataFrame, *, n_frames: int,
-                  max_distance: float = TrackConfig.max_distance, corrections: pd.DataFrame | None = None) -> pd.DataFrame:
+                  max_distance: float = TrackConfig.max_distance,
+                  corrections: pd.DataFrame | None = None) -> pd.DataFrame:
     """The paper's tracker: each point takes the nearest detection of the next frame.
 
     A point with no detection within `max_distance` pixels of its last known

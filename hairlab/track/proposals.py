@@ -190,26 +190,26 @@ def chain_candidates(rig: _Rig, D: _Dets, centres: np.ndarray, radius):
     nothing = np.empty((0, 3)), np.zeros(0, int), np.zeros(0)
     radius = np.broadcast_to(np.asarray(radius, float), (len(centres),))
     cam, k = np.nonzero(D.free)
-    R, O = D.rays[cam, k], rig.centre[cam]
+    R, origins = D.rays[cam, k], rig.centre[cam]
     # distance of each ray to each centre, by |v|^2 - (v.r)^2 (v from the camera centre to the centre)
-    t = R @ centres.T - (R * O).sum(axis=1)[:, None]  # (Q, M)
-    vv = _sqdist(O, centres)
+    t = R @ centres.T - (R * origins).sum(axis=1)[:, None]  # (Q, M)
+    vv = _sqdist(origins, centres)
     near = ((vv - t**2 <= radius**2) & (t > 0)).any(axis=1)
-    cam, k, R, O = cam[near], k[near], R[near], O[near]
+    cam, k, R, origins = cam[near], k[near], R[near], origins[near]
     # closest points of every two rays of different cameras, all pairs at once
     ia, ib = np.triu_indices(len(cam), 1)
     keep = cam[ia] != cam[ib]
     ia, ib = ia[keep], ib[keep]
     if not len(ia):
         return nothing
-    w0 = O[ia] - O[ib]
+    w0 = origins[ia] - origins[ib]
     Bm = (R[ia] * R[ib]).sum(axis=1)
     Dm, Em = (R[ia] * w0).sum(axis=1), (R[ib] * w0).sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
         den = 1.0 - Bm**2
         ta = (Bm * Em - Dm) / den
         tb = (Em - Bm * Dm) / den
-    X = 0.5 * (O[ia] + ta[:, None] * R[ia] + O[ib] + tb[:, None] * R[ib])
+    X = 0.5 * (origins[ia] + ta[:, None] * R[ia] + origins[ib] + tb[:, None] * R[ib])
     ok = (ta > 0) & (tb > 0) & (_sqdist(X, centres) <= radius**2).any(axis=1)
     X, ia, ib = X[ok], ia[ok], ib[ok]
     if not len(X):
@@ -540,8 +540,8 @@ def _ray_options(rig: _Rig, D: _Dets, ci: int, norm: np.ndarray):
     cam, k = cam[keep], k[keep]
     if not len(cam):
         return nothing
-    R, O = D.rays[cam, k], rig.centre[cam]
-    w0 = c_a - O
+    R, origins = D.rays[cam, k], rig.centre[cam]
+    w0 = c_a - origins
     B = R @ r_a
     Dm, Em = w0 @ r_a, (R * w0).sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):

@@ -391,5 +391,24 @@ def evaluate(session, truth, within, progress):
         f"error, measured   median {r['measured_median_mm']:.2f} mm, RMSE {r['measured_rmse_mm']:.2f} mm")
 
 
+@main.command(context_settings=CONTEXT)
+@_command
+def methods(progress):
+    """List the stages (what each reads and writes) and the methods each config key can choose."""
+    from . import registry
+
+    click.echo("stages (hairlab run runs them in this order):")
+    for s in registry.STAGES:
+        section = f"[{s.section}]" if s.section else "-"
+        click.echo(f"  {s.name:<12} {section:<14} reads {', '.join(s.reads)}; writes {', '.join(s.writes)}")
+    for kind, (section, key) in registry.KINDS.items():
+        found = registry.methods(kind)
+        if not found:
+            continue
+        click.echo(f"{kind} ([{section}] {key}):")
+        for name, m in found.items():
+            click.echo(f"  {name:<12} {m.summary}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     main()

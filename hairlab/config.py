@@ -61,6 +61,14 @@ class HairConfig:
     stripes_per_strand: int = 6
     stripe_spacing: float = 0.04  # metres, centre to centre
 
+    @property
+    def points(self):
+        """(strand, stripe) of every stripe point, strands in their order round the head: the one index
+        of the tracks and 3D points (a ``pandas.MultiIndex``)."""
+        import pandas as pd
+
+        return pd.MultiIndex.from_product([self.strands, range(self.stripes_per_strand)], names=["strand", "stripe"])
+
 
 @dataclass(frozen=True)
 class LabelsConfig:

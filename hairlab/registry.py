@@ -230,7 +230,7 @@ class Stage:
         Outputs of earlier stages (:data:`OUTPUTS`) and inputs it reads: ``videos``,
         ``calibration``, ``labels``, ``corrections``, ``background``.
     writes : tuple of str
-        Its outputs (:data:`OUTPUTS`); ``exporter`` stands for the chosen formats' files.
+        Its outputs (:data:`OUTPUTS`); of the export stage, those of the chosen formats.
     section : str or None
         The ``hairlab.toml`` section holding its options.
     """
@@ -259,8 +259,8 @@ STAGES: tuple[Stage, ...] = (
                                                                 "calibration"), ("review",), None),
     Stage("strands", "clean, resample and densify the strands, build the cards", ("points3d", "calibration"),
           ("strands", "roots", "cards"), "strands"),
-    Stage("export", "strands and cards for DCC tools and engines", ("strands", "roots", "cards"),
-          ("exporter",), "export"),
+    Stage("export", "strands and cards for DCC tools and engines (the [export] formats)", ("strands", "roots", "cards"),
+          ("usd", "gltf", "csv"), "export"),
 )
 
 

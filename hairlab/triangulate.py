@@ -157,7 +157,7 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: Ha
     from . import registry
 
     triangulator = registry.method("triangulator", options.method).load()
-    points = pd.MultiIndex.from_product([hair.strands, range(hair.stripes_per_strand)], names=["strand", "stripe"])
+    points = hair.points
     M = len(points)
     if n_frames <= 0 or M == 0:
         return empty(POINTS3D)

@@ -91,3 +91,15 @@ def test_corrections_file_is_input_and_never_rewritten(session_copy):
     assert r.returncode == 2 and "corrections.csv" in r.stderr and "cam9" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert (session_copy / "output" / "tracks2d.parquet").read_bytes() == out
+
+
+def test_methods_lists_every_stage_and_registered_method():
+    from hairlab import registry
+
+    r = hairlab("methods")
+    assert r.returncode == 0, r.stderr
+    for s in registry.STAGES:
+        assert f"  {s.name} " in r.stdout
+    for kind, (section, key) in registry.KINDS.items():
+        for name, m in registry.methods(kind).items():
+            assert f"{kind} ([{section}] {key}):" in r.stdout and f"  {name:<12} {m.summary}" in r.stdout

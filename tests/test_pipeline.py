@@ -89,8 +89,8 @@ def test_session_names_every_file_a_run_writes(ran):
     named = {ran.output(name).name for name in OUTPUTS}
     written = {p for p in os.listdir(ran.output_dir) if not p.startswith(".")}
     assert written <= named, written - named
-    for stage in STAGES:  # each stage's outputs are named (export: the formats' files)
-        assert all(w in OUTPUTS or w == "exporter" for w in stage.writes), stage
+    for stage in STAGES:  # each stage's outputs are named
+        assert set(stage.writes) <= set(OUTPUTS), stage
     assert ran.output("usd").name == "hair.usda" and ran.output("usd").exists()
     usdc = dataclasses.replace(ran.config, export=dataclasses.replace(ran.config.export, usd_format="usdc"))
     ran.config = usdc

@@ -469,13 +469,6 @@ def _group_detections(det: pd.DataFrame) -> dict:
     return {(str(keys[a][0]), int(keys[a][1]), str(keys[a][2])): xy[a:b] for a, b in zip(starts, ends)}
 
 
-def _points(hair: HairConfig) -> pd.MultiIndex:
-    """(strand, stripe) of every point, strands in their order round the head."""
-    colors = hair.stripe_colors
-    return pd.MultiIndex.from_tuples([(s, j) for s in colors for j in range(len(colors[s]))],
-                                     names=["strand", "stripe"])
-
-
 def make_tracker(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n_frames: int, cameras,
                  options: TrackConfig = TrackConfig(), snap_tolerance: float = LabelsConfig.snap_tolerance,
                  outlier_threshold: float = TriangulateConfig.outlier_threshold,
@@ -492,7 +485,7 @@ def make_tracker(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairCo
 
 
 def _multiview(detections, seeds, *, hair, n_frames, cameras, options, outlier_threshold, corrections):
-    return MultiviewTracker(detections, seeds, cameras, points=_points(hair), stripe_colors=hair.stripe_colors,
+    return MultiviewTracker(detections, seeds, cameras, points=hair.points, stripe_colors=hair.stripe_colors,
                             n_frames=n_frames, gate=options.gate, refine_gate=options.refine_gate,
                             threshold=outlier_threshold, spacing=hair.stripe_spacing, corrections=corrections)
 

@@ -18,7 +18,7 @@ triangulator    ``[triangulate] method`` ``fn(observations, cameras, options) ->
 fill            ``[triangulate] fill``   ``fn(points3d, *, max_interpolated_gap, spacing) -> POINTS3D``
 strand_cleanup  ``[strands] method``     ``fn(xyz, status, df, *, angle_threshold, spacing,
                                          max_interpolated_gap) -> rejected``
-exporter        ``[export] formats``     (registered by :mod:`hairlab.export`)
+exporter        ``[export] formats``     (none registered yet: ``config.EXPORT_FORMATS``)
 ==============  =======================  ==================================================================
 
 The built-in methods are listed here by import path, so that reading a

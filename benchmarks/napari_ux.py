@@ -124,7 +124,7 @@ def naming(session: Path, truth2d: pd.DataFrame, rows: dict) -> None:
         T.hover(viewer, where)
         answered.clear()
         t = time.perf_counter()
-        click_stalls.append(stall(lambda: T.click(viewer, where), lambda: not ctl.proposing))
+        click_stalls.append(stall(lambda where=where: T.click(viewer, where), lambda: not ctl.proposing))
         clicks.append(answered.get("t", np.nan) - t)
         enter_stalls.append(stall(lambda: T.key(viewer, "Enter")))
     rows["naming click: answered"] = clicks
@@ -150,7 +150,8 @@ def correcting(viewer, dock, rows: dict) -> None:
         a = world_point(viewer, "cam3", r.x, r.y, frame)
         b = world_point(viewer, "cam3", r.x + 6, r.y + 2, frame)
         n = len(st.corrections)
-        drags.append(stall(lambda: T.drag(viewer, a, b), lambda: ctl.worker is None and len(st.corrections) > n))
+        drags.append(stall(lambda a=a, b=b: T.drag(viewer, a, b),
+                           lambda n=n: ctl.worker is None and len(st.corrections) > n))
         q = pts.iloc[4 * i + 2]
         T.click(viewer, world_point(viewer, "cam3", q.x, q.y, frame))
         losts.append(stall(lambda: T.key(viewer, "L"), lambda: ctl.worker is None))
@@ -161,7 +162,6 @@ def correcting(viewer, dock, rows: dict) -> None:
 
 
 def run_end(viewer, dock, rows: dict) -> None:
-    from napari_hairlab import _testing as T
 
     pipe = dock.pipeline
     for s in pipe.checks:

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import click
 
+from .config import export_formats
 from .errors import HairlabError
 
 CONTEXT = {"help_option_names": ["-h", "--help"]}
@@ -214,17 +215,17 @@ def strands(session, progress):
     from .tables import STRANDS
 
     out = run_strands(session, progress=progress)
-    st = read_parquet(out["strands"], list(STRANDS))
-    kinds = st.drop_duplicates("strand").kind.value_counts()
+    table = read_parquet(out["strands"], list(STRANDS))
+    kinds = table.drop_duplicates("strand").kind.value_counts()
     click.echo(", ".join(f"{kinds.get(k, 0)} {k}" for k in ("captured", "densified", "interior"))
-               + f" strands x {st.node.max() + 1} nodes x {st.frame.nunique()} frames")
+               + f" strands x {table.node.max() + 1} nodes x {table.frame.nunique()} frames")
     for p in out.values():
         click.echo(p)
 
 
 @main.command(context_settings=CONTEXT)
 @SESSION
-@click.option("--format", "formats", multiple=True, type=click.Choice(["usd", "gltf", "csv"]),
+@click.option("--format", "formats", multiple=True, type=click.Choice(export_formats()),
               help="usd (output/hair.usda), gltf (output/hair.glb) or csv (output/strands.csv); "
                    "repeat for several. Default: [export] formats.")
 @_command
@@ -240,7 +241,7 @@ def export(session, formats, progress):
 @SESSION
 @_command
 def run(session, progress):
-    """Run every stage in order (detect, track, triangulate, strands, export)."""
+    """Run every stage in order (detect, track, triangulate, review, strands, export)."""
     from .pipeline import run as run_all
 
     report = run_all(session, progress=progress)
@@ -250,8 +251,10 @@ def run(session, progress):
 @main.command(context_settings=CONTEXT)
 @SESSION
 @click.option("--frame", type=int, default=None, help="Frame to show (default: the first).")
-@click.option("--screenshot", type=click.Path(dir_okay=False, path_type=Path), help="Render FRAME to this PNG, off-screen.")
-@click.option("--movie", type=click.Path(dir_okay=False, path_type=Path), help="Render every frame to this MP4, off-screen.")
+@click.option("--screenshot", type=click.Path(dir_okay=False, path_type=Path),
+              help="Render FRAME to this PNG, off-screen.")
+@click.option("--movie", type=click.Path(dir_okay=False, path_type=Path),
+              help="Render every frame to this MP4, off-screen.")
 @click.option("--color-by", type=click.Choice(["dye", "status", "error"]), default="dye", show_default=True,
               help="Stripe point colours.")
 @click.option("--size", "window", default="1600x900", show_default=True, help="Window or image size, WIDTHxHEIGHT.")
@@ -287,17 +290,22 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".mts")
 
 
 @main.command(context_settings=CONTEXT)
-@click.option("--board", "board_spec", required=True, help="chessboard:COLSxROWS (inner corners) or charuco:COLSxROWS (squares).")
+@click.option("--board", "board_spec", required=True,
+              help="chessboard:COLSxROWS (inner corners) or charuco:COLSxROWS (squares).")
 @click.option("--square", required=True, type=float, help="Square side (metres; lengths come out in this unit).")
 @click.option("--marker", default=0.0, type=float, help="ChArUco marker side.")
 @click.option("--dict", "dictionary", default="DICT_4X4_50", show_default=True, help="ChArUco dictionary.")
 @click.option("--camera", "cameras", nargs=2, multiple=True, required=True, metavar="NAME SOURCE",
-              help="A camera and its images (a quoted glob) or video; repeat per camera. The first defines the world frame.")
-@click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path), help="calibration.toml to write.")
-@click.option("--report", type=click.Path(file_okay=False, path_type=Path), help="Write per-camera error tables and corner images here.")
+              help="A camera and its images (a quoted glob) or video; repeat per camera. "
+                   "The first defines the world frame.")
+@click.option("--output", "-o", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="calibration.toml to write.")
+@click.option("--report", type=click.Path(file_okay=False, path_type=Path),
+              help="Write per-camera error tables and corner images here.")
 @click.option("--every", default=5, show_default=True, help="Videos: examine every N-th frame.")
 @click.option("--fix-intrinsics", is_flag=True, help="Keep each camera's Zhang intrinsics in the bundle adjustment.")
-@click.option("--world-board", type=int, default=None, help="World frame = the board in this view (e.g. lying on the floor).")
+@click.option("--world-board", type=int, default=None,
+              help="World frame = the board in this view (e.g. lying on the floor).")
 @click.option("--world-points", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="World frame from named points: CSV camera,name,x,y,X,Y,Z.")
 @_command
@@ -381,6 +389,25 @@ def evaluate(session, truth, within, progress):
         f"within {within:g} mm     {100 * r['within']:.2f} %\n"
         f"error, all        median {r['median_mm']:.2f} mm, RMSE {r['rmse_mm']:.2f} mm\n"
         f"error, measured   median {r['measured_median_mm']:.2f} mm, RMSE {r['measured_rmse_mm']:.2f} mm")
+
+
+@main.command(context_settings=CONTEXT)
+@_command
+def methods(progress):
+    """List the stages (what each reads and writes) and the methods each config key can choose."""
+    from . import registry
+
+    click.echo("stages (hairlab run runs them in this order):")
+    for s in registry.STAGES:
+        section = f"[{s.section}]" if s.section else "-"
+        click.echo(f"  {s.name:<12} {section:<14} reads {', '.join(s.reads)}; writes {', '.join(s.writes)}")
+    for kind, (section, key) in registry.KINDS.items():
+        found = registry.methods(kind)
+        if not found:
+            continue
+        click.echo(f"{kind} ([{section}] {key}):")
+        for name, m in found.items():
+            click.echo(f"  {name:<12} {m.summary}")
 
 
 if __name__ == "__main__":  # pragma: no cover

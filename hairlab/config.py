@@ -25,13 +25,14 @@ from pathlib import Path
 
 import tomli_w
 
+from . import registry
 from .errors import HairlabError, HairlabErrors
 from .tables import DYES
 
 __all__ = [
     "Config", "CaptureConfig", "HairConfig", "LabelsConfig", "DetectConfig",
-    "TrackConfig", "TriangulateConfig", "StrandsConfig", "ExportConfig", "EXPORT_FORMATS", "load_config", "config_from_dict", "config_to_dict",
-    "save_config",
+    "TrackConfig", "TriangulateConfig", "StrandsConfig", "ExportConfig", "EXPORT_FORMATS", "export_formats",
+    "load_config", "config_from_dict", "config_to_dict", "save_config",
 ]
 
 REQUIRED = dataclasses.MISSING
@@ -39,6 +40,8 @@ REQUIRED = dataclasses.MISSING
 
 @dataclass(frozen=True)
 class CaptureConfig:
+    """``[capture]``: the frame rate, one video per camera, the calibration file, background plates."""
+
     fps: float
     videos: dict[str, str]
     calibration: str = "calibration.toml"
@@ -48,6 +51,8 @@ class CaptureConfig:
 
 @dataclass(frozen=True)
 class HairConfig:
+    """``[hair]``: the hair description every stage takes (strands, their dyes, the stripe spacing)."""
+
     #: strand names in their order round the head (tracking finds a strand nobody labelled between
     #: its neighbours in this list)
     strands: list[str]
@@ -56,9 +61,19 @@ class HairConfig:
     stripes_per_strand: int = 6
     stripe_spacing: float = 0.04  # metres, centre to centre
 
+    @property
+    def points(self):
+        """(strand, stripe) of every stripe point, strands in their order round the head: the one index
+        of the tracks and 3D points (a ``pandas.MultiIndex``)."""
+        import pandas as pd
+
+        return pd.MultiIndex.from_product([self.strands, range(self.stripes_per_strand)], names=["strand", "stripe"])
+
 
 @dataclass(frozen=True)
 class LabelsConfig:
+    """``[labels]``: the user's files (first-frame names, corrections, not visible) and click snapping."""
+
     first_frame: str = "labels/first_frame.csv"
     #: the user's fixes of tracking failures (optional file): camera,frame,strand,stripe,x,y,lost
     corrections: str = "labels/corrections.csv"
@@ -70,6 +85,8 @@ class LabelsConfig:
 
 @dataclass(frozen=True)
 class DetectConfig:
+    """``[detect]``: the options of the detect stage (:mod:`hairlab.detect`)."""
+
     #: "default" (colour models from the labels, weighted moments, split and merged stripes) or "paper" (§4.2)
     method: str = "default"
     #: a pixel is of dye c when c's share of R+G+B exceeds this
@@ -84,12 +101,11 @@ class DetectConfig:
     median_size: int = 3
     #: connected regions smaller than this (pixels) are noise
     min_area: int = 12
-    #: default detector: a pixel is of a dye within this many standard deviations of its colour (6 found 0.2
-    #: points more stripes at full HD, but lost strands in the windy 960x540 capture: 8 it is)
+    #: default detector: a pixel is of a dye within this many standard deviations of its colour
+    #: (docs/tuning.md: why 8)
     color_distance: float = 8.0
     #: default detector: a region this many times the upper quartile of its frame's region areas holds
-    #: several stripes (0: never split; of 1.2, 1.3 and 1.4, 1.3 gave the best recall over five full-HD and
-    #: two 960x540 captures, benchmarks/detect_accuracy.py)
+    #: several stripes (0: never split; docs/tuning.md: why 1.3)
     split_factor: float = 1.3
     #: default detector: regions are found at half resolution (and measured at full) in a camera whose
     #: named stripes cover at least this many pixels (0: always at full resolution)
@@ -98,6 +114,8 @@ class DetectConfig:
 
 @dataclass(frozen=True)
 class TrackConfig:
+    """``[track]``: the options of the track stage (:func:`hairlab.track.track`)."""
+
     #: "multiview" (3D prediction, one-to-one matching by dye in every camera) or
     #: "nearest" (the paper's 2D nearest neighbour)
     method: str = "multiview"
@@ -110,6 +128,8 @@ class TrackConfig:
 
 @dataclass(frozen=True)
 class TriangulateConfig:
+    """``[triangulate]``: the options of the triangulate stage (:func:`hairlab.triangulate.triangulate`)."""
+
     #: "robust" (N-view DLT, outlier views rejected, refined), "dlt" (plain N-view)
     #: or "parallel" (the paper's rectified two-camera stereo, eq. 2)
     method: str = "robust"
@@ -126,6 +146,8 @@ class TriangulateConfig:
 
 @dataclass(frozen=True)
 class StrandsConfig:
+    """``[strands]``: the options of the strands stage (:func:`hairlab.strands.build_strands`, ``build_cards``)."""
+
     #: "default" (rejected points refilled, the root follows the head) or "paper"
     #: (rejected points take the previous frame, the root stays still)
     method: str = "default"
@@ -151,6 +173,8 @@ class StrandsConfig:
 
 @dataclass(frozen=True)
 class ExportConfig:
+    """``[export]``: what ``hairlab run`` exports (:func:`hairlab.pipeline.run_export`)."""
+
     #: what ``hairlab run`` exports: any of "usd", "gltf", "csv"
     formats: list[str] = field(default_factory=lambda: ["usd"])
     #: "usda" (text) or "usdc" (binary)
@@ -159,6 +183,8 @@ class ExportConfig:
 
 @dataclass(frozen=True)
 class Config:
+    """A whole ``hairlab.toml``: one section per stage, each with its defaults (the only ones)."""
+
     capture: CaptureConfig
     hair: HairConfig
     labels: LabelsConfig = field(default_factory=LabelsConfig)
@@ -174,19 +200,30 @@ class Config:
         return list(self.capture.videos)
 
     def stripe_color(self, strand: str, stripe: int) -> str:
+        """The dye of `stripe` (0 at the root) of `strand`."""
         return self.hair.stripe_colors[strand][stripe]
 
 
+#: choices that are not methods (the methods' names come from :mod:`hairlab.registry`)
 _CHOICES = {
-    ("detect", "method"): ("default", "paper"),
-    ("track", "method"): ("multiview", "nearest"),
-    ("triangulate", "method"): ("robust", "dlt", "parallel"),
-    ("triangulate", "fill"): ("spline", "paper"),
-    ("strands", "method"): ("default", "paper"),
     ("export", "usd_format"): ("usda", "usdc"),
 }
 
+#: the export formats while no exporter is registered (TEMPORARY: at the merge with issue 18 the
+#: exporters of hairlab/export/ register as kind "exporter" and :func:`export_formats` gives their names)
 EXPORT_FORMATS = ("usd", "gltf", "csv")
+
+
+def export_formats() -> tuple[str, ...]:
+    """The valid ``[export] formats``: the registered exporters (:mod:`hairlab.registry`)."""
+    return registry.names("exporter") or EXPORT_FORMATS
+
+
+def _choices(section: str, key: str) -> tuple[str, ...] | None:
+    """The valid values of ``[section] key``, or None if it is not a choice."""
+    if (section, key) == ("export", "formats"):
+        return None  # a list, checked item by item in :func:`_semantic_problems`
+    return registry.choices(section, key) or _CHOICES.get((section, key))
 
 
 def _check_type(value, tp, where: str, path) -> object:
@@ -236,7 +273,7 @@ def _section(cls, data, name: str, path, problems: list[str]):
                 problems.append(exc.problem)
                 complete = complete and not (f.default is REQUIRED and f.default_factory is REQUIRED)
                 continue
-            choices = _CHOICES.get((name, fname))
+            choices = _choices(name, fname)
             if choices and value not in choices:
                 problems.append(f"{name}.{fname} = {value!r} is not one of {', '.join(choices)}")
                 continue
@@ -363,10 +400,11 @@ def _semantic_problems(cfg: Config) -> list[str]:
     pair = cfg.triangulate.stereo_pair
     if pair and (len(pair) != 2 or any(c not in cap.videos for c in pair) or pair[0] == pair[1]):
         out.append(f"triangulate.stereo_pair must name two different cameras of capture.videos, got {pair}")
-    if cfg.triangulate.method == "parallel" and len(cap.videos) < 2:
-        out.append("triangulate.method = 'parallel' needs two cameras")
-    out += [f"export.formats: unknown format '{f}' (use {', '.join(EXPORT_FORMATS)})" for f in cfg.export.formats
-            if f not in EXPORT_FORMATS]
+    if registry.method("triangulator", cfg.triangulate.method).flag("pair") and len(cap.videos) < 2:
+        out.append(f"triangulate.method = {cfg.triangulate.method!r} needs two cameras")
+    formats = export_formats()
+    out += [f"export.formats: unknown format '{f}' (use {', '.join(formats)})" for f in cfg.export.formats
+            if f not in formats]
     return out
 
 

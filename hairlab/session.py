@@ -22,10 +22,19 @@ from pathlib import Path
 
 import pandas as pd
 
+from . import registry
 from .camera import CameraGroup
+from .checks import (
+    MAX_LINES,
+    camera_problems,
+    correction_problems,
+    first_labelled_frame,
+    label_problems,
+    parse_lost,
+    read_rows,
+    video_problems,
+)
 from .config import Config, load_config
-from .checks import (MAX_LINES, camera_problems, correction_problems, first_labelled_frame, label_problems,
-                     parse_lost, read_rows, video_problems)
 from .errors import HairlabError, HairlabErrors
 from .io import read_csv
 from .tables import CORRECTIONS, LABELS, conform, empty
@@ -33,14 +42,7 @@ from .video import VideoReader
 
 __all__ = ["Session"]
 
-OUTPUTS = {
-    "detections": "detections.parquet",
-    "tracks2d": "tracks2d.parquet",
-    "points3d": "points3d.parquet",
-    "strands": "strands.parquet",
-    "roots": "roots.parquet",
-    "cards": "cards.parquet",
-}
+OUTPUTS = registry.OUTPUTS  # every file a stage writes, by name
 
 
 class Session:
@@ -73,22 +75,30 @@ class Session:
 
     @property
     def output_dir(self) -> Path:
+        """``SESSION/output/``: everything hairlab writes."""
         return self.root / "output"
 
     def output(self, name: str) -> Path:
-        """Path of an output table: ``detections``, ``tracks2d``, ``points3d``, ``strands``, ``roots``, ``cards``."""
-        return self.output_dir / OUTPUTS[name]
+        """Path of an output, by its name in :data:`hairlab.registry.OUTPUTS`: ``detections``,
+        ``color_models``, ``tracks2d``, ``points3d``, ``review``, ``strands``, ``roots``, ``cards``,
+        and the exports ``usd`` (``hair.usda`` or ``.usdc``), ``gltf``, ``csv``."""
+        if name not in OUTPUTS:
+            raise ValueError(f"name: unknown output {name!r} (known: {', '.join(OUTPUTS)})")
+        return self.output_dir / OUTPUTS[name].format(usd_format=self.config.export.usd_format)
 
     def video_path(self, camera: str) -> Path:
+        """The video of `camera` (``[capture.videos]``)."""
         return self.path(self.config.capture.videos[camera])
 
     @property
     def labels_path(self) -> Path:
+        """The first-frame labels (``[labels] first_frame``)."""
         return self.path(self.config.labels.first_frame)
 
     # -- inputs -----------------------------------------------------------
     @property
     def calibration_path(self) -> Path:
+        """The calibration file (``[capture] calibration``)."""
         return self.path(self.config.capture.calibration)
 
     @cached_property
@@ -133,6 +143,7 @@ class Session:
 
     @property
     def corrections_path(self) -> Path:
+        """The user's corrections (``[labels] corrections``; optional)."""
         return self.path(self.config.labels.corrections)
 
     @property
@@ -230,7 +241,7 @@ class Session:
             return [str(exc)]
 
     def _known(self) -> tuple[dict, int | None]:
-        """camera -> image size, and the frames per video, as far as the videos tell."""
+        """Camera -> image size, and the frames per video, as far as the videos tell."""
         if self._videos is None:
             try:
                 group = self.calibration

@@ -6,9 +6,19 @@ import pytest
 
 from hairlab.tables import LABELS, TRACKS2D, conform
 from napari_hairlab._reader import get_reader, read_session
-from napari_hairlab.convert import (DYE_COLORS, Layout, labels_to_points, point_colors, point_symbols,
-                                    points_to_labels, points_to_tracks, thin_labels, tracks_layer_to_tracks,
-                                    tracks_to_points, tracks_to_tracks_layer)
+from napari_hairlab.convert import (
+    DYE_COLORS,
+    Layout,
+    labels_to_points,
+    point_colors,
+    point_symbols,
+    points_to_labels,
+    points_to_tracks,
+    thin_labels,
+    tracks_layer_to_tracks,
+    tracks_to_points,
+    tracks_to_tracks_layer,
+)
 
 LAYOUT = Layout.grid(["a", "b", "c"], [(100, 200)] * 3, columns=2)
 
@@ -49,13 +59,15 @@ def test_labels_and_tracks_round_trip():
 
     t = pd.DataFrame({"camera": ["a", "a", "a", "a", "b"], "frame": [1, 0, 0, 1, 0],
                       "strand": ["s0", "s0", "s1", "s1", "s0"], "stripe": 0, "x": [1.0, 2.0, 3.0, np.nan, 4.0],
-                      "y": [4.0, 5.0, 6.0, np.nan, 7.0], "status": ["tracked", "labelled", "labelled", "lost", "tracked"],
+                      "y": [4.0, 5.0, 6.0, np.nan, 7.0],
+                      "status": ["tracked", "labelled", "labelled", "lost", "tracked"],
                       "confidence": [0.9, 1, 1, 0, 0.7]})
     order = [("s0", 0), ("s1", 0)]
     tdata, tfeats = tracks_to_tracks_layer(t, LAYOUT, order)
     # (track id, frame, row, col): ids count cameras x points
     assert tdata.tolist() == [[0, 0, 5.0, 2.0], [0, 1, 4.0, 1.0], [1, 0, 6.0, 3.0], [2, 0, 7.0, 212.0]]
-    pd.testing.assert_frame_equal(tracks_layer_to_tracks(tdata, tfeats, LAYOUT), conform(t.iloc[[1, 0, 2, 4]], TRACKS2D))
+    pd.testing.assert_frame_equal(tracks_layer_to_tracks(tdata, tfeats, LAYOUT),
+                                  conform(t.iloc[[1, 0, 2, 4]], TRACKS2D))
 
 
 def test_marks_show_on_their_own_dye_and_say_who_put_them_there():

@@ -93,6 +93,10 @@ def test_a_new_session_is_named_the_fast_way_then_tracked(make_napari_viewer, fr
     assert res["actions"] <= 42 and res["names"] >= 80, res["why"]  # 13 x 6 in two cameras at 640x360 (112 by hand)
     assert res["names_right"] >= 0.95 * res["names"] and res["not_visible_right"] >= 0.9 * res["not_visible"]
     assert res["complete"] == ["cam0", "cam1"] and "cam0 and cam1 complete" in dock.naming.counts.text()
+    from hairlab.tables import LABELS
+
+    assert list(st.labels.columns) == list(LABELS)  # a proposal's diagnostics are not written as names
+    assert ctl.act("next_unnamed") is None and "every point of" in dock.naming.status.text()  # U: all done
     assert not st.saved and (root / "labels" / ".autosave" / "first_frame.csv").exists()
     # track, triangulate, review: saves the names first, detects again with the colours they give
     for s in pipe.checks:

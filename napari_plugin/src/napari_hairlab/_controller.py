@@ -20,9 +20,20 @@ import numpy as np
 import pandas as pd
 from qtpy.QtCore import QObject, QTimer, Signal
 
-
-from ._layers import (camera_at, follow_state, layers_of, layout_of, show_proposals, show_selection, tracks_payload,
-                      ui, update_text, world_point, zoom_to_camera, zoom_to_grid)
+from ._layers import (
+    camera_at,
+    follow_state,
+    layers_of,
+    layout_of,
+    show_proposals,
+    show_selection,
+    tracks_payload,
+    ui,
+    update_text,
+    world_point,
+    zoom_to_camera,
+    zoom_to_grid,
+)
 from ._naming import _NO_SESSION, NamingActions, _one_line
 from ._state import drop_position, state_for
 

@@ -16,10 +16,11 @@ import numpy as np
 import pandas as pd
 
 from ._reader import meta, names_kwargs, names_layer, points_kwargs, points_layer, tracks_kwargs, tracks_layer
-from .convert import Layout, LOW_CONFIDENCE, labels_to_points, thin_labels, tracks_to_points, tracks_to_tracks_layer
+from .convert import LOW_CONFIDENCE, Layout, labels_to_points, thin_labels, tracks_to_points, tracks_to_tracks_layer
 
 __all__ = ["layers_of", "layout_of", "camera_at", "world_point", "refresh_names", "refresh_tracks",
-           "find_point", "follow_state", "ensure_marks", "tracks_payload", "update_text", "show_selection", "show_proposals", "zoom_to_camera",
+           "find_point", "follow_state", "ensure_marks", "tracks_payload", "update_text", "show_selection",
+           "show_proposals", "zoom_to_camera",
            "zoom_to_grid", "to_screen", "UI"]
 
 #: per viewer: what the names' priorities depend on (selection, hover, recent edits, proposals)
@@ -152,7 +153,8 @@ def find_point(layer, frame: int, camera: str, strand: str, stripe: int) -> int 
         return None
     f = layer.features
     hit = np.flatnonzero((np.rint(layer.data[:, 0]) == frame) & (f.camera.astype(str).to_numpy() == camera)
-                         & (f.strand.astype(str).to_numpy() == strand) & (f.stripe.astype(int).to_numpy() == int(stripe)))
+                         & (f.strand.astype(str).to_numpy() == strand)
+                         & (f.stripe.astype(int).to_numpy() == int(stripe)))
     return int(hit[0]) if len(hit) else None
 
 

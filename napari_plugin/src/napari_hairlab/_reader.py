@@ -30,8 +30,15 @@ import pandas as pd
 from hairlab.session import Session
 
 from ._lazy import StripeLabels, VideoArray, mosaic_levels
-from .convert import Layout, dye_codes, labels_to_points, point_colors, point_symbols, tracks_to_points, \
-    tracks_to_tracks_layer
+from .convert import (
+    Layout,
+    dye_codes,
+    labels_to_points,
+    point_colors,
+    point_symbols,
+    tracks_to_points,
+    tracks_to_tracks_layer,
+)
 
 #: Labels colours of the dye codes 1, 2, 3
 LABEL_COLORS = {0: (0, 0, 0, 0), 1: (1.0, 0.2, 0.2, 1.0), 2: (0.2, 1.0, 0.3, 1.0), 3: (0.3, 0.5, 1.0, 1.0),
@@ -55,7 +62,7 @@ def saved_color_models(s: Session) -> dict:
     """camera -> ColorModel that detection learnt (``output/color_models.json``), if it did."""
     from hairlab.detect import ColorModel
 
-    p = s.output_dir / "color_models.json"
+    p = s.output("color_models")
     if not p.exists():
         return {}
     try:

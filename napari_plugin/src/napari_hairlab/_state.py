@@ -283,7 +283,7 @@ class SessionState:
         with self._live_lock:
             for cam in self.cameras:
                 if (cam, int(frame)) not in self._live:
-                    with VideoReader(self.session.path(self.config.capture.videos[cam])) as reader:
+                    with VideoReader(self.session.video_path(cam)) as reader:
                         image = reader.read(int(frame))  # its own decoder: napari's stays where it is
                     self._live[(cam, int(frame))] = self.frame_detections(cam, frame, image)
         parts = [self._live[(c, int(frame))] for c in self.cameras]
@@ -430,6 +430,7 @@ class SessionState:
         frames : range or None
             The frames that changed (None: all).
         """
+        from hairlab import registry
         from hairlab.track import make_tracker, track
 
         corrections = self.corrections if corrections is None else corrections
@@ -438,15 +439,14 @@ class SessionState:
         if det is None:
             raise HairlabError(self.session.output("detections"), "no detections yet: run detect first")
         cfg = self.config
-        if cfg.track.method != "multiview":  # the paper's tracker is quick: rerun it whole
-            rows, frames = track(det, self.labels, stripe_colors=self.colors, n_frames=self.session.n_frames,
-                                 method=cfg.track.method, snap_tolerance=cfg.labels.snap_tolerance,
-                                 max_distance=cfg.track.max_distance, corrections=corrections), None
+        # the options of the pipeline's track stage (hairlab.pipeline.run_track)
+        kw = dict(hair=cfg.hair, n_frames=self.session.n_frames,
+                  cameras=self.session.calibration, options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
+                  outlier_threshold=cfg.triangulate.outlier_threshold, corrections=corrections)
+        if not registry.method("tracker", cfg.track.method).flag("incremental"):  # rerun it whole
+            rows, frames = track(det, self.labels, **kw), None
         elif trk is None:
-            trk = make_tracker(det, self.labels, stripe_colors=self.colors, n_frames=self.session.n_frames,
-                               cameras=self.session.calibration, snap_tolerance=cfg.labels.snap_tolerance,
-                               gate=cfg.track.gate, refine_gate=cfg.track.refine_gate,
-                               spacing=cfg.hair.stripe_spacing, corrections=corrections)
+            trk = make_tracker(det, self.labels, **kw)
             trk.run()
             self.tracker = trk
             rows, frames = trk.tracks(), None
@@ -472,7 +472,7 @@ def read_tracks(session: Session) -> pd.DataFrame | None:
 
 def read_review(session: Session) -> pd.DataFrame:
     """``output/review.csv``, or an empty REVIEW table."""
-    p = session.output_dir / "review.csv"
+    p = session.output("review")
     return conform(read_csv(p, list(REVIEW)), REVIEW) if p.exists() else empty(REVIEW)
 
 

@@ -173,7 +173,8 @@ def name_capture(viewer, controller, truth2d, *, rng, noise: float = 2.5, right_
     """A seeded user names the first frame of two cameras the fast way, as a person would, with real events.
 
     For each strand (in ``hair.strands`` order) the user makes its lowest stripe that is
-    visible and detected (the stripe overlay shows it) in either naming camera the target (a click in the list, unless it
+    visible and detected (the stripe overlay shows it) in either naming camera the target (a click in the list, unless
+    it
     already is), clicks it a few pixels off (`noise`), looks at the proposed names of
     the strand in both cameras against `truth2d` (TRUTH2D) and fixes each wrong one: a
     drag of a ring onto its stripe, H over a ring that should not be there, a click on a

@@ -18,9 +18,24 @@ import sys
 from pathlib import Path
 
 from qtpy.QtCore import QObject, QTimer, Signal
-from qtpy.QtWidgets import (QAbstractItemView, QCheckBox, QComboBox, QHBoxLayout, QHeaderView, QLabel, QListWidget,
-                            QProgressBar, QPushButton, QTableWidget, QTableWidgetItem, QTabWidget, QVBoxLayout,
-                            QWidget)
+from qtpy.QtWidgets import (
+    QAbstractItemView,
+    QCheckBox,
+    QComboBox,
+    QHBoxLayout,
+    QHeaderView,
+    QLabel,
+    QListWidget,
+    QProgressBar,
+    QPushButton,
+    QTableWidget,
+    QTableWidgetItem,
+    QTabWidget,
+    QVBoxLayout,
+    QWidget,
+)
+
+from hairlab import registry
 
 from ._controller import KEYS, Controller, controller_for
 from ._layers import layers_of, layout_of, tracks_payload, zoom_to_camera, zoom_to_grid
@@ -259,28 +274,25 @@ class _Progress(QObject):
     step = Signal(str, float)
 
 
-STAGES = ("detect", "track", "triangulate", "review", "strands", "export")
+STAGES = tuple(stage.name for stage in registry.STAGES)
 
 
 def run_stages(session, stages, report=lambda stage, fraction: None):
     """Run hairlab's pipeline `stages` in order on `session`; `report(stage, fraction)` as they go."""
-    from hairlab import pipeline
-
     for i, stage in enumerate(stages):
         report(stage, i / len(stages))
+        kwargs = {}
         if stage == "detect":
-            pipeline.run_detect(session, on_progress=lambda d, t, i=i: report(stage, (i + d / t) / len(stages)))
-        else:
-            getattr(pipeline, f"run_{stage}")(session)
+            kwargs["on_progress"] = lambda d, t, i=i, stage=stage: report(stage, (i + d / t) / len(stages))
+        registry.stage(stage).run(session, **kwargs)
     report("done", 1.0)
 
 
 def models_stale(state) -> bool:
-    """True if the default detector has not yet learnt its colour models from the current names."""
-    if state.config.detect.method != "default" or not state.session.labels_path.exists():
-        return False
-    models = state.session.output_dir / "color_models.json"
-    return not models.exists() or models.stat().st_mtime < state.session.labels_path.stat().st_mtime
+    """True if the detector has not yet learnt its colour models from the current names."""
+    from hairlab.pipeline import color_models_stale
+
+    return color_models_stale(state.session)
 
 
 class PipelineWidget(_SessionWidget):
@@ -498,8 +510,11 @@ class HelpWidget(QWidget):
         super().__init__()
         from napari.utils.action_manager import action_manager
 
-        rows = "".join(f"<tr><td><b>{', '.join(str(k) for k in action_manager._shortcuts.get('napari-hairlab:' + a, [])) or KEYS[a][0]}"
-                       f"</b></td><td>{what}</td></tr>" for a, (_, what) in KEYS.items())
+        def keys_of(action):  # as bound now (the user may have rebound them), else the default
+            bound = action_manager._shortcuts.get(f"napari-hairlab:{action}", [])
+            return ", ".join(str(k) for k in bound) or KEYS[action][0]
+
+        rows = "".join(f"<tr><td><b>{keys_of(a)}</b></td><td>{what}</td></tr>" for a, (_, what) in KEYS.items())
         marks = "".join(f"<tr><td><span style='color:{_SWATCH_COLOR[k]}; font-size:16px'>{_SWATCH[k]}</span></td>"
                         f"<td>{what} ({ring} ring)</td></tr>" for k, (what, _, ring) in MARKS.items())
         text = QLabel(f"<p>Keys work with the cursor over the canvas; rebind them in Preferences &gt; Shortcuts "

@@ -82,10 +82,12 @@ class Layout:
         return cam, rx[np.arange(len(cam)), k], ry[np.arange(len(cam)), k]
 
     def to_dict(self) -> dict:
+        """The layout as plain lists (a layer's metadata); :meth:`from_dict` is its inverse."""
         return {"cameras": list(self.cameras), "offsets": self.offsets.tolist(), "sizes": self.sizes.tolist()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "Layout":
+        """The layout :meth:`to_dict` gave."""
         return cls(tuple(d["cameras"]), np.asarray(d["offsets"], int).reshape(-1, 2),
                    np.asarray(d["sizes"], int).reshape(-1, 2))
 

@@ -247,40 +247,141 @@ def run(session, progress):
     click.echo("\n".join(report.lines()))
 
 
+def _frame_range(value: str | None) -> range | None:
+    if value is None:
+        return None
+    try:
+        parts = [int(v) if v.strip() else None for v in value.split(":")]
+        if len(parts) not in (2, 3):
+            raise ValueError
+        return range(parts[0] or 0, parts[1] if parts[1] is not None else 1 << 31, (parts[2] if len(parts) == 3 else 1) or 1)
+    except ValueError:
+        raise click.BadParameter(f"expected START:STOP or START:STOP:STEP (STOP excluded), got {value!r}",
+                                 param_hint="--frames") from None
+
+
 @main.command(context_settings=CONTEXT)
 @SESSION
 @click.option("--frame", type=int, default=None, help="Frame to show (default: the first).")
+@click.option("--camera", default=None, help="Look through this calibrated camera (its intrinsics, pose, lens).")
 @click.option("--screenshot", type=click.Path(dir_okay=False, path_type=Path), help="Render FRAME to this PNG, off-screen.")
-@click.option("--movie", type=click.Path(dir_okay=False, path_type=Path), help="Render every frame to this MP4, off-screen.")
-@click.option("--color-by", type=click.Choice(["dye", "status", "error"]), default="dye", show_default=True,
+@click.option("--movie", type=click.Path(dir_okay=False, path_type=Path),
+              help="Render the frames to this MP4, off-screen (with --camera: its footage beside the 3D view).")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True), default=None,
+              help="Movie frame rate (default: the capture's).")
+@click.option("--frames", "frame_range", default=None, metavar="START:STOP[:STEP]",
+              help="Movie frames (STOP excluded; default all).")
+@click.option("--no-video", is_flag=True, help="With --camera --screenshot: over a plain background, not the video.")
+@click.option("--color-by", type=click.Choice(["dye", "strand", "status", "error"]), default="dye", show_default=True,
               help="Stripe point colours.")
 @click.option("--size", "window", default="1600x900", show_default=True, help="Window or image size, WIDTHxHEIGHT.")
 @click.option("--no-cards", is_flag=True, help="Hide the hair cards.")
 @click.option("--no-cameras", is_flag=True, help="Hide the camera rig view.")
 @_command
-def view(session, frame, screenshot, movie, color_by, window, no_cards, no_cameras, progress):
-    """Look at the 3D result: skeletons, stripes, densified strands, cards, head and cameras."""
+def view(session, frame, camera, screenshot, movie, fps, frame_range, no_video, color_by, window, no_cards, no_cameras,
+         progress):
+    """Look at the 3D result: skeletons, stripes, densified strands, cards, head and cameras.
+
+    With --camera and --screenshot, the scene is drawn through that camera at its image
+    size, over its video frame (or a plain background with --no-video).
+    """
     import os
 
-    from .view import HairView
+    from .view import CameraRender, HairView, load_scene
 
     size = _size(window)
+    frames = _frame_range(frame_range)
     off = bool(screenshot or movie)
     if not off and not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
         raise HairlabError(session, "no display for an interactive window; use --screenshot PNG or --movie MP4")
-    v = HairView(session, off_screen=off, color_by=color_by, window_size=size, cards=not no_cards,
-                 cameras=not no_cameras)
+    scene = load_scene(session, cards=not no_cards)
+    names = scene.session.calibration.names
+    if camera is not None and camera not in names:
+        raise click.BadParameter(f"{camera!r} is not in the calibration ({', '.join(names)})", param_hint="--camera")
+    f0 = int(scene.frames[0]) if frame is None else frame
     try:
-        if frame is not None:
-            v.set_frame(frame)
+        scene.index(f0)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="--frame") from None
-    if screenshot:
+    if frames is not None:
+        frames = [f for f in frames if f in set(scene.frames.tolist())]
+        if not frames:
+            raise click.BadParameter(f"{frame_range!r} holds no frame of the session "
+                                     f"({scene.frames[0]} ... {scene.frames[-1]})", param_hint="--frames")
+    if screenshot and camera is not None:
+        r = CameraRender(scene, camera, color_by=color_by, cards=not no_cards, densified=no_video, head=no_video,
+                         card_opacity=0.85 if no_video else 0.35)
+        try:
+            click.echo(r.screenshot(screenshot, f0, background=(236, 236, 232) if no_video else "video"))
+        finally:
+            r.close()
+        if not movie:
+            return
+    v = HairView(scene, off_screen=off, color_by=color_by, window_size=size, cards=not no_cards,
+                 cameras=not no_cameras)
+    v.set_frame(f0)
+    if screenshot and camera is None:
         click.echo(v.screenshot(screenshot))
     if movie:
-        click.echo(v.movie(movie, progress=progress))
+        try:
+            click.echo(v.movie(movie, frames=frames, fps=fps, camera=camera, progress=progress))
+        except ValueError as exc:
+            raise click.BadParameter(str(exc)) from None
     if not off:
+        if camera is not None:
+            v.view_from(camera)
         v.show()
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--camera", required=True, help="The camera to show.")
+@click.option("--frame", "frames", type=int, multiple=True, help="A frame (repeat for a grid, one row each; default the first).")
+@click.option("--scale", type=click.FloatRange(min=0.05, max=4.0), default=None,
+              help="Panel size as a share of the camera image (default: at most 960 px wide).")
+@_command
+def figure(session, out, camera, frames, scale, progress):
+    """The paper's figure: captured image, estimated skeleton over it, rendered cards, through one camera -> OUT.png."""
+    from .figure import write_figure
+    from .view import load_scene
+
+    scene = load_scene(session)
+    names = scene.session.calibration.names
+    if camera not in names:
+        raise click.BadParameter(f"{camera!r} is not in the calibration ({', '.join(names)})", param_hint="--camera")
+    frames = list(frames) or [int(scene.frames[0])]
+    for f in frames:
+        try:
+            scene.index(f)
+        except ValueError as exc:
+            raise click.BadParameter(str(exc), param_hint="--frame") from None
+    click.echo(write_figure(scene, camera, frames, out, scale=scale))
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@click.option("--output", "-o", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="CSV to write (default: SESSION/output/agreement.csv).")
+@click.option("--top", default=10, show_default=True, help="Drops to list.")
+@_command
+def agreement(session, output, top, progress):
+    """How well the 3D result, through each camera, agrees with its dye regions (per camera and frame)."""
+    from .agreement import agreement_problems, agreement_table
+    from .io import write_csv
+    from .view import load_scene
+
+    scene = load_scene(session, densified=False, cards=False)
+    table = agreement_table(scene, progress=progress)
+    path = write_csv(table, output or scene.session.output_dir / "agreement.csv")
+    by_cam = table.groupby("camera")[["inside", "overlap"]].mean()
+    for cam, r in by_cam.iterrows():
+        click.echo(f"{cam:<8} inside {100 * r.inside:5.1f} %   overlap {r.overlap:.2f}")
+    drops = agreement_problems(table)
+    click.echo(f"{len(drops)} camera-frame(s) where it drops" + (", worst first:" if len(drops) else ""))
+    for r in drops.head(top).itertuples():
+        click.echo(f"  {r.camera} frame {r.frame}: inside {100 * r.inside:.0f} % (camera median {100 * r.median:.0f} %)")
+    click.echo(path)
 
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".mts")

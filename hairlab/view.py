@@ -339,11 +339,12 @@ class CameraRender:
         Output size as a share of the camera's image size.
     point_size, line_width : float, optional
         Screen pixels (default: scaled with the image height).
+    card_opacity : float
     """
 
     def __init__(self, session, camera: str, *, color_by: str = "dye", skeleton: bool = True, points: bool = True,
                  cards: bool = False, densified: bool = False, head: bool = False, scale: float = 1.0,
-                 point_size: float | None = None, line_width: float | None = None):
+                 point_size: float | None = None, line_width: float | None = None, card_opacity: float = 0.85):
         if color_by not in COLOR_BY:
             raise ValueError(f"color_by: expected one of {', '.join(COLOR_BY)}, got {color_by!r}")
         if not scale > 0:
@@ -369,7 +370,7 @@ class CameraRender:
         lw = line_width if line_width is not None else max(1.5, hgt / 300)
         ps = point_size if point_size is not None else max(4.0, hgt / 90)
         if cards and m.cards is not None:
-            p.add_mesh(m.cards, scalars="rgb", rgb=True, opacity=0.85, show_edges=False)
+            p.add_mesh(m.cards, scalars="rgb", rgb=True, opacity=card_opacity, show_edges=False)
         if densified and m.extra is not None:
             p.add_mesh(m.extra, scalars="rgb", rgb=True, line_width=max(1.0, lw * 0.6))
         if head and m.head is not None:

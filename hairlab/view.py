@@ -172,6 +172,11 @@ class Scene:
             raise ValueError(f"frame: {frame} is not in the session ({self.frames[0]} ... {self.frames[-1]})")
         return i
 
+    def chain_all(self) -> np.ndarray:
+        """(F, S, J + 1, 3) root and stripes of every frame, NaN where missing."""
+        root = self.roots if self.roots is not None else self.stripes[:, :, 0]
+        return np.concatenate([root[:, :, None], self.stripes], axis=2)
+
     def chain(self, i: int) -> np.ndarray:
         """(S, J + 1, 3) root and stripes of frame index `i`, gaps filled along the chain (drawable)."""
         stripes = _fill_chain(self.stripes[i:i + 1], self.head[i][None])[0]

@@ -25,6 +25,7 @@ from hairlab.labels import next_unnamed
 from ._layers import (camera_at, follow_state, layers_of, layout_of, show_proposals, show_selection, tracks_payload,
                       ui, update_text, world_point, zoom_to_camera, zoom_to_grid)
 from ._naming import _NO_SESSION, NamingActions, _one_line
+from ._overlay import toggle_overlay
 from ._state import drop_position, state_for
 
 __all__ = ["Controller", "KEYS", "controller_for", "CLICK_PX", "PICK_PX", "OVERLAP_PX"]
@@ -54,6 +55,7 @@ KEYS = {
     "next_unnamed": ("U", "next unnamed point in the camera under the cursor"),
     "zoom": ("F", "zoom to the camera under the cursor; again: back to the grid"),
     "toggle_names": ("T", "show or hide the names"),
+    "toggle_overlay": ("O", "show or hide the 3D result reprojected into every camera (and where it disagrees)"),
     "save": ("Ctrl+S", "save names and corrections"),
 }
 
@@ -200,6 +202,9 @@ class Controller(NamingActions, QObject):
 
     def do_previous_frame(self):
         self.viewer.dims.set_current_step(0, max(self.frame() - 1, 0))
+
+    def do_toggle_overlay(self):
+        return toggle_overlay(self.viewer)
 
     def do_toggle_names(self):
         u = ui(self.viewer)

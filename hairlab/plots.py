@@ -51,10 +51,12 @@ def strand_colors(names, *, saturation: float = 0.75, value: float = 0.9) -> dic
 def identity_timeline(tracks2d: pd.DataFrame, truth2d: pd.DataFrame, *, tolerance: float = 5.0) -> pd.DataFrame:
     """What each strand's tracked points are in each frame, against the truth of a synthetic capture.
 
-    A tracked point is *right* within `tolerance` px of its own true projection,
-    *swapped* when it sits elsewhere (on another stripe, usually of a neighbour), *lost*
-    when the tracker has no position for a visible true stripe. Per strand and frame the
-    worst over its stripes and cameras counts: swapped over lost over right.
+    A tracked point is *right* within `tolerance` px of its own true projection, or when
+    its own true stripe is still the nearest (a partly hidden band's centroid moves off its
+    centre); *swapped* when another true stripe is nearer than its own, or it lies more than
+    ``4 * tolerance`` px from its own (it is on something else); *lost* when the tracker has
+    no position for a visible true stripe. Per strand and frame the worst over its stripes
+    and cameras counts: swapped over lost over right.
 
     Parameters
     ----------
@@ -71,16 +73,28 @@ def identity_timeline(tracks2d: pd.DataFrame, truth2d: pd.DataFrame, *, toleranc
         frame, strand, state (right, swapped, lost), swapped and lost (counts of points),
         points (visible truth points of the strand in that frame).
     """
+    from scipy.spatial import cKDTree
+
     key = ["camera", "frame", "strand", "stripe"]
     t = truth2d[truth2d.in_frame & (truth2d.visible > 0.5)][key + ["x", "y"]]
     if not len(t):
         return pd.DataFrame({"frame": pd.Series(dtype="int64"), "strand": pd.Series(dtype="str"),
                              "state": pd.Series(dtype="str"), "swapped": pd.Series(dtype="int64"),
                              "lost": pd.Series(dtype="int64"), "points": pd.Series(dtype="int64")})
-    m = t.merge(tracks2d[key + ["x", "y"]], on=key, how="left", suffixes=("_t", ""))
+    m = t.merge(tracks2d[key + ["x", "y"]], on=key, how="left", suffixes=("_t", "")).reset_index(drop=True)
     d = np.hypot(m.x - m.x_t, m.y - m.y_t).to_numpy()
-    m["swapped"] = np.isfinite(d) & (d > tolerance)
-    m["lost"] = ~np.isfinite(d)
+    # the nearest true stripe (any, in the same camera and frame): one tree, camera x frame a far third axis
+    every = truth2d[truth2d.in_frame]
+    groups = pd.MultiIndex.from_frame(every[["camera", "frame"]])
+    uniq = pd.Index(groups.unique())
+    tree = cKDTree(np.c_[every[["x", "y"]].to_numpy(float), 1e7 * uniq.get_indexer(groups)])
+    found = np.isfinite(d)
+    g = uniq.get_indexer(pd.MultiIndex.from_frame(m[["camera", "frame"]]))
+    nearest = np.full(len(m), np.inf)
+    if found.any():
+        nearest[found], _ = tree.query(np.c_[m[["x", "y"]].to_numpy(float)[found], 1e7 * g[found]])
+    m["swapped"] = found & (d > tolerance) & ((nearest < d - 1e-9) | (d > 4 * tolerance))
+    m["lost"] = ~found
     g = m.groupby(["frame", "strand"]).agg(swapped=("swapped", "sum"), lost=("lost", "sum"),
                                            points=("swapped", "size")).reset_index()
     g["state"] = np.where(g.swapped > 0, "swapped", np.where(g.lost > 0, "lost", "right"))

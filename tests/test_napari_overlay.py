@@ -74,8 +74,7 @@ def test_key_o_shows_the_reprojection_in_every_camera(make_napari_viewer, ran_ca
     assert KEYS["toggle_overlay"][0] == "O"
     viewer = make_napari_viewer()
     viewer.open(str(ran_capture["session"]), plugin="napari-hairlab")
-    layer = layers_of(viewer)["reprojection"]
-    assert not layer.visible  # hidden until asked for
+    assert "reprojection" not in layers_of(viewer)  # made when first asked for: opening costs nothing
     c = controller_for(viewer)
     assert c.act("toggle_overlay") is True
     layer = layers_of(viewer)["reprojection"]
@@ -112,3 +111,4 @@ def test_key_o_shows_the_reprojection_in_every_camera(make_napari_viewer, ran_ca
     viewer.dims.set_current_step(0, 5)
     viewer.screenshot(str(tmp_path / "overlay.png"), canvas_only=True)
     assert c.act("toggle_overlay") is False and not layers_of(viewer)["reprojection"].visible
+    assert c.act("toggle_overlay") is True and layers_of(viewer)["reprojection"] is layer  # shown again, not rebuilt

@@ -1,4 +1,4 @@
-"""The 3D result reprojected into every camera of the mosaic: a layer the user toggles (key O).
+"""The 3D result reprojected into every camera of the mosaic: layers the user toggles (key O), made on first use.
 
 For every camera and frame, the triangulated and cleaned strands (``output/strands.parquet``'s
 captured strands, else the chain root-stripes of ``output/points3d.parquet``) are projected

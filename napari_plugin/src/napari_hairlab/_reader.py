@@ -30,7 +30,6 @@ import pandas as pd
 from hairlab.session import Session
 
 from ._lazy import StripeLabels, VideoArray, mosaic_levels
-from ._overlay import overlay_layers
 from .convert import Layout, dye_codes, labels_to_points, point_colors, point_symbols, tracks_to_points, \
     tracks_to_tracks_layer
 
@@ -153,5 +152,4 @@ def read_session(path):
     if st.tracks is not None:
         data, feats = tracks_to_points(st.tracks, layout)
         layers.append((data, points_layer(s.root, layout, feats, colors), "points"))
-    layers += overlay_layers(s, layout, st.tracks)  # the 3D result reprojected, hidden until O
     return layers

@@ -109,7 +109,11 @@ def _figure(figsize):
 
 
 def plot_identity_timeline(timeline: pd.DataFrame, *, strands=None, title: str | None = None):
-    """The identity timeline as an image: strand (rows) x frame (columns), green right, red swapped, grey lost.
+    """The identity timeline as an image: strand (rows) x frame (columns).
+
+    Each cell is coloured by the share of the strand's visible points (over all cameras and
+    stripes) that sit on another stripe: green none, through yellow, to red for half or more;
+    grey where points were lost and none swapped; white where the strand was not visible.
 
     Parameters
     ----------
@@ -121,8 +125,10 @@ def plot_identity_timeline(timeline: pd.DataFrame, *, strands=None, title: str |
     Returns
     -------
     matplotlib.figure.Figure
+        Its first axes' image holds the shares (NaN: no visible point; -1: lost only).
     """
-    from matplotlib.colors import ListedColormap
+    from matplotlib import colormaps
+    from matplotlib.colors import LinearSegmentedColormap
     from matplotlib.patches import Patch
 
     strands = list(strands) if strands is not None else sorted(timeline.strand.unique())
@@ -131,19 +137,26 @@ def plot_identity_timeline(timeline: pd.DataFrame, *, strands=None, title: str |
     if len(timeline):
         r = pd.Index(strands).get_indexer(timeline.strand)
         ok = r >= 0
-        grid[r[ok], timeline.frame.to_numpy()[ok]] = timeline.state.map(IDENTITY_CODES).to_numpy()[ok]
-    fig = _figure((max(6.0, 0.06 * len(frames) + 2.5), 0.28 * len(strands) + 1.6))
+        share = (timeline.swapped / timeline.points.clip(lower=1)).to_numpy(float)
+        share = np.where((timeline.state == "lost").to_numpy(), -1.0, share)
+        grid[r[ok], timeline.frame.to_numpy()[ok]] = share[ok]
+    fig = _figure((max(7.5, 0.06 * len(frames) + 3.5), 0.28 * len(strands) + 1.6))
     ax = fig.add_subplot()
-    ax.imshow(grid, aspect="auto", interpolation="nearest", cmap=ListedColormap(_IDENTITY_COLORS), vmin=-0.5,
-              vmax=2.5, extent=(-0.5, len(frames) - 0.5, len(strands) - 0.5, -0.5))
+    cmap = LinearSegmentedColormap.from_list("identity", [_IDENTITY_COLORS[0], "#f2d43d", _IDENTITY_COLORS[1]])
+    cmap.set_under(_IDENTITY_COLORS[2])
+    cmap.set_bad("white")
+    im = ax.imshow(np.ma.masked_invalid(grid), aspect="auto", interpolation="nearest", cmap=cmap, vmin=0.0, vmax=0.5,
+                   extent=(-0.5, len(frames) - 0.5, len(strands) - 0.5, -0.5))
+    del colormaps
     ax.set_yticks(range(len(strands)), strands, fontsize=8)
     ax.set_xlabel("frame")
     ax.set_ylabel("strand")
     share = {k: float((timeline.state == k).mean()) if len(timeline) else 0.0 for k in IDENTITY_CODES}
-    ax.set_title(title or "identity against the truth: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in share.items()),
-                 fontsize=10)
-    ax.legend(handles=[Patch(color=c, label=k) for k, c in zip(IDENTITY_CODES, _IDENTITY_COLORS)],
-              loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8, frameon=False)
+    ax.set_title(title or "identity vs truth: " + ", ".join(f"{k} {100 * v:.0f} %" for k, v in share.items())
+                 + " of strand-frames", fontsize=10)
+    bar = fig.colorbar(im, ax=ax, extend="both", pad=0.01)
+    bar.set_label("share of the strand's points swapped\n(all cameras; grey: lost only)", fontsize=8)
+    bar.set_ticks([0, 0.25, 0.5], labels=["0 (right)", "0.25", ">= 0.5"])
     return fig
 
 
@@ -242,7 +255,7 @@ def plot_agreement(agreement: pd.DataFrame, *, column: str = "inside", errors: p
                    "overlap": "rendered bands ∩ dye regions\n(IoU)"}.get(column, column))
     ax.set_ylim(0, 1.02)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=2, loc="lower left", frameon=False)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.09 if errors is not None else 1.0, 1.0), frameon=False)
     if errors is not None:
         ax2 = ax.twinx()
         ax2.plot(errors.index, errors.to_numpy(), color="#d62728", lw=1.8, ls="--")

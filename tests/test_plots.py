@@ -38,8 +38,12 @@ def test_identity_timeline_marks_a_planted_swap(tables):
     lo.loc[(lo.strand == "s07") & (lo.frame == 3), ["x", "y"]] = np.nan
     assert identity_timeline(lo, truth2d).set_index(["strand", "frame"]).state[("s07", 3)] == "lost"
     fig = plot_identity_timeline(identity_timeline(sw, truth2d))
-    grid = fig.axes[0].images[0].get_array()
-    assert grid.shape == (13, 12) and grid[3, 6:].tolist() == [1] * 6  # row s03, red from frame 6
+    grid = np.ma.filled(fig.axes[0].images[0].get_array(), np.nan)
+    before = np.ma.filled(plot_identity_timeline(base).axes[0].images[0].get_array(), np.nan)
+    assert grid.shape == (13, 12)
+    # rows s03 and s04 (one camera of eight swapped: about an eighth of their points) from frame 6 on
+    assert (grid[3:5, 6:] > np.fmax(before[3:5, 6:], 0) + 0.02).all() and (grid[3:5, 6:] < 0.3).all()
+    np.testing.assert_array_equal(np.delete(grid, [3, 4], axis=0), np.delete(before, [3, 4], axis=0))
 
 
 def test_strand_colours_keep_neighbours_apart():

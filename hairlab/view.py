@@ -588,7 +588,7 @@ class HairView:
         elif self.color_by == "status":
             entries = [[f"3D point: {k}", STATUS_RGB[k]] for k in ("measured", "interpolated", "pattern", "held")]
         elif self.color_by == "strand":
-            entries = [["stripes: one colour per strand", (0.3, 0.3, 0.3)]]
+            entries = [["colour: strand", (0.3, 0.3, 0.3)]]
         else:
             entries = [["filled (no error)", (0.55, 0.55, 0.55)]]
         if self.meshes.extra is not None or self.meshes.cards is not None:

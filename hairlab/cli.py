@@ -298,6 +298,9 @@ def view(session, frame, camera, screenshot, movie, fps, frame_range, no_video, 
     names = scene.session.calibration.names
     if camera is not None and camera not in names:
         raise click.BadParameter(f"{camera!r} is not in the calibration ({', '.join(names)})", param_hint="--camera")
+    if no_video and not (camera and screenshot):
+        raise click.BadParameter("draws a camera's view without its video: give --camera and --screenshot",
+                                 param_hint="--no-video")
     f0 = int(scene.frames[0]) if frame is None else frame
     try:
         scene.index(f0)

@@ -101,6 +101,9 @@ def error_range(errors) -> float:
     return float(10 * mag)
 
 
+_data_range = error_range  # HairView's parameter of the same name hides the function
+
+
 def _lines_cells(n_lines: int, n_points: int) -> np.ndarray:
     """VTK polyline cells for `n_lines` consecutive runs of `n_points` points."""
     idx = np.arange(n_lines * n_points).reshape(n_lines, n_points)
@@ -399,7 +402,6 @@ class CameraRender:
         u, v = np.meshgrid((np.arange(w) + 0.5) / s - 0.5, (np.arange(h) + 0.5) / s - 0.5)
         n = cam.undistort_points(np.c_[u.ravel(), v.ravel()]).reshape(h, w, 2)
         f = float(cam.matrix[1, 1]) * s
-        fx = float(cam.matrix[0, 0]) * s
         ok = np.isfinite(n).all(-1)
         ext = np.abs(n[ok]).max(axis=0) if ok.any() else np.array([1.0, 1.0])
         # square render pixels of focal f; a wide lens is capped at 4x the output
@@ -409,7 +411,6 @@ class CameraRender:
         # stripes otherwise land 0.4 px off, the same in every camera and at every point size)
         mx = np.where(ok, n[..., 0] * f + Wr / 2 - 1.0, -10).astype(np.float32)
         my = np.where(ok, n[..., 1] * f + Hr / 2, -10).astype(np.float32)
-        del fx
         return mx, my, (Wr, Hr), f
 
     def set_frame(self, frame: int) -> None:
@@ -521,7 +522,7 @@ class HairView:
         self.strand_names = sc.strand_names
         self._stripes, self._status, self._head = sc.stripes, sc.status, sc.head
         self.color_by = color_by
-        self.error_range = float(error_range) if error_range is not None else globals()["error_range"](sc.errors)
+        self.error_range = float(error_range) if error_range is not None else _data_range(sc.errors)
         self._rgb = {}
         self._frame_index = None
         self._slider = None

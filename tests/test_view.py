@@ -71,7 +71,7 @@ def test_render_through_a_camera_puts_each_stripe_where_the_calibration_projects
     assert err.max() < 1.0 and np.median(err) < 0.5, err
 
 
-def test_render_follows_a_strong_lens_and_a_smaller_scale(truth_session, tmp_path):
+def test_render_follows_a_strong_lens_to_the_corners_and_a_smaller_scale(truth_session, tmp_path):
     s = tmp_path / "session"
     shutil.copytree(truth_session, s)
     group = CameraGroup.load(s / "calibration.toml")
@@ -79,15 +79,27 @@ def test_render_follows_a_strong_lens_and_a_smaller_scale(truth_session, tmp_pat
     cam.dist = np.array([-0.35, 0.12, 0.0, 0.0, 0.0])  # strong barrel distortion
     cam.matrix[0, 2] += 25.0  # and the principal point well off centre
     group.dump(s / "calibration.toml")
+    # every stripe on the ray of one pixel of a grid reaching the image's corners, 1 m away
+    p = read_parquet(s / "output" / "points3d.parquet").sort_values(["frame", "strand", "stripe"])
+    n = p.groupby("frame").size().iat[0]
+    gx, gy = np.meshgrid(np.linspace(30, 930, 13), np.linspace(30, 510, n // 13))
+    px = np.c_[gx.ravel(), gy.ravel()][:n]
+    rays = np.c_[cam.undistort_points(px), np.ones(n)]
+    world = (rays - cam.tvec) @ cam.rotation_matrix  # camera -> world: R^T (X - t)
+    p[["x", "y", "z"]] = np.tile(world, (p.frame.nunique(), 1))
+    write_parquet(p, s / "output" / "points3d.parquet")
+    np.testing.assert_allclose(cam.project(world), px, atol=1e-3)
+    pinhole = cam.matrix @ rays.T
+    assert np.abs(pinhole[:2].T / pinhole[2:].T - px).max() > 40  # ignoring the lens would miss by far
     r = CameraRender(s, "cam1", skeleton=False, point_size=7)
-    err = np.linalg.norm(_blob_offsets(r, 1), axis=1)
+    off = _blob_offsets(r, 1)
     r.close()
-    assert err.max() < 1.0, err
+    assert len(off) == n and np.linalg.norm(off, axis=1).max() < 1.0, off
     half = CameraRender(s, "cam1", skeleton=False, point_size=5, scale=0.5)
     assert half.size == (480, 270)
-    err = np.linalg.norm(_blob_offsets(half, 1, apart=12), axis=1)
+    off = _blob_offsets(half, 1, apart=12)
     half.close()
-    assert err.max() < 1.0, err
+    assert len(off) == n and np.linalg.norm(off, axis=1).max() < 1.0, off
 
 
 def test_render_over_the_video_keeps_the_video_where_nothing_is_drawn(truth_session):

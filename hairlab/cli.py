@@ -254,7 +254,8 @@ def _frame_range(value: str | None) -> range | None:
         parts = [int(v) if v.strip() else None for v in value.split(":")]
         if len(parts) not in (2, 3):
             raise ValueError
-        return range(parts[0] or 0, parts[1] if parts[1] is not None else 1 << 31, (parts[2] if len(parts) == 3 else 1) or 1)
+        step = (parts[2] if len(parts) == 3 else 1) or 1
+        return range(parts[0] or 0, parts[1] if parts[1] is not None else 1 << 31, step)
     except ValueError:
         raise click.BadParameter(f"expected START:STOP or START:STOP:STEP (STOP excluded), got {value!r}",
                                  param_hint="--frames") from None
@@ -340,7 +341,8 @@ def view(session, frame, camera, screenshot, movie, fps, frame_range, no_video, 
 @SESSION
 @click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--camera", required=True, help="The camera to show.")
-@click.option("--frame", "frames", type=int, multiple=True, help="A frame (repeat for a grid, one row each; default the first).")
+@click.option("--frame", "frames", type=int, multiple=True,
+              help="A frame (repeat for a grid, one row each; default the first).")
 @click.option("--scale", type=click.FloatRange(min=0.05, max=4.0), default=None,
               help="Panel size as a share of the camera image (default: at most 960 px wide).")
 @_command
@@ -383,7 +385,8 @@ def agreement(session, output, top, progress):
     drops = agreement_problems(table)
     click.echo(f"{len(drops)} camera-frame(s) where it drops" + (", worst first:" if len(drops) else ""))
     for r in drops.head(top).itertuples():
-        click.echo(f"  {r.camera} frame {r.frame}: inside {100 * r.inside:.0f} % (camera median {100 * r.median:.0f} %)")
+        click.echo(f"  {r.camera} frame {r.frame}: inside {100 * r.inside:.0f} % "
+                   f"(camera median {100 * r.median:.0f} %)")
     click.echo(path)
 
 

@@ -127,9 +127,7 @@ def plot_identity_timeline(timeline: pd.DataFrame, *, strands=None, title: str |
     matplotlib.figure.Figure
         Its first axes' image holds the shares (NaN: no visible point; -1: lost only).
     """
-    from matplotlib import colormaps
     from matplotlib.colors import LinearSegmentedColormap
-    from matplotlib.patches import Patch
 
     strands = list(strands) if strands is not None else sorted(timeline.strand.unique())
     frames = np.arange(int(timeline.frame.max()) + 1) if len(timeline) else np.arange(0)
@@ -147,7 +145,6 @@ def plot_identity_timeline(timeline: pd.DataFrame, *, strands=None, title: str |
     cmap.set_bad("white")
     im = ax.imshow(np.ma.masked_invalid(grid), aspect="auto", interpolation="nearest", cmap=cmap, vmin=0.0, vmax=0.5,
                    extent=(-0.5, len(frames) - 0.5, len(strands) - 0.5, -0.5))
-    del colormaps
     ax.set_yticks(range(len(strands)), strands, fontsize=8)
     ax.set_xlabel("frame")
     ax.set_ylabel("strand")

@@ -78,7 +78,7 @@ def test_key_o_shows_the_reprojection_in_every_camera(make_napari_viewer, ran_ca
     c = controller_for(viewer)
     assert c.act("toggle_overlay") is True
     layer = layers_of(viewer)["reprojection"]
-    assert layer.visible and layers_of(viewer)["disagreements"].visible
+    assert layer.visible and layers_of(viewer)["reprojected"].visible
     # cyan skeleton pieces whose ends are the projection of the cleaned strands, per camera and frame
     lay = layout_of(viewer)
     s = Session(ran_capture["session"])
@@ -96,7 +96,7 @@ def test_key_o_shows_the_reprojection_in_every_camera(make_napari_viewer, ran_ca
         np.testing.assert_allclose(one[["x0", "y0"]].to_numpy(), want, atol=1e-6)
     # where a tracked point disagrees with its reprojection, a white line joins them and both get a square
     links = vectors_to_pixels(layer.data[~cyan], feats[~cyan], lay)
-    marks = layers_of(viewer)["disagreements"]
+    marks = layers_of(viewer)["reprojected"]
     assert (np.asarray(marks.symbol) == "square").sum() == 2 * len(links)
     tracks = read_parquet(s.output("tracks2d"))
     if len(links):

@@ -29,7 +29,7 @@ __all__ = ["project_polylines", "vectors_to_pixels", "reprojected_points", "disa
 OVERLAY_COLOR = (0.0, 0.9, 1.0, 1.0)
 #: the line from a tracked point to its reprojection, where they disagree
 LINK_COLOR = (1.0, 1.0, 1.0, 1.0)
-KINDS = ("reprojection", "disagreements")
+KINDS = ("reprojection", "reprojected")
 
 
 def project_polylines(polylines: np.ndarray, frames, names, cameras: CameraGroup, layout: Layout, *,
@@ -158,8 +158,9 @@ def _polylines(session) -> tuple[np.ndarray, np.ndarray, list]:
 
 
 def overlay_layers(session, layout: Layout, tracks2d: pd.DataFrame | None, *, visible: bool = False) -> list:
-    """napari layer data tuples of the reprojection (Vectors) and the disagreement marks (Points); [] before
-    triangulation."""
+    """napari layer data tuples: the reprojection (Vectors: skeleton pieces, and lines from disagreeing tracked
+    points to their reprojection) and the reprojected stripes (Points: centres, and squares on both ends of
+    each disagreement); [] before triangulation."""
     from hairlab.io import read_parquet
     from hairlab.session import Session
     from hairlab.tables import POINTS3D
@@ -198,14 +199,15 @@ def overlay_layers(session, layout: Layout, tracks2d: pd.DataFrame | None, *, vi
     symbols = np.array(["disc"] * len(centres) + ["square"] * len(marks), dtype=object)
     face = np.array([OVERLAY_COLOR] * len(centres) + [(0.0, 0.0, 0.0, 0.0)] * len(marks))
     size = np.r_[np.full(len(centres), 3.5), np.full(len(marks), 16.0)]
-    out = [(data, {"name": "reprojection", "features": feats, "edge_color": np.array(colors) if len(colors) else OVERLAY_COLOR,
+    edge = np.array(colors) if len(colors) else OVERLAY_COLOR
+    out = [(data, {"name": "reprojection", "features": feats, "edge_color": edge,
                    "edge_width": 1.0, "length": 1.0, "vector_style": "line", "visible": visible,
                    "metadata": meta | {"kind": "reprojection", "points3d_mtime": mtime}}, "vectors")]
     if len(point_data):
-        out.append((point_data, {"name": "disagreements", "symbol": symbols, "face_color": face,
+        out.append((point_data, {"name": "reprojected stripes", "symbol": symbols, "face_color": face,
                                  "border_color": np.tile(OVERLAY_COLOR, (len(point_data), 1)), "border_width": 0.15,
                                  "size": size,
-                                 "visible": visible, "metadata": meta | {"kind": "disagreements"}}, "points"))
+                                 "visible": visible, "metadata": meta | {"kind": "reprojected"}}, "points"))
     return out
 
 

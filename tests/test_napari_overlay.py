@@ -8,7 +8,8 @@ from hairlab.camera import Camera, CameraGroup, look_at
 from hairlab.io import read_parquet
 from hairlab.session import Session
 from hairlab.tables import POINTS3D, STRANDS
-from napari_hairlab._overlay import disagreements, project_polylines, reprojected_points, vectors_to_pixels
+from napari_hairlab._overlay import (card_outlines, disagreements, project_polylines, reprojected_points,
+                                    vectors_to_pixels)
 from napari_hairlab.convert import Layout
 
 
@@ -64,6 +65,14 @@ def test_disagreements_mark_a_planted_wrong_point():
     assert bad[["camera", "stripe"]].values.tolist() == [["c1", 1]] and abs(bad.distance.iat[0] - 9.0) < 1e-9
 
 
+def test_card_outline_goes_up_the_left_edge_and_down_the_right():
+    v = np.arange(6)  # 3 nodes: vertex 2k left, 2k + 1 right
+    cards = pd.DataFrame({"frame": 0, "strand": "a", "vertex": v, "x": v.astype(float), "y": 0.0, "z": 0.0,
+                          "kind": "captured"})
+    ring, frames, names = card_outlines(pd.concat([cards, cards.assign(strand="b", kind="densified")]))
+    assert ring[0, 0, :, 0].tolist() == [0, 2, 4, 5, 3, 1, 0] and names == ["a"] and frames.tolist() == [0]
+
+
 napari = pytest.importorskip("napari")
 
 
@@ -110,5 +119,15 @@ def test_key_o_shows_the_reprojection_in_every_camera(make_napari_viewer, ran_ca
     assert len(rep) > 300
     viewer.dims.set_current_step(0, 5)
     viewer.screenshot(str(tmp_path / "overlay.png"), canvas_only=True)
+    # the card outlines: a layer of their own, hidden until asked for, the projection of each card's outline
+    cards = layers_of(viewer)["card outlines"]
+    assert not cards.visible
+    from hairlab.tables import CARDS
+
+    ring, _, cnames = card_outlines(read_parquet(s.output_dir / "cards.parquet", list(CARDS)))
+    cp = vectors_to_pixels(cards.data, cards.features, lay)
+    one = cp[(cp.camera == "cam2") & (cp.frame == 3) & (cp.strand == "s05")]
+    want = s.calibration["cam2"].project(ring[3, cnames.index("s05")])
+    np.testing.assert_allclose(one[["x0", "y0"]].to_numpy(), want[one.segment.to_numpy()], atol=1e-6)
     assert c.act("toggle_overlay") is False and not layers_of(viewer)["reprojection"].visible
     assert c.act("toggle_overlay") is True and layers_of(viewer)["reprojection"] is layer  # shown again, not rebuilt

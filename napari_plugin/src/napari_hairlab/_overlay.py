@@ -6,7 +6,8 @@ with the camera's lens model (:meth:`hairlab.camera.Camera.project`) and drawn a
 polylines through the stripes, with a cyan cross on each reprojected stripe centre. Where a
 tracked 2D point and the reprojection of its 3D point disagree by more than the review's
 threshold (``[triangulate] outlier_threshold`` px), both are marked (hollow squares) and a
-white line joins them.
+white line joins them. A third layer, ``card outlines`` (hidden until its eye is clicked),
+draws each captured strand's hair card outline through the same cameras.
 
 The converters are pure (tested without a viewer); the layer code is at the end. Segments
 are napari Vectors (frame, row, col) in mosaic pixels, sliced per frame by napari; a
@@ -23,13 +24,15 @@ from hairlab.camera import CameraGroup
 from .convert import Layout
 
 __all__ = ["project_polylines", "vectors_to_pixels", "reprojected_points", "disagreements", "overlay_layers",
-           "toggle_overlay", "OVERLAY_COLOR", "LINK_COLOR"]
+           "toggle_overlay", "card_outlines", "OVERLAY_COLOR", "LINK_COLOR", "CARD_COLOR"]
 
 #: the reprojection's colour: no dye, mark or backdrop has it
 OVERLAY_COLOR = (0.0, 0.9, 1.0, 1.0)
 #: the line from a tracked point to its reprojection, where they disagree
 LINK_COLOR = (1.0, 1.0, 1.0, 1.0)
-KINDS = ("reprojection", "reprojected")
+#: the card outlines' colour (a layer of its own, hidden until its eye is clicked)
+CARD_COLOR = (1.0, 0.6, 0.15, 0.9)
+KINDS = ("reprojection", "reprojected", "card outlines")
 
 
 def project_polylines(polylines: np.ndarray, frames, names, cameras: CameraGroup, layout: Layout, *,
@@ -136,6 +139,20 @@ def disagreements(tracks2d: pd.DataFrame, reprojected: pd.DataFrame, *, threshol
     return m[m.distance > threshold].reset_index(drop=True)
 
 
+def card_outlines(cards: pd.DataFrame) -> tuple[np.ndarray, np.ndarray, list]:
+    """(F, S, 2 N + 1, 3) closed outline of each captured strand's card (left edge root to tip, right edge back),
+    its frames and strand names, from :data:`~hairlab.tables.CARDS`."""
+    c = cards[cards.kind == "captured"].sort_values(["frame", "strand", "vertex"])
+    if not len(c):
+        return np.empty((0, 0, 0, 3)), np.zeros(0, np.int64), []
+    frames = np.unique(c.frame.to_numpy())
+    names = list(dict.fromkeys(c.strand))
+    V = int(c.vertex.max()) + 1
+    xyz = c[["x", "y", "z"]].to_numpy().reshape(len(frames), len(names), V, 3)
+    ring = np.r_[np.arange(0, V, 2), np.arange(V - 1, 0, -2), 0]  # vertex 2k left, 2k + 1 right of node k
+    return xyz[:, :, ring], frames, names
+
+
 # -- layers --------------------------------------------------------------------------------------
 def _polylines(session) -> tuple[np.ndarray, np.ndarray, list]:
     """(F, S, K, 3) cleaned strands (captured strands of strands.parquet) or the root-stripe chains."""
@@ -203,6 +220,18 @@ def overlay_layers(session, layout: Layout, tracks2d: pd.DataFrame | None, *, vi
     out = [(data, {"name": "reprojection", "features": feats, "edge_color": edge,
                    "edge_width": 1.0, "length": 1.0, "vector_style": "line", "visible": visible,
                    "metadata": meta | {"kind": "reprojection", "points3d_mtime": mtime}}, "vectors")]
+    cards_path = s.output_dir / "cards.parquet"
+    if cards_path.is_file():
+        from hairlab.tables import CARDS
+
+        ring, cframes, cnames = card_outlines(read_parquet(cards_path, list(CARDS)))
+        if len(cnames):
+            cdata, cfeats = project_polylines(ring, cframes, cnames, cams, layout, subdivide=1)
+        if len(cnames) and len(cdata):  # napari takes no empty colour arrays
+            out.append((cdata, {"name": "card outlines", "features": cfeats,
+                                "edge_color": np.tile(CARD_COLOR, (len(cdata), 1)),
+                                "edge_width": 1.0, "length": 1.0, "vector_style": "line", "visible": False,
+                                "metadata": meta | {"kind": "card outlines"}}, "vectors"))
     if len(point_data):
         out.append((point_data, {"name": "reprojected stripes", "symbol": symbols, "face_color": face,
                                  "border_color": np.tile(OVERLAY_COLOR, (len(point_data), 1)), "border_width": 0.15,
@@ -235,7 +264,7 @@ def toggle_overlay(viewer) -> bool:
             for data, kw, kind in overlay_layers(root, layout_of(viewer), st.tracks if st else None, visible=True):
                 getattr(viewer, f"add_{kind}")(data, **kw)
             return "reprojection" in layers_of(viewer)
-    for kind in KINDS:
+    for kind in KINDS[:2] if show else KINDS:  # the card outlines only when their eye is clicked
         if kind in layers_of(viewer):
             layers_of(viewer)[kind].visible = show
     return show

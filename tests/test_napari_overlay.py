@@ -78,7 +78,7 @@ napari = pytest.importorskip("napari")
 
 def test_key_o_shows_the_reprojection_in_every_camera(make_napari_viewer, ran_capture, tmp_path):
     from napari_hairlab._layers import layers_of, layout_of
-    from napari_hairlab._widgets import KEYS, controller_for
+    from napari_hairlab._controller import KEYS, controller_for
 
     assert KEYS["toggle_overlay"][0] == "O"
     viewer = make_napari_viewer()

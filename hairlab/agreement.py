@@ -25,11 +25,15 @@ import warnings
 import numpy as np
 import pandas as pd
 
+from .config import AgreementConfig
+
 __all__ = ["frame_agreement", "agreement_table", "agreement_problems", "visible_from", "AGREEMENT"]
 
 #: the table's columns
 AGREEMENT = {"camera": "str", "frame": "int64", "points": "int64", "inside": "float64", "overlap": "float64",
-             "measured": "float64"}
+             "measured": "float64", "strand": "str", "stripe": "int64", "x": "float64", "y": "float64"}
+# strand, stripe, x, y: where to look first, the judged stripe whose projected centre lies
+# farthest from a region of its dye (empty strand, stripe -1 when every centre is inside)
 
 
 def visible_from(center: np.ndarray, points: np.ndarray, head: np.ndarray, head_radius: float) -> np.ndarray:
@@ -51,7 +55,8 @@ def visible_from(center: np.ndarray, points: np.ndarray, head: np.ndarray, head_
 
 
 def frame_agreement(labels: np.ndarray, centres: np.ndarray, bands: np.ndarray, widths: np.ndarray,
-                    dyes: np.ndarray, *, radius: float = 2.0) -> tuple[float, float, np.ndarray]:
+                    dyes: np.ndarray, *, radius: float = AgreementConfig.radius,
+                    return_distance: bool = False) -> tuple:
     """Agreement of one camera image's detected dye regions with the projected stripes.
 
     Parameters
@@ -77,6 +82,9 @@ def frame_agreement(labels: np.ndarray, centres: np.ndarray, bands: np.ndarray, 
         Intersection over union of the drawn bands and the regions, over all dyes (NaN when both are empty).
     hit : (N,) bool array
         Which centres were inside.
+    distance : (N,) array
+        With `return_distance`: each centre's distance (px) to the nearest pixel of its dye's
+        regions (inf when its dye has none, NaN outside the image).
     """
     import cv2
 
@@ -90,11 +98,18 @@ def frame_agreement(labels: np.ndarray, centres: np.ndarray, bands: np.ndarray, 
     xy = np.rint(centres).astype(int) if len(centres) else np.zeros((0, 2), int)
     inimg = (xy[:, 0] >= 0) & (xy[:, 0] < W) & (xy[:, 1] >= 0) & (xy[:, 1] < H)
     inter = union = 0
+    dist = np.full(len(centres), np.nan)
     for k in range(3):
         region = (labels == k + 1).astype(np.uint8)
         grown = cv2.dilate(region, kernel) if kernel is not None else region
         sel = np.flatnonzero((dyes == k) & inimg)
         hit[sel] = grown[xy[sel, 1], xy[sel, 0]] > 0
+        if return_distance and len(sel):
+            if region.any():
+                dt = cv2.distanceTransform(1 - region, cv2.DIST_L2, 3)
+                dist[sel] = dt[xy[sel, 1], xy[sel, 0]]
+            else:
+                dist[sel] = np.inf
         drawn[:] = 0
         for i in np.flatnonzero(dyes == k):
             a, b = bands[i]
@@ -107,7 +122,8 @@ def frame_agreement(labels: np.ndarray, centres: np.ndarray, bands: np.ndarray, 
         inter += int(np.count_nonzero(drawn & region))
         union += int(np.count_nonzero(drawn | region))
     inside = float(hit[inimg].mean()) if inimg.any() else float("nan")
-    return inside, (inter / union if union else float("nan")), hit & inimg
+    out = inside, (inter / union if union else float("nan")), hit & inimg
+    return out + (dist,) if return_distance else out
 
 
 def _stripe_bands(chain: np.ndarray, half: float) -> np.ndarray:
@@ -122,8 +138,9 @@ def _stripe_bands(chain: np.ndarray, half: float) -> np.ndarray:
     return np.stack([c - half * d, c + half * d], axis=2)
 
 
-def agreement_table(session, *, cameras=None, frames=None, radius: float = 2.0, band_length: float | None = None,
-                    width: float = 0.012, progress: bool = False) -> pd.DataFrame:
+def agreement_table(session, *, cameras=None, frames=None, options: AgreementConfig | None = None,
+                    radius: float | None = None, band_length: float | None = None, width: float | None = None,
+                    progress: bool = False) -> pd.DataFrame:
     """Per camera and frame: how well the projected stripes agree with the detected dye regions.
 
     Parameters
@@ -134,17 +151,19 @@ def agreement_table(session, *, cameras=None, frames=None, radius: float = 2.0, 
         Default: every camera of the calibration.
     frames : sequence of int, optional
         Default: every frame of points3d.
-    radius : float
-        Pixels (see :func:`frame_agreement`).
-    band_length, width : float
-        A stripe's dyed band in metres (default length: half the ``[hair] stripe_spacing``).
+    options : AgreementConfig, optional
+        ``[agreement]`` (default: the session's).
+    radius, band_length, width : float, optional
+        Override `options`: pixels (see :func:`frame_agreement`); a stripe's dyed band in
+        metres (band length 0: half the ``[hair] stripe_spacing``).
     progress : bool
 
     Returns
     -------
     pandas.DataFrame
         :data:`AGREEMENT`: camera, frame, points (stripes judged: in front of the head and
-        in the image), inside, overlap, measured (share of the judged points measured, not filled).
+        in the image), inside, overlap, measured (share of the judged points measured, not filled),
+        and strand, stripe, x, y of the judged stripe farthest off its dye (where to look).
     """
     from tqdm.auto import tqdm
 
@@ -157,8 +176,19 @@ def agreement_table(session, *, cameras=None, frames=None, radius: float = 2.0, 
     cfg = s.config
     group = s.calibration
     cameras = list(group.names if cameras is None else cameras)
-    half = 0.5 * (band_length if band_length is not None else 0.5 * cfg.hair.stripe_spacing)
+    opt = options if options is not None else cfg.agreement
+    radius = opt.radius if radius is None else radius
+    width = opt.width if width is None else width
+    band_length = opt.band_length if band_length is None else band_length
+    half = 0.5 * (band_length if band_length > 0 else 0.5 * cfg.hair.stripe_spacing)
+    S, J = scene.dyes.shape
+    names = np.repeat(np.asarray(scene.strand_names, dtype=object), J)
+    stripe_no = np.tile(np.arange(J), S)
     want = set(int(f) for f in (scene.frames if frames is None else frames))
+    if not want or not cameras:
+        from .tables import conform, empty
+
+        return empty(AGREEMENT)
     code = {d: i for i, d in enumerate(("red", "green", "blue"))}
     dyes = np.array([code[d] for d in scene.dyes.ravel()])
     models = {}
@@ -194,10 +224,18 @@ def agreement_table(session, *, cameras=None, frames=None, radius: float = 2.0, 
                 ok = vis & np.isfinite(uv).all(axis=1) & (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) \
                     & (uv[:, 1] < H) & (depth > 0)
                 lab = dye_labels(rgb, background=plate, options=cfg.detect, color_model=models.get(cam_name))
-                inside, overlap, _ = frame_agreement(lab, uv[ok], buv[ok], wpx[ok], dyes[ok], radius=radius)
+                inside, overlap, hit, dist = frame_agreement(lab, uv[ok], buv[ok], wpx[ok], dyes[ok],
+                                                             radius=radius, return_distance=True)
                 st = scene.status[i].ravel()[ok]
+                miss = np.flatnonzero(~hit & np.isfinite(np.nan_to_num(dist, posinf=1e9)))
+                if len(miss):
+                    w = miss[np.argmax(np.nan_to_num(dist[miss], posinf=1e9))]
+                    at = np.flatnonzero(ok)[w]
+                    where = (str(names[at]), int(stripe_no[at]), float(uv[at, 0]), float(uv[at, 1]))
+                else:
+                    where = ("", -1, float("nan"), float("nan"))
                 rows.append((cam_name, int(f), int(ok.sum()), inside, overlap,
-                             float((st == "measured").mean()) if ok.any() else float("nan")))
+                             float((st == "measured").mean()) if ok.any() else float("nan")) + where)
                 bar.update()
     bar.close()
     from .tables import conform, empty
@@ -207,8 +245,8 @@ def agreement_table(session, *, cameras=None, frames=None, radius: float = 2.0, 
     return conform(pd.DataFrame(rows, columns=list(AGREEMENT)), AGREEMENT)
 
 
-def agreement_problems(table: pd.DataFrame, *, column: str = "inside", drop: float = 0.15,
-                       floor: float = 0.5) -> pd.DataFrame:
+def agreement_problems(table: pd.DataFrame, *, column: str = AgreementConfig.column,
+                       drop: float = AgreementConfig.drop, floor: float = AgreementConfig.floor) -> pd.DataFrame:
     """Camera-frames where the agreement drops: below the camera's median by more than `drop`, or below `floor`.
 
     Returns

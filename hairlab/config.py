@@ -31,7 +31,8 @@ from .tables import DYES
 
 __all__ = [
     "Config", "CaptureConfig", "HairConfig", "LabelsConfig", "DetectConfig",
-    "TrackConfig", "TriangulateConfig", "StrandsConfig", "ExportConfig", "EXPORT_FORMATS", "export_formats",
+    "TrackConfig", "TriangulateConfig", "AgreementConfig", "StrandsConfig", "ExportConfig", "EXPORT_FORMATS",
+    "export_formats",
     "load_config", "config_from_dict", "config_to_dict", "save_config",
 ]
 
@@ -145,6 +146,26 @@ class TriangulateConfig:
 
 
 @dataclass(frozen=True)
+class AgreementConfig:
+    """``[agreement]``: the agreement stage (:func:`hairlab.agreement.agreement_table`) and its rows
+    in the review list (:func:`hairlab.agreement.agreement_problems`)."""
+
+    #: measure the agreement in ``hairlab run`` (off: an empty table, no agreement rows in the review list)
+    enabled: bool = True
+    #: a projected stripe centre within this many pixels of a region of its dye is inside
+    radius: float = 2.0
+    #: a stripe's dyed band: its width and its length (metres; length 0 = half the stripe spacing)
+    width: float = 0.012
+    band_length: float = 0.0
+    #: the measure the review list judges: "inside" (share of centres on their dye) or "overlap" (band IoU)
+    column: str = "inside"
+    #: a camera-frame is a place to look when the measure is below the camera's median by more
+    #: than `drop`, or below `floor`
+    drop: float = 0.15
+    floor: float = 0.5
+
+
+@dataclass(frozen=True)
 class StrandsConfig:
     """``[strands]``: the options of the strands stage (:func:`hairlab.strands.build_strands`, ``build_cards``)."""
 
@@ -191,6 +212,7 @@ class Config:
     detect: DetectConfig = field(default_factory=DetectConfig)
     track: TrackConfig = field(default_factory=TrackConfig)
     triangulate: TriangulateConfig = field(default_factory=TriangulateConfig)
+    agreement: AgreementConfig = field(default_factory=AgreementConfig)
     strands: StrandsConfig = field(default_factory=StrandsConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
 
@@ -207,6 +229,7 @@ class Config:
 #: choices that are not methods (the methods' names come from :mod:`hairlab.registry`)
 _CHOICES = {
     ("export", "usd_format"): ("usda", "usdc"),
+    ("agreement", "column"): ("inside", "overlap"),
 }
 
 #: the export formats while no exporter is registered (TEMPORARY: at the merge with issue 18 the
@@ -229,6 +252,10 @@ def _choices(section: str, key: str) -> tuple[str, ...] | None:
 def _check_type(value, tp, where: str, path) -> object:
     """Return `value` converted to `tp`, or raise naming `where`."""
     origin = typing.get_origin(tp)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise HairlabError(path, f"{where} must be true or false, got {value!r}")
+        return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise HairlabError(path, f"{where} must be a number, got {value!r}")
@@ -342,6 +369,11 @@ _RANGES = {
     ("track", "refine_gate"): (0, 10, False, True, "m"),
     ("triangulate", "outlier_threshold"): (0, 10_000, False, True, "px"),
     ("triangulate", "max_interpolated_gap"): (0, 100_000, True, True, "frames"),
+    ("agreement", "radius"): (0, 1000, True, True, "px"),
+    ("agreement", "width"): (0, 1, False, True, "m"),
+    ("agreement", "band_length"): (0, 1, True, True, "m; 0 = half the stripe spacing"),
+    ("agreement", "drop"): (0, 1, True, True, ""),
+    ("agreement", "floor"): (0, 1, True, True, ""),
     ("strands", "nodes"): (2, 256, True, True, ""),
     ("strands", "angle_threshold"): (0, 180, False, True, "degrees"),
     ("strands", "root_offset"): (0, 1, True, True, "m; 0 = one stripe spacing"),

@@ -31,8 +31,8 @@ from .tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, ROOTS, STRANDS
 from .track import track
 from .triangulate import triangulate
 
-__all__ = ["run_detect", "run_track", "run_triangulate", "run_review", "run_strands", "run_export", "run", "RunReport",
-           "pixel_size", "color_models", "color_models_stale", "learns_colors"]
+__all__ = ["run_detect", "run_track", "run_triangulate", "run_agreement", "run_review", "run_strands", "run_export",
+           "run", "RunReport", "pixel_size", "color_models", "color_models_stale", "learns_colors"]
 
 
 def _session(session) -> Session:
@@ -312,8 +312,24 @@ def run_triangulate(session, *, progress: bool = False) -> Path:
         return write_parquet(pts, s.output("points3d"))
 
 
+def run_agreement(session, *, progress: bool = False) -> Path:
+    """Per camera and frame, the reprojected stripes against the detected dye regions; writes
+    ``output/agreement.csv`` (:func:`hairlab.agreement.agreement_table`; ``[agreement] enabled = false``:
+    an empty table)."""
+    from .agreement import AGREEMENT, agreement_table
+    from .io import write_csv
+    from .tables import empty
+
+    with _stage(session, labels=False) as s:
+        options = s.config.agreement
+        table = agreement_table(s, options=options, progress=progress) if options.enabled else empty(AGREEMENT)
+        return write_csv(table, s.output("agreement"))
+
+
 def run_review(session, *, progress: bool = False) -> Path:
-    """Rank the 2D points most likely wrong; writes ``output/review.csv`` (:func:`hairlab.review.review_list`)."""
+    """Rank the 2D points most likely wrong and the camera-frames where the agreement drops; writes
+    ``output/review.csv`` (:func:`hairlab.review.review_list`)."""
+    from .agreement import AGREEMENT
     from .io import write_csv
     from .review import review_list
 
@@ -321,8 +337,15 @@ def run_review(session, *, progress: bool = False) -> Path:
         tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
         pts = read_parquet(s.output("points3d"), list(POINTS3D))
         det = read_parquet(s.output("detections"), list(DETECTIONS))
+        agree = None
+        path = s.output("agreement")
+        if s.config.agreement.enabled and path.is_file():
+            table = pd.read_csv(path, dtype={"camera": str, "strand": str})
+            if set(AGREEMENT) <= set(table.columns):  # an older file lacks where to look: run agreement again
+                agree = conform(table.assign(strand=table.strand.fillna("")), AGREEMENT)
         rev = review_list(tracks, pts, s.calibration, hair=s.config.hair, detections=det,
-                          reprojection_px=s.config.triangulate.outlier_threshold)
+                          reprojection_px=s.config.triangulate.outlier_threshold, agreement=agree,
+                          options=s.config.agreement)
         return write_csv(rev, s.output("review"))
 
 

@@ -15,7 +15,12 @@ means "worth a look":
 - ``lost``: a point the tracker lost although a detection of its dye that no
   track took lies within `reprojection_px` of where its 3D point (measured from
   the other cameras) projects: probably visible, and missed (score 1 + how close;
-  needs `detections` and `stripe_colors`).
+  needs `detections` and `stripe_colors`);
+- ``agreement``: a camera-frame where the 3D stripes, reprojected, agree with the detected dye
+  regions less than in the camera's other frames (:func:`hairlab.agreement.agreement_problems`,
+  ``[agreement]``): one row, at the stripe farthest off its dye, scoring the drop over
+  `drop` (needs the ``agreement`` table). It finds a 3D result that is wrong in every camera
+  alike, which the reprojection check cannot see.
 
 The list holds one row per camera x frame x strand x stripe whose score is at
 least `min_score`, worst first, with the check that scored highest as
@@ -29,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from .camera import CameraGroup
-from .config import HairConfig, TriangulateConfig
+from .config import AgreementConfig, HairConfig, TriangulateConfig
 from .tables import REVIEW, conform, empty
 
 __all__ = ["review_list"]
@@ -38,7 +43,8 @@ __all__ = ["review_list"]
 def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfig,
                 detections: pd.DataFrame | None = None,
                 reprojection_px: float = TriangulateConfig.outlier_threshold, jump_factor: float = 4.0,
-                min_jump_px: float = 12.0, spacing_tolerance: float = 0.25, min_score: float = 1.0) -> pd.DataFrame:
+                min_jump_px: float = 12.0, spacing_tolerance: float = 0.25, min_score: float = 1.0,
+                agreement: pd.DataFrame | None = None, options: AgreementConfig | None = None) -> pd.DataFrame:
     """Rank the 2D points most likely wrong: the ``review`` stage.
 
     Parameters
@@ -58,6 +64,10 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
         The scale of each other check (see the module docstring).
     min_score : float
         Rows scoring below this are left out.
+    agreement : pandas.DataFrame, optional
+        :data:`~hairlab.agreement.AGREEMENT` (``output/agreement.csv``), for the ``agreement`` check.
+    options : AgreementConfig, optional
+        ``[agreement]``: which measure, and how far it drops before a camera-frame is listed.
 
     Returns
     -------
@@ -67,6 +77,7 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
     """
     if not len(tracks2d):
         return empty(REVIEW)
+    options = options if options is not None else AgreementConfig()
     spacing, stripe_colors = hair.stripe_spacing, hair.stripe_colors
     t = tracks2d[tracks2d.camera.isin(cameras.names)].sort_values(["camera", "strand", "stripe", "frame"])
     t = t.reset_index(drop=True)
@@ -128,8 +139,35 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
         "score": scores[np.arange(len(m)), best], "reason": reasons[best],
         "reprojection_error": reproj, "jump": jump, "spacing_error": spacing_err,
     })
-    out = out[out.score >= min_score].sort_values(["score", "camera", "frame"], ascending=[False, True, True])
+    out = out[out.score >= min_score]
+    if agreement is not None and len(agreement):
+        out = pd.concat([out, _agreement_rows(agreement, out, m, reproj, jump, spacing_err, options)],
+                        ignore_index=True)
+        out = out[out.score >= min_score].sort_values("score", ascending=False, kind="stable")
+        out = out.drop_duplicates(["camera", "frame", "strand", "stripe"])  # one row per point: its worst
+    out = out.sort_values(["score", "camera", "frame"], ascending=[False, True, True])
     return conform(out, REVIEW)
+
+
+def _agreement_rows(agreement, out, m, reproj, jump, spacing_err, options) -> pd.DataFrame:
+    """One review row per camera-frame where the agreement drops, at its stripe farthest off its dye."""
+    from .agreement import agreement_problems
+
+    bad = agreement_problems(agreement, column=options.column, drop=options.drop, floor=options.floor)
+    bad = bad[bad.stripe >= 0]
+    if not len(bad):
+        return out.iloc[:0]
+    key = ["camera", "frame", "strand", "stripe"]
+    point = pd.DataFrame({"camera": m.camera.to_numpy(), "frame": m.frame.to_numpy(), "strand": m.strand.to_numpy(),
+                          "stripe": m.stripe.to_numpy(), "tx": m.x.to_numpy(), "ty": m.y.to_numpy(),
+                          "reprojection_error": reproj, "jump": jump, "spacing_error": spacing_err})
+    rows = bad[key + ["x", "y", "shortfall"]].merge(point, on=key, how="left")
+    # the tracked point where there is one (N selects it), else where the 3D stripe projects
+    rows["x"] = rows.tx.where(rows.tx.notna(), rows.x)
+    rows["y"] = rows.ty.where(rows.ty.notna(), rows.y)
+    rows["score"] = np.maximum(rows.shortfall.to_numpy() / max(options.drop, 1e-9), 1.0)
+    rows["reason"] = "agreement"
+    return rows[list(out.columns)]
 
 
 def _missed(m, proj, tracks2d, detections, stripe_colors, radius) -> np.ndarray:

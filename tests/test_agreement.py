@@ -84,3 +84,91 @@ def test_cli_writes_the_table_and_lists_the_drops(perturbed):
     assert len(t) == 96 and "camera-frame(s) where it drops" in r.stdout
     first = [int(line.split("frame ")[1].split(":")[0]) for line in r.stdout.splitlines() if line.startswith("  cam")]
     assert first and all(shift[f] >= 12 for f in first)
+
+
+@pytest.fixture(scope="module")
+def consistent_error(ran_capture, tmp_path_factory):
+    """The small capture's result moved 16 mm off the truth in frames 6-9, the 2D tracks moved with it.
+
+    Every camera's tracked point sits on the reprojection of its (wrong) 3D point, as after a
+    tracker that followed the wrong stripes consistently in every view: the reprojection
+    check sees nothing, the jump check only the frames where the error starts and ends.
+    """
+    from hairlab.session import Session
+
+    s = tmp_path_factory.mktemp("consistent") / "session"
+    shutil.copytree(ran_capture["session"], s)
+    p = read_parquet(s / "output" / "points3d.parquet")
+    planted = np.array([6, 7, 8, 9])
+    rng = np.random.default_rng(1)
+    names = sorted(p.strand.unique())
+    dirs = rng.normal(size=(len(names), 3))
+    dirs = 0.016 * dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    on = p.frame.isin(planted).to_numpy()
+    p.loc[on, ["x", "y", "z"]] += dirs[pd.Index(names).get_indexer(p.strand[on])]
+    write_parquet(p, s / "output" / "points3d.parquet")
+    t = read_parquet(s / "output" / "tracks2d.parquet")
+    xyz = t[["frame", "strand", "stripe"]].merge(p, on=["frame", "strand", "stripe"], how="left")
+    group = Session(s).calibration
+    moved = (t.frame.isin(planted) & t.x.notna()).to_numpy()
+    for cam in group.cameras:
+        sel = moved & (t.camera == cam.name).to_numpy()
+        t.loc[sel, ["x", "y"]] = cam.project(xyz.loc[sel, ["x", "y", "z"]].to_numpy())
+    write_parquet(t, s / "output" / "tracks2d.parquet")
+    return s, planted
+
+
+def _camera_frames(review):
+    """The review list's camera-frames in the order of their first row."""
+    return list(dict.fromkeys(zip(review.camera, review.frame)))
+
+
+def test_the_review_list_ranks_a_consistent_3d_error_near_the_top(consistent_error):
+    import time
+
+    from hairlab.pipeline import run_agreement, run_review
+    from hairlab.review import review_list
+    from hairlab.session import Session
+
+    s, planted = consistent_error
+    t0 = time.perf_counter()
+    run_agreement(s)
+    seconds = time.perf_counter() - t0
+    agree = pd.read_csv(s / "output" / "agreement.csv")
+    assert len(agree) == 8 * 12 and seconds < 60
+    run_review(s)
+    review = pd.read_csv(s / "output" / "review.csv")
+    # without the agreement the list sees the error only where it starts and ends (jumps): its
+    # reprojections are exact, and frame 8, in the middle of it, is hardly listed
+    sess = Session(s)
+    before = review_list(read_parquet(s / "output" / "tracks2d.parquet"),
+                         read_parquet(s / "output" / "points3d.parquet"), sess.calibration, hair=sess.config.hair,
+                         detections=read_parquet(s / "output" / "detections.parquet"))
+    planted_cf = {(c, int(f)) for c in sess.calibration.names for f in planted}
+    middle = {(c, 8) for c in sess.calibration.names}
+    assert len(set(_camera_frames(before)) & middle) <= 2
+    # with it, every planted camera-frame is listed, and they lead the list
+    rows = review[review.reason == "agreement"]
+    assert set(zip(rows.camera, rows.frame)) == planted_cf, rows
+    order = _camera_frames(review)
+    assert all(f in planted for _, f in order[:24]), order[:24]
+    ranks = sorted(order.index(cf) for cf in planted_cf)
+    assert ranks[-1] < 40 and sorted(order.index(cf) for cf in middle)[-1] < 32, ranks
+    # N in the plugin selects the point: each agreement row names a tracked point of its camera-frame
+    t = read_parquet(s / "output" / "tracks2d.parquet")
+    named = rows.merge(t, on=["camera", "frame", "strand", "stripe"], suffixes=("", "_t"))
+    assert len(named) == len(rows) and np.isfinite(rows[["x", "y"]].to_numpy()).all()
+
+
+def test_the_agreement_stage_can_be_switched_off(consistent_error, tmp_path):
+    from hairlab.pipeline import run_agreement, run_review
+
+    s = tmp_path / "session"
+    shutil.copytree(consistent_error[0], s)
+    toml = (s / "hairlab.toml").read_text()
+    assert "\n[agreement]\nenabled = true\n" in toml  # written with every default
+    (s / "hairlab.toml").write_text(toml.replace("\n[agreement]\nenabled = true\n", "\n[agreement]\nenabled = false\n"))
+    run_agreement(s)
+    assert len(pd.read_csv(s / "output" / "agreement.csv")) == 0
+    run_review(s)
+    assert "agreement" not in set(pd.read_csv(s / "output" / "review.csv").reason)

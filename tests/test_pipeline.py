@@ -75,7 +75,12 @@ def test_track_triangulate_review_strands_with_defaults_are_the_run(ran):
     _same(tracks, read_parquet(s.output("tracks2d")), TRACKS2D)
     points = triangulate(tracks, s.calibration, hair=hair, n_frames=s.n_frames)
     _same(points, read_parquet(s.output("points3d")), POINTS3D)
-    review = review_list(tracks, points, s.calibration, hair=hair, detections=det)
+    from hairlab.agreement import AGREEMENT, agreement_table
+
+    agreement = agreement_table(s)
+    written = read_csv(s.output("agreement"))
+    _same(agreement, written.assign(strand=written.strand.fillna("")), AGREEMENT, check_exact=False, rtol=1e-12)
+    review = review_list(tracks, points, s.calibration, hair=hair, detections=det, agreement=agreement)
     # CSV: the written floats are read back to within an ulp
     _same(review, read_csv(s.output("review")), REVIEW, check_exact=False, rtol=1e-12)
     strands, _, roots = build_strands(points, hair=hair, return_parts=True)

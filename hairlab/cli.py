@@ -241,7 +241,7 @@ def export(session, formats, progress):
 @SESSION
 @_command
 def run(session, progress):
-    """Run every stage in order (detect, track, triangulate, review, strands, export)."""
+    """Run every stage in order (detect, track, triangulate, strands, agreement, review, export)."""
     from .pipeline import run as run_all
 
     report = run_all(session, progress=progress)

@@ -339,7 +339,9 @@ def run_review(session, *, progress: bool = False) -> Path:
         det = read_parquet(s.output("detections"), list(DETECTIONS))
         agree = None
         path = s.output("agreement")
-        if s.config.agreement.enabled and path.is_file():
+        # an agreement older than points3d judged another result (the review ran alone after a retrack)
+        if s.config.agreement.enabled and path.is_file() \
+                and path.stat().st_mtime >= s.output("points3d").stat().st_mtime:
             table = pd.read_csv(path, dtype={"camera": str, "strand": str})
             if set(AGREEMENT) <= set(table.columns):  # an older file lacks where to look: run agreement again
                 agree = conform(table.assign(strand=table.strand.fillna("")), AGREEMENT)
@@ -432,8 +434,8 @@ class RunReport:
 
 
 def run(session, *, progress: bool = False) -> RunReport:
-    """Run every stage of :data:`hairlab.registry.STAGES` in order: detect, track, triangulate, review,
-    strands, export (``[export] formats``)."""
+    """Run every stage of :data:`hairlab.registry.STAGES` in order: detect, track, triangulate, strands,
+    agreement, review, export (``[export] formats``)."""
     from .registry import STAGES
 
     t0 = time.perf_counter()

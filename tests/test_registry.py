@@ -56,7 +56,7 @@ def test_a_registered_method_is_a_valid_choice_until_unregistered():
 
 def test_stages_run_in_order_and_each_has_its_pipeline_function():
     names = [s.name for s in registry.STAGES]
-    assert names == ["detect", "track", "triangulate", "agreement", "review", "strands", "export"]
+    assert names == ["detect", "track", "triangulate", "strands", "agreement", "review", "export"]
     for s in registry.STAGES:
         assert callable(getattr(pipeline, f"run_{s.name}"))
         # what it reads was written by an earlier stage, or is an input of the session

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["strand_colors", "identity_timeline", "plot_identity_timeline", "plot_strand_series",
+__all__ = ["strand_colors", "strand_rgb", "identity_timeline", "plot_identity_timeline", "plot_strand_series",
            "plot_agreement", "save_qa", "IDENTITY_CODES", "STATUS_COLORS"]
 
 #: identity timeline codes: what a strand's tracked points are in a frame, against the truth
@@ -46,6 +46,28 @@ def strand_colors(names, *, saturation: float = 0.75, value: float = 0.9) -> dic
     """
     names = list(names)
     return {n: colorsys.hsv_to_rgb((0.07 + i * 0.618034) % 1.0, saturation, value) for i, n in enumerate(names)}
+
+
+def strand_rgb(names, strands) -> np.ndarray:
+    """(N, 3) colour of each strand of `names`: :func:`strand_colors` over the order round the head.
+
+    The one palette of the 3D view (``--color-by strand``) and the napari plugin (C), so that a
+    strand has the same colour in both.
+
+    Parameters
+    ----------
+    names : sequence of str
+        A strand name per row.
+    strands : sequence of str
+        ``[hair] strands`` (their order round the head); names not in it follow, sorted.
+    """
+    names = np.asarray(names, dtype=object).reshape(-1)
+    order = list(strands)
+    order += sorted(set(map(str, names)) - set(order))
+    cols = strand_colors(order)
+    if not len(names):
+        return np.empty((0, 3))
+    return np.array([cols[str(n)] for n in names], dtype=np.float64)
 
 
 def identity_timeline(tracks2d: pd.DataFrame, truth2d: pd.DataFrame, *, tolerance: float = 5.0) -> pd.DataFrame:

@@ -260,11 +260,10 @@ def point_rgb(scene: Scene, color_by: str, *, top: float | None = None) -> np.nd
     if color_by == "dye":
         return np.broadcast_to(np.array([[DYE_RGB[d] for d in row] for row in scene.dyes]), (F, S, J, 3))
     if color_by == "strand":
-        from .plots import strand_colors
+        from .plots import strand_rgb
 
-        order = [n for n in scene.session.config.hair.strands if n in scene.strand_names]
-        cols = strand_colors(order + [n for n in scene.strand_names if n not in order])
-        return np.broadcast_to(np.array([cols[n] for n in scene.strand_names])[:, None], (F, S, J, 3))
+        cols = strand_rgb(scene.strand_names, scene.session.config.hair.strands)
+        return np.broadcast_to(cols[:, None], (F, S, J, 3))
     if color_by == "status":
         return np.array([STATUS_RGB.get(v, (0.5, 0.5, 0.5)) for v in scene.status.ravel()]).reshape(F, S, J, 3)
     if color_by == "error":

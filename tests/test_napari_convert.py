@@ -14,6 +14,9 @@ from napari_hairlab.convert import (
     point_symbols,
     points_to_labels,
     points_to_tracks,
+    strand_codes,
+    strand_face_colors,
+    strand_palette,
     thin_labels,
     tracks_layer_to_tracks,
     tracks_to_points,
@@ -82,6 +85,46 @@ def test_marks_show_on_their_own_dye_and_say_who_put_them_there():
     for i in (0, 1):  # a dark outline, unlike any dye and the white backdrop
         assert border[i, :3].max() < 0.1 and np.abs(border[i] - face[i])[:3].max() > 0.75
     assert point_symbols(f).tolist() == ["diamond", "disc", "disc", "disc"]  # the user's: a diamond
+
+
+def test_colour_by_strand_is_the_3d_views_palette_and_keeps_the_marks():
+    from hairlab.plots import strand_rgb
+
+    colors = {"s2": ["red"] * 2, "s0": ["green"] * 2, "s1": ["blue"] * 2}  # [hair] strands order: s2, s0, s1
+    f = pd.DataFrame({"strand": ["s2", "s0", "s1", "s0", "s1", "s2"], "stripe": [0, 0, 1, 1, 0, 1],
+                      "status": ["tracked", "tracked", "predicted", "tracked", "labelled", "corrected"],
+                      "confidence": [1.0, 0.9, 0.0, 0.1, 1.0, 1.0]})
+    face, border = point_colors(f, colors, color_by="strand")
+    want = strand_rgb(f.strand, list(colors))
+    np.testing.assert_allclose(face[:, :3], want)  # the colour hairlab view --color-by strand gives
+    np.testing.assert_allclose(strand_face_colors(f, colors)[:, :3], want)
+    # neighbours round the head apart, one colour per strand whatever its dyes
+    rgb = strand_rgb(list(colors), list(colors))
+    assert np.abs(rgb[1:] - rgb[:-1]).max(axis=1).min() > 0.3
+    assert (face[0] == face[5]).all() and np.abs(face[0] - face[1]).max() > 0.3
+    # the marks as by dye: dark outline, hollow predicted ringed in its colour, orange low confidence, diamonds
+    assert face[2, 3] == 0 and face[[0, 1, 3, 4, 5], 3].min() == 1
+    np.testing.assert_allclose(border[2, :3], want[2])
+    np.testing.assert_allclose(border[3], (1.0, 0.55, 0.0, 1.0))
+    for i in (0, 1, 4, 5):
+        assert border[i, :3].max() < 0.1
+    assert point_symbols(f).tolist() == ["disc", "disc", "disc", "disc", "diamond", "diamond"]
+    by_dye = point_colors(f, colors)
+    np.testing.assert_allclose(by_dye[0][0], DYE_COLORS["red"])
+    with pytest.raises(ValueError, match="color_by"):
+        point_colors(f, colors, color_by="nope")
+    assert strand_codes(f, colors).tolist() == [0, 1, 2, 1, 2, 0]
+    assert strand_codes(f.assign(strand=["zz", "s0", "s1", "s0", "s1", "s2"]), colors)[0] == 3  # unknown: after
+    # the trajectories' step map: code k scaled over the range present lands on strand k's colour
+    codes = np.array([1, 2, 1])
+    cmap, controls = strand_palette(colors, codes)
+    assert len(controls) == len(cmap) + 1
+    scaled = (codes - codes.min()) / np.ptp(codes)
+    got = cmap[np.minimum(np.searchsorted(controls, scaled, side="right") - 1, len(cmap) - 1)]
+    np.testing.assert_allclose(got[:, :3], strand_rgb(["s0", "s1", "s0"], list(colors)))
+    one, _ = strand_palette(colors, np.array([2, 2]))
+    np.testing.assert_allclose(one[:, :3], np.repeat(strand_rgb(["s1"], list(colors)), 2, axis=0))
+    assert strand_face_colors(f.iloc[:0], colors).shape == (0, 4)
 
 
 def test_names_are_thinned_so_none_overlap():

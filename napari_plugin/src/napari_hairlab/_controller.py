@@ -68,6 +68,8 @@ KEYS = {
     "zoom": ("F", "zoom to the camera under the cursor; again: back (to the two naming cameras, or the grid)"),
     "toggle_names": ("T", "show or hide the names"),
     "toggle_overlay": ("O", "show or hide the 3D result reprojected into every camera (and where it disagrees)"),
+    "toggle_colors": ("C", "colour the tracked points and trajectories by strand (as hairlab view --color-by "
+                           "strand) or by dye"),
     "save": ("Ctrl+S", "save names and corrections"),
 }
 
@@ -220,6 +222,15 @@ class Controller(NamingActions, QObject):
 
     def do_toggle_overlay(self):
         return toggle_overlay(self.viewer)
+
+    def do_toggle_colors(self):
+        """C: the tracked points and trajectories coloured by strand, or again by dye; returns the mode."""
+        from ._layers import set_color_by
+
+        by = "dye" if ui(self.viewer).get("color_by", "dye") == "strand" else "strand"
+        set_color_by(self.viewer, self.state, by)
+        self.say("coloured by strand (C: by dye)" if by == "strand" else "coloured by dye (C: by strand)")
+        return by
 
     def do_toggle_names(self):
         u = ui(self.viewer)

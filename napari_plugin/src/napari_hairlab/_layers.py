@@ -35,7 +35,8 @@ TEXT_BOX = (54.0, 13.0)
 def ui(viewer) -> dict:
     got = UI.get(viewer)
     if got is None:
-        got = UI[viewer] = {"selected": [], "hover": None, "recent": [], "proposals": None, "texts": True}
+        got = UI[viewer] = {"selected": [], "hover": None, "recent": [], "proposals": None, "texts": True,
+                             "color_by": "dye"}
     return got
 
 
@@ -121,17 +122,22 @@ def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda f
     lay, have = layout_of(viewer), layers_of(viewer)
     payload = payload or tracks_payload(state.tracks, lay, state.points, state.colors)
     data, feats, kw = payload["points"]
+    by = ui(viewer).get("color_by", "dye")
+    if by != "dye" and len(feats):  # the payload (made in a worker) is coloured by dye
+        kw = points_kwargs(feats, state.colors, color_by=by)
     if "points" in have:
         _set_points(have["points"], data, kw)
     else:
         if "names" in have:  # the tracked points show the names from now on
             have["names"].visible = False
-        _add(viewer, data, points_layer(state.root, lay, feats, state.colors), "points")
+        _add(viewer, data, points_layer(state.root, lay, feats, state.colors) | kw, "points")
     tdata, tfeats, tkw = payload["tracks"]
     if not len(tdata):
         return
     if "tracks" not in have:
-        _add(viewer, tdata, tracks_layer(state.root, lay, tfeats, state.colors), "tracks")
+        t = _add(viewer, tdata, tracks_layer(state.root, lay, tfeats, state.colors), "tracks")
+        if ui(viewer).get("color_by", "dye") != "dye":
+            _color_tracks(t, state.colors, ui(viewer)["color_by"])
         return
 
     def trajectories():
@@ -142,9 +148,40 @@ def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda f
             warnings.simplefilter("ignore", UserWarning)
             t.data = tdata
         t.features = tkw
-        t.color_by = "dye"
+        _color_tracks(t, state.colors, ui(viewer).get("color_by", "dye"))
 
     later(trajectories)
+
+
+def _color_tracks(layer, stripe_colors, by: str) -> None:
+    """Colour the ``tracks`` layer by dye or strand (the strand map follows the strands present)."""
+    from ._reader import dye_colormap, strand_colormap
+
+    prop = "dye" if by == "dye" else "strand_code"
+    if prop not in layer.features:
+        return
+    layer.colormaps_dict = {"dye": dye_colormap(), "strand_code": strand_colormap(stripe_colors, layer.features)}
+    layer.color_by = prop
+
+
+def set_color_by(viewer, state, by: str) -> None:
+    """Colour the tracked points and the trajectories by `by` ("dye" or "strand"); kept across refreshes."""
+    from .convert import COLOR_BY
+
+    if by not in COLOR_BY:
+        raise ValueError(f"by: expected one of {', '.join(COLOR_BY)}, got {by!r}")
+    ui(viewer)["color_by"] = by
+    have = layers_of(viewer)
+    p = have.get("points")
+    if p is not None and len(p.data) and state is not None:
+        kw = points_kwargs(p.features, state.colors, color_by=by)
+        with p.events.blocker_all():
+            p.face_color = kw["face_color"]
+            p.border_color = kw["border_color"]
+        p.refresh()
+    t = have.get("tracks")
+    if t is not None and len(t.data) and state is not None:
+        _color_tracks(t, state.colors, by)
 
 
 def find_point(layer, frame: int, camera: str, strand: str, stripe: int) -> int | None:

@@ -36,6 +36,8 @@ from .convert import (
     labels_to_points,
     point_colors,
     point_symbols,
+    strand_codes,
+    strand_palette,
     tracks_to_points,
     tracks_to_tracks_layer,
 )
@@ -77,11 +79,12 @@ def meta(root, kind: str, layout: Layout) -> dict:
     return {"hairlab_session": str(root), "kind": kind, "layout": layout.to_dict()}
 
 
-def points_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
-    """Features, colours and symbols of the ``points`` layer (also used to refresh it)."""
+def points_kwargs(features: pd.DataFrame, stripe_colors, *, color_by: str = "dye") -> dict:
+    """Features, colours and symbols of the ``points`` layer (also used to refresh it); `color_by`:
+    "dye" or "strand" (:func:`~napari_hairlab.convert.point_colors`)."""
     if not len(features):  # napari takes no empty colour arrays
         return {"features": features}
-    face, border = point_colors(features, stripe_colors)
+    face, border = point_colors(features, stripe_colors, color_by=color_by)
     return {"features": features, "face_color": face, "border_color": border, "symbol": point_symbols(features)}
 
 
@@ -91,7 +94,9 @@ def names_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
 
 
 def tracks_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
-    return {"features": features.assign(dye=dye_codes(features, stripe_colors).astype(float))}
+    """The ``tracks`` layer's features: ``dye`` and ``strand_code``, the properties it is coloured by."""
+    return {"features": features.assign(dye=dye_codes(features, stripe_colors).astype(float),
+                                        strand_code=strand_codes(features, stripe_colors).astype(float))}
 
 
 def names_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) -> dict:
@@ -108,8 +113,10 @@ def points_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) ->
 
 def tracks_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) -> dict:
     """Keyword arguments of the ``tracks`` (trajectories) Tracks layer."""
-    return {"name": "tracks", **tracks_kwargs(features, stripe_colors), "color_by": "dye",
-            "colormaps_dict": {"dye": dye_colormap()}, "tail_length": 8, "head_length": 0, "tail_width": 2,
+    kw = tracks_kwargs(features, stripe_colors)
+    return {"name": "tracks", **kw, "color_by": "dye",
+            "colormaps_dict": {"dye": dye_colormap(), "strand_code": strand_colormap(stripe_colors, kw["features"])},
+            "tail_length": 8, "head_length": 0, "tail_width": 2,
             "blending": "translucent", "metadata": meta(root, "tracks", layout)}
 
 
@@ -120,6 +127,15 @@ def dye_colormap():
 
     return Colormap(np.array([DYE_COLORS[d] for d in ("red", "green", "blue")]), name="hairlab dyes",
                     interpolation="zero", controls=np.array([0.0, 1 / 3, 2 / 3, 1.0]))
+
+
+def strand_colormap(stripe_colors, features: pd.DataFrame):
+    """The ``tracks`` layer's colour map of ``strand_code``: each strand its colour (over the codes present)."""
+    from napari.utils.colormaps import Colormap
+
+    codes = features.strand_code.to_numpy(int) if "strand_code" in features and len(features) else np.zeros(0, int)
+    colors, controls = strand_palette(stripe_colors, codes)
+    return Colormap(colors, name="hairlab strands", interpolation="zero", controls=controls)
 
 
 def session_layout(s: Session, videos: dict) -> Layout:

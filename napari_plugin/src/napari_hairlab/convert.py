@@ -17,11 +17,14 @@ from hairlab.tables import DYES, LABELS, TRACKS2D, conform, empty
 
 __all__ = ["Layout", "tracks_to_points", "points_to_tracks", "labels_to_points", "points_to_labels",
            "tracks_to_tracks_layer", "tracks_layer_to_tracks", "face_colors", "point_colors", "point_symbols",
-           "dye_codes", "thin_labels", "DYE_COLORS", "MARKS"]
+           "strand_face_colors", "strand_codes", "strand_palette", "COLOR_BY", "dye_codes", "thin_labels",
+           "DYE_COLORS", "MARKS"]
 
 #: face colour per dye (RGBA)
 DYE_COLORS = {"red": (0.95, 0.15, 0.15, 1.0), "green": (0.1, 0.85, 0.25, 1.0), "blue": (0.2, 0.4, 1.0, 1.0)}
 _FEATURES = ["camera", "strand", "stripe", "status", "confidence"]
+#: what the tracked points and trajectories are coloured by (C switches)
+COLOR_BY = ("dye", "strand")
 
 
 @dataclass(frozen=True, eq=False)
@@ -215,10 +218,14 @@ MARKS = {
 }
 
 
-def point_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> tuple[np.ndarray, np.ndarray]:
-    """(face, border) RGBA per tracked point: the dye inside a dark outline (visible on the backdrop and
-    on its own dye); hollow in the dye where only predicted; an orange ring where confidence is low."""
-    face = face_colors(features, stripe_colors)
+def point_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]], *,
+                 color_by: str = "dye") -> tuple[np.ndarray, np.ndarray]:
+    """(face, border) RGBA per tracked point: the dye (or, `color_by` "strand", the strand's colour,
+    :func:`strand_face_colors`) inside a dark outline (visible on the backdrop and on its own dye);
+    hollow in that colour where only predicted; an orange ring where confidence is low."""
+    if color_by not in COLOR_BY:
+        raise ValueError(f"color_by: expected one of {', '.join(COLOR_BY)}, got {color_by!r}")
+    face = face_colors(features, stripe_colors) if color_by == "dye" else strand_face_colors(features, stripe_colors)
     border = np.tile(_OUTLINE, (len(face), 1))
     if not len(features):
         return face, border
@@ -244,6 +251,50 @@ def face_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> 
         return np.empty((0, 4))
     table = np.array([DYE_COLORS[d] for d in DYES])
     return table[dye_codes(features, stripe_colors)]
+
+
+def strand_face_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> np.ndarray:
+    """(N, 4) RGBA per point: its strand's colour (:func:`hairlab.plots.strand_rgb` over the strands in
+    the order of `stripe_colors`, i.e. ``[hair] strands``: the palette of ``hairlab view --color-by strand``)."""
+    from hairlab.plots import strand_rgb
+
+    if not len(features):
+        return np.empty((0, 4))
+    return np.c_[strand_rgb(features.strand.astype(str).to_numpy(), list(stripe_colors)), np.ones(len(features))]
+
+
+def strand_codes(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> np.ndarray:
+    """(N,) int per point: its strand's index in the order of `stripe_colors` (unknown strands after, sorted)."""
+    order = list(stripe_colors)
+    order += sorted(set(features.strand.astype(str)) - set(order))
+    return pd.Index(order).get_indexer(features.strand.astype(str)).astype(int)
+
+
+def strand_palette(stripe_colors: dict[str, list[str]], codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The colours and controls of a step colour map over strand codes ``min(codes)..max(codes)``.
+
+    A Tracks layer scales its colour property to 0..1 by its range; this map, over that range,
+    gives each strand code its :func:`strand_face_colors` colour.
+
+    Returns
+    -------
+    colors : (K, 4) array
+    controls : (K + 1,) array
+        Bin edges in 0..1 (a colour map with ``interpolation="zero"``).
+    """
+    from hairlab.plots import strand_rgb
+
+    codes = np.asarray(codes, int)
+    order = list(stripe_colors)
+    lo, hi = (int(codes.min()), int(codes.max())) if len(codes) else (0, 0)
+    n = max(int(codes.max()) + 1 if len(codes) else 0, len(order))
+    names = order + [f"?{i}" for i in range(len(order), n)]  # codes past the known strands (strand_codes)
+    rgb = strand_rgb(names[lo:hi + 1], order + names[len(order):])
+    k = len(rgb)
+    if k == 1:  # one colour: napari wants at least two controls and colours
+        rgb = np.repeat(rgb, 2, axis=0)
+        k = 2
+    return np.c_[rgb, np.ones(k)], np.linspace(0.0, 1.0, k + 1)
 
 
 def dye_codes(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> np.ndarray:

@@ -115,15 +115,16 @@ def test_colour_by_strand_is_the_3d_views_palette_and_keeps_the_marks():
         point_colors(f, colors, color_by="nope")
     assert strand_codes(f, colors).tolist() == [0, 1, 2, 1, 2, 0]
     assert strand_codes(f.assign(strand=["zz", "s0", "s1", "s0", "s1", "s2"]), colors)[0] == 3  # unknown: after
-    # the trajectories' step map: code k scaled over the range present lands on strand k's colour
-    codes = np.array([1, 2, 1])
-    cmap, controls = strand_palette(colors, codes)
-    assert len(controls) == len(cmap) + 1
-    scaled = (codes - codes.min()) / np.ptp(codes)
-    got = cmap[np.minimum(np.searchsorted(controls, scaled, side="right") - 1, len(cmap) - 1)]
-    np.testing.assert_allclose(got[:, :3], strand_rgb(["s0", "s1", "s0"], list(colors)))
-    one, _ = strand_palette(colors, np.array([2, 2]))
-    np.testing.assert_allclose(one[:, :3], np.repeat(strand_rgb(["s1"], list(colors)), 2, axis=0))
+    # the trajectories' step map: each code's level lands in its strand's colour (napari maps levels as they are)
+    codes = strand_codes(f, colors)
+    cmap, controls, levels = strand_palette(colors, codes)
+    assert len(controls) == len(cmap) + 1 and levels.min() >= 0 and levels.max() <= 1
+    got = cmap[np.minimum(np.searchsorted(controls, levels, side="right") - 1, len(cmap) - 1)]
+    np.testing.assert_allclose(got[:, :3], strand_rgb(f.strand, list(colors)))
+    from napari.utils.colormaps import Colormap  # the map napari builds from them agrees
+
+    np.testing.assert_allclose(Colormap(cmap, interpolation="zero", controls=controls).map(levels)[:, :3],
+                               got[:, :3], atol=1e-6)
     assert strand_face_colors(f.iloc[:0], colors).shape == (0, 4)
 
 

@@ -154,13 +154,13 @@ def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda f
 
 
 def _color_tracks(layer, stripe_colors, by: str) -> None:
-    """Colour the ``tracks`` layer by dye or strand (the strand map follows the strands present)."""
+    """Colour the ``tracks`` layer by dye or strand."""
     from ._reader import dye_colormap, strand_colormap
 
-    prop = "dye" if by == "dye" else "strand_code"
+    prop = "dye_level" if by == "dye" else "strand_level"
     if prop not in layer.features:
         return
-    layer.colormaps_dict = {"dye": dye_colormap(), "strand_code": strand_colormap(stripe_colors, layer.features)}
+    layer.colormaps_dict = {"dye_level": dye_colormap(), "strand_level": strand_colormap(stripe_colors, layer.features)}
     layer.color_by = prop
 
 

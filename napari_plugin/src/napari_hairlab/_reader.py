@@ -94,9 +94,12 @@ def names_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
 
 
 def tracks_kwargs(features: pd.DataFrame, stripe_colors) -> dict:
-    """The ``tracks`` layer's features: ``dye`` and ``strand_code``, the properties it is coloured by."""
-    return {"features": features.assign(dye=dye_codes(features, stripe_colors).astype(float),
-                                        strand_code=strand_codes(features, stripe_colors).astype(float))}
+    """The ``tracks`` layer's features: ``dye`` and ``strand_code`` (integer codes), and the levels
+    (0..1) of its two colour maps, ``dye_level`` and ``strand_level``."""
+    dye = dye_codes(features, stripe_colors)
+    strand = strand_codes(features, stripe_colors)
+    return {"features": features.assign(dye=dye.astype(float), strand_code=strand.astype(float),
+                                        dye_level=dye / 2.0, strand_level=strand_palette(stripe_colors, strand)[2])}
 
 
 def names_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) -> dict:
@@ -114,8 +117,9 @@ def points_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) ->
 def tracks_layer(root, layout: Layout, features: pd.DataFrame, stripe_colors) -> dict:
     """Keyword arguments of the ``tracks`` (trajectories) Tracks layer."""
     kw = tracks_kwargs(features, stripe_colors)
-    return {"name": "tracks", **kw, "color_by": "dye",
-            "colormaps_dict": {"dye": dye_colormap(), "strand_code": strand_colormap(stripe_colors, kw["features"])},
+    return {"name": "tracks", **kw, "color_by": "dye_level",
+            "colormaps_dict": {"dye_level": dye_colormap(), "strand_level": strand_colormap(stripe_colors,
+                                                                                              kw["features"])},
             "tail_length": 8, "head_length": 0, "tail_width": 2,
             "blending": "translucent", "metadata": meta(root, "tracks", layout)}
 
@@ -130,11 +134,11 @@ def dye_colormap():
 
 
 def strand_colormap(stripe_colors, features: pd.DataFrame):
-    """The ``tracks`` layer's colour map of ``strand_code``: each strand its colour (over the codes present)."""
+    """The ``tracks`` layer's colour map of ``strand_level``: each strand its colour."""
     from napari.utils.colormaps import Colormap
 
     codes = features.strand_code.to_numpy(int) if "strand_code" in features and len(features) else np.zeros(0, int)
-    colors, controls = strand_palette(stripe_colors, codes)
+    colors, controls, _ = strand_palette(stripe_colors, codes)
     return Colormap(colors, name="hairlab strands", interpolation="zero", controls=controls)
 
 

@@ -270,31 +270,30 @@ def strand_codes(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) ->
     return pd.Index(order).get_indexer(features.strand.astype(str)).astype(int)
 
 
-def strand_palette(stripe_colors: dict[str, list[str]], codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The colours and controls of a step colour map over strand codes ``min(codes)..max(codes)``.
+def strand_palette(stripe_colors: dict[str, list[str]],
+                   codes: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A step colour map over the strands, and the level in it of each of `codes` (:func:`strand_codes`).
 
-    A Tracks layer scales its colour property to 0..1 by its range; this map, over that range,
-    gives each strand code its :func:`strand_face_colors` colour.
+    A Tracks layer maps its colour property through its colour map as it is (0..1, no
+    scaling); code k sits at level ``k / (n - 1)``, inside bin k of the n bins.
 
     Returns
     -------
-    colors : (K, 4) array
-    controls : (K + 1,) array
+    colors : (n, 4) array
+        Every strand's :func:`strand_face_colors` colour, in code order (n at least 2).
+    controls : (n + 1,) array
         Bin edges in 0..1 (a colour map with ``interpolation="zero"``).
+    levels : (N,) array
+        Each code's level in 0..1.
     """
     from hairlab.plots import strand_rgb
 
     codes = np.asarray(codes, int)
     order = list(stripe_colors)
-    lo, hi = (int(codes.min()), int(codes.max())) if len(codes) else (0, 0)
-    n = max(int(codes.max()) + 1 if len(codes) else 0, len(order))
-    names = order + [f"?{i}" for i in range(len(order), n)]  # codes past the known strands (strand_codes)
-    rgb = strand_rgb(names[lo:hi + 1], order + names[len(order):])
-    k = len(rgb)
-    if k == 1:  # one colour: napari wants at least two controls and colours
-        rgb = np.repeat(rgb, 2, axis=0)
-        k = 2
-    return np.c_[rgb, np.ones(k)], np.linspace(0.0, 1.0, k + 1)
+    n = max(int(codes.max()) + 1 if len(codes) else 0, len(order), 2)  # napari wants two colours at least
+    names = order + [f"?{i}" for i in range(len(order), n)]  # codes past the known strands: sorted unknown ones
+    rgb = strand_rgb(names, names)
+    return np.c_[rgb, np.ones(n)], np.linspace(0.0, 1.0, n + 1), codes / (n - 1)
 
 
 def dye_codes(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> np.ndarray:

@@ -14,7 +14,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from hairlab.pipeline import run_detect, run_track, run_triangulate
+from hairlab.pipeline import run_agreement, run_detect, run_review, run_strands, run_track, run_triangulate
 from hairlab.session import Session
 from hairlab.synth import SynthOptions, synthesize
 from hairlab.video import VideoReader
@@ -40,7 +40,8 @@ def main() -> None:
                     pass
         t_decode = time.perf_counter() - t
         timings = {}
-        for name, fn in (("detect", run_detect), ("track", run_track), ("triangulate", run_triangulate)):
+        for name, fn in (("detect", run_detect), ("track", run_track), ("triangulate", run_triangulate),
+                         ("strands", run_strands), ("agreement", run_agreement), ("review", run_review)):
             t = time.perf_counter()
             fn(s)
             timings[name] = time.perf_counter() - t
@@ -51,6 +52,8 @@ def main() -> None:
     for name, sec in timings.items():
         print(f"{name:<14}{sec:>10.2f}{cam_frames / sec:>18.1f}")
     print(f"detect / decode throughput ratio: {t_decode / timings['detect']:.2f}")
+    print(f"agreement / decode throughput ratio: {t_decode / timings['agreement']:.2f} "
+          f"({1000 * timings['agreement'] / cam_frames:.1f} ms per camera image; [agreement] enabled = false skips it)")
 
 
 if __name__ == "__main__":

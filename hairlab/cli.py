@@ -224,12 +224,13 @@ def strands(session, progress):
 
 @main.command(context_settings=CONTEXT)
 @SESSION
-@click.option("--format", "formats", multiple=True, type=click.Choice(["usd", "gltf", "csv"]),
-              help="usd (output/hair.usda), gltf (output/hair.glb) or csv (output/strands.csv); "
+@click.option("--format", "formats", multiple=True, type=click.Choice(["usd", "gltf", "abc", "csv"]),
+              help="usd (output/hair.usda), gltf (output/hair.glb), abc (output/hair.abc, an Unreal groom) "
+                   "or csv (output/strands.csv); "
                    "repeat for several. Default: [export] formats.")
 @_command
 def export(session, formats, progress):
-    """Export strands and hair cards for Maya, Blender, Houdini (USD) and game engines (glTF)."""
+    """Export strands and hair cards for Maya, Blender, Houdini (USD), game engines (glTF) and Unreal grooms (Alembic)."""
     from .pipeline import run_export
 
     for p in run_export(session, formats or None, progress=progress).values():

@@ -151,10 +151,13 @@ class StrandsConfig:
 
 @dataclass(frozen=True)
 class ExportConfig:
-    #: what ``hairlab run`` exports: any of "usd", "gltf", "csv"
+    #: what ``hairlab run`` exports: any of "usd", "gltf", "abc", "csv"
     formats: list[str] = field(default_factory=lambda: ["usd"])
     #: "usda" (text) or "usdc" (binary)
     usd_format: str = "usda"
+    #: Alembic groom units ("cm": Unreal's, "m", "mm") and up axis ("z": Unreal's, "y": Maya's, Houdini's)
+    abc_units: str = "cm"
+    abc_up: str = "z"
 
 
 @dataclass(frozen=True)
@@ -184,9 +187,11 @@ _CHOICES = {
     ("triangulate", "fill"): ("spline", "paper"),
     ("strands", "method"): ("default", "paper"),
     ("export", "usd_format"): ("usda", "usdc"),
+    ("export", "abc_units"): ("cm", "m", "mm"),
+    ("export", "abc_up"): ("z", "y"),
 }
 
-EXPORT_FORMATS = ("usd", "gltf", "csv")
+EXPORT_FORMATS = ("usd", "gltf", "abc", "csv")
 
 
 def _check_type(value, tp, where: str, path) -> object:

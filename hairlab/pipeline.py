@@ -354,9 +354,9 @@ def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
 
 def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Path]:
     """Export the strands and cards: ``usd`` -> ``output/hair.usda`` (or ``.usdc``),
-    ``gltf`` -> ``output/hair.glb``, ``csv`` -> ``output/strands.csv``."""
+    ``gltf`` -> ``output/hair.glb``, ``abc`` -> ``output/hair.abc``, ``csv`` -> ``output/strands.csv``."""
     from .config import EXPORT_FORMATS
-    from .export import write_gltf, write_strands_csv, write_usd
+    from .export import write_alembic, write_gltf, write_strands_csv, write_usd
     from .strands import head_center
 
     with _stage(session, labels=None) as s:
@@ -371,11 +371,16 @@ def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Pa
             if f == "usd":
                 cards = read_parquet(s.output("cards"), list(CARDS))
                 out["usd"] = write_usd(s.root / "output" / f"hair.{cfg.export.usd_format}", strands, cards,
-                                       fps=cfg.capture.fps)
+                                       fps=cfg.capture.fps, taper=cfg.strands.card_taper)
             elif f == "gltf":
                 roots = read_parquet(s.output("roots"), list(ROOTS))
                 out["gltf"] = write_gltf(s.root / "output" / "hair.glb", strands, head_center(roots),
                                          fps=cfg.capture.fps, width=cfg.strands.card_width, taper=cfg.strands.card_taper)
+            elif f == "abc":
+                roots = read_parquet(s.output("roots"), list(ROOTS))
+                out["abc"] = write_alembic(s.root / "output" / "hair.abc", strands, fps=cfg.capture.fps,
+                                           centers=head_center(roots), taper=cfg.strands.card_taper,
+                                           units=cfg.export.abc_units, up=cfg.export.abc_up)
             else:
                 out["csv"] = write_strands_csv(s.root / "output" / "strands.csv", strands)
         return out

@@ -62,9 +62,13 @@ def test_strands_and_export_commands(ran_capture, tmp_path):
     st = pd.read_parquet(out / "strands.parquet")
     assert list(st.columns) == ["frame", "strand", "node", "x", "y", "z", "kind"]
     assert st[["x", "y", "z"]].notna().all().all()  # every frame filled
-    r = hairlab("export", session, "--format", "gltf", "--format", "csv", "-q")
+    r = hairlab("export", session, "--format", "gltf", "--format", "csv", "--format", "abc", "-q")
     assert r.returncode == 0, r.stderr
     assert (out / "hair.glb").stat().st_size > 10_000 and len(pd.read_csv(out / "strands.csv")) == len(st)
+    from hairlab.export import read_alembic
+
+    abc = read_alembic(out / "hair.abc")
+    assert abc["strands"]["positions"].shape == (12, 25 * 16, 3) and len(abc["guides"]["names"]) == 13
     # bad input: one line naming the file, exit 2, nothing lost
     before = (out / "hair.usda").read_bytes()
     (out / "strands.parquet").write_text("not parquet")

@@ -73,3 +73,91 @@ def test_writers_are_atomic_and_check_their_input(model, tmp_path):
     csv = write_strands_csv(tmp_path / "strands.csv", strands)
     back = pd.read_csv(csv)
     assert list(back.columns) == ["frame", "strand", "node", "x", "y", "z", "kind"] and len(back) == len(strands)
+
+
+def test_usd_curves_reach_root_and_tip_by_the_schema(model, tmp_path):
+    """Evaluated as the BasisCurves schema defines it, every curve starts at its root and ends at its tip."""
+    from pxr import Usd, UsdGeom
+
+    from hairlab.export import evaluate_basis_curve
+
+    strands, _, cards = model
+    stage = Usd.Stage.Open(str(write_usd(tmp_path / "hair.usda", strands, cards, fps=30.0, curve_width=0.002,
+                                         taper=0.5)))
+    worst = {}
+    for kind in ("captured", "densified", "interior"):
+        c = UsdGeom.BasisCurves(stage.GetPrimAtPath(f"/Hair/{kind.capitalize()}"))
+        basis, wrap = str(c.GetBasisAttr().Get()), str(c.GetWrapAttr().Get())
+        assert (basis, wrap) == ("catmullRom", "pinned")
+        counts = np.array(c.GetCurveVertexCountsAttr().Get())
+        widths = np.array(c.GetWidthsAttr().Get())
+        assert c.GetWidthsInterpolation() == "vertex" and len(widths) == counts.sum()
+        np.testing.assert_allclose(widths[:12], 0.002 * (1 - 0.5 * np.linspace(0, 1, 12)), rtol=1e-6)
+        for f in (0, 5):
+            pts = np.array(c.GetPointsAttr().Get(f), dtype=float).reshape(len(counts), 12, 3)
+            want = strands[(strands.kind == kind) & (strands.frame == f)].sort_values(["strand", "node"])
+            want = want[["x", "y", "z"]].to_numpy().reshape(len(counts), 12, 3)
+            for p, w in zip(pts, want):
+                ev = evaluate_basis_curve(p, basis=basis, wrap=wrap)
+                worst[kind] = max(worst.get(kind, 0.0), np.abs(ev[0] - w[0]).max(), np.abs(ev[-1] - w[-1]).max())
+    assert max(worst.values()) < 1e-4  # 0.1 mm
+    # the rule the old file broke: a nonperiodic catmullRom curve starts at its second point
+    p = want[0]
+    old = evaluate_basis_curve(p, wrap="nonperiodic")
+    assert np.linalg.norm(old[0] - p[0]) > 0.01 and np.linalg.norm(old[0] - p[1]) < 1e-12
+
+
+def test_evaluate_basis_curve_follows_the_schema():
+    from hairlab.export import evaluate_basis_curve
+
+    P = np.array([[0, 0, 0], [1, 0, 0], [2, 1, 0], [3, 1, 0], [4, 0, 0.0]])
+    for basis in ("catmullRom", "bspline"):
+        ev = evaluate_basis_curve(P, basis=basis, wrap="pinned", samples=4)
+        np.testing.assert_allclose(ev[[0, -1]], P[[0, -1]], atol=1e-12)
+    cr = evaluate_basis_curve(P, basis="catmullRom", wrap="nonperiodic", samples=4)
+    np.testing.assert_allclose(cr[::4], P[1:-1], atol=1e-12)  # catmullRom interpolates its inner points
+    assert len(evaluate_basis_curve(P, wrap="periodic", samples=4)) == 5 * 4 + 1
+    with pytest.raises(ValueError, match="wrap"):
+        evaluate_basis_curve(P, wrap="open")
+
+
+def test_gltf_rotation_keys_never_flip_and_the_cards_have_a_material(model, tmp_path):
+    import pygltflib
+
+    from hairlab.export.gltf import continuous_quaternions, quaternion_flips
+
+    strands, centers, _ = model
+    path = write_gltf(tmp_path / "hair.glb", strands, centers, fps=30.0)
+    g = pygltflib.GLTF2().load(str(path))
+    blob = g.binary_blob()
+    anim = g.animations[0]
+    flips = 0
+    for ch in anim.channels:
+        if ch.target.path != "rotation":
+            continue
+        a = g.accessors[anim.samplers[ch.sampler].output]
+        q = np.frombuffer(blob, np.float32, a.count * 4, g.bufferViews[a.bufferView].byteOffset).reshape(-1, 4)
+        np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1, atol=1e-5)
+        flips += quaternion_flips(q)
+    assert flips == 0
+    # the function: a flipped sequence comes back continuous, the same rotations
+    rng = np.random.default_rng(0)
+    q = rng.normal(size=(4, 20, 4)) * 0.05 + [0, 0, 0, 1.0]
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    signs = rng.choice([-1.0, 1.0], size=(4, 20, 1))
+    fixed = continuous_quaternions(q * signs, axis=1)
+    assert quaternion_flips(q * signs, axis=1) > 10 and quaternion_flips(fixed, axis=1) == 0
+    np.testing.assert_allclose(np.abs((fixed * q).sum(-1)), 1, atol=1e-12)
+    # a material whose texture the UVs map
+    prim = g.meshes[0].primitives[0]
+    mat = g.materials[prim.material]
+    assert mat.doubleSided and mat.alphaMode == "MASK"
+    tex = g.textures[mat.pbrMetallicRoughness.baseColorTexture.index]
+    img = g.images[tex.source]
+    assert img.mimeType == "image/png" and mat.pbrMetallicRoughness.baseColorTexture.texCoord == 0
+    import cv2
+
+    view = g.bufferViews[img.bufferView]
+    png = cv2.imdecode(np.frombuffer(blob[view.byteOffset:view.byteOffset + view.byteLength], np.uint8),
+                       cv2.IMREAD_UNCHANGED)
+    assert png.shape[2] == 4 and png[:, png.shape[1] // 2, 3].min() > 200 and png[:, 0, 3].max() < 128

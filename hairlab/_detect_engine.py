@@ -20,19 +20,20 @@ CORE_BIT = 4
 def _subject(rgb, bg, use_bg, y, x, bg_threshold, min_brightness):
     """(R, G, R+G+B, max channel) of pixel (y, x); R+G+B is -1 unless the pixel is subject (by the
     background plate, or the white-backdrop model) and at least `min_brightness` bright."""
-    r = np.int32(rgb[y, x, 0])
-    g = np.int32(rgb[y, x, 1])
-    b = np.int32(rgb[y, x, 2])
+    # float32: exact for 8-bit frames (sums up to 765), and keeps a 16-bit or float frame's fractions
+    r = np.float32(rgb[y, x, 0])
+    g = np.float32(rgb[y, x, 1])
+    b = np.float32(rgb[y, x, 2])
     total = r + g + b
     top = max(r, g, b)
     if total < min_brightness:
-        return r, g, np.int32(-1), top
+        return r, g, np.float32(-1), top
     if use_bg:
-        d = max(abs(r - np.int32(bg[y, x, 0])), abs(g - np.int32(bg[y, x, 1])), abs(b - np.int32(bg[y, x, 2])))
+        d = max(abs(r - np.float32(bg[y, x, 0])), abs(g - np.float32(bg[y, x, 1])), abs(b - np.float32(bg[y, x, 2])))
         if d < bg_threshold:
-            return r, g, np.int32(-1), top
+            return r, g, np.float32(-1), top
     elif not (top < 255 - 2 * bg_threshold or top - min(r, g, b) >= bg_threshold):
-        return r, g, np.int32(-1), top
+        return r, g, np.float32(-1), top
     return r, g, total, top
 
 
@@ -66,7 +67,7 @@ def _add_moments(sums, L, w, x, y):
 def classify(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, levels, core_like, code, like):
     """Fill `code` (uint8: 0, or dye + 1 with :data:`CORE_BIT` added in the core) and `like` (float32).
 
-    `rgb` and `bg` are (H, W, 3) uint8 (views are fine); `bg` is ignored unless `use_bg`.
+    `rgb` and `bg` are (H, W, 3) uint8, or float32 in 8-bit levels (views are fine); `bg` is ignored unless `use_bg`.
     """
     H, W = code.shape
     for y in range(H):

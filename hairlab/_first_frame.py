@@ -456,7 +456,6 @@ class _Rig:
         self.R = np.stack([c.rotation_matrix for c in cams])
         self.t = np.stack([c.tvec for c in cams])
         self.K = np.stack([c.matrix for c in cams])
-        self.dist = np.stack([c.dist for c in cams])
         self.centre = -np.einsum("cji,cj->ci", self.R, self.t)
         self.size = np.array([c.size for c in cams], float)
         self.blocks = dlt_blocks(np.concatenate([self.R, self.t[..., None]], axis=2))
@@ -466,16 +465,11 @@ class _Rig:
 
     def project(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(C, N, 2) distorted pixels of X (N, 3) in every camera, and (C, N) depths."""
-        from .camera import distort_normalized
-
         Xc = np.einsum("cij,nj->cni", self.R, X) + self.t[:, None]
         z = Xc[..., 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            xd, yd = distort_normalized(Xc[..., 0] / z, Xc[..., 1] / z, *(self.dist.T[:5, :, None]))
-        K = self.K
-        u = K[:, 0, 0, None] * xd + K[:, 0, 1, None] * yd + K[:, 0, 2, None]
-        v = K[:, 1, 1, None] * yd + K[:, 1, 2, None]
-        return np.stack([u, v], axis=-1), z
+            uv = [c.pixels(Xc[i, :, 0] / z[i], Xc[i, :, 1] / z[i]) for i, c in enumerate(self.cameras.cameras)]
+        return (np.stack(uv) if uv else np.empty((0, len(X), 2))), z
 
     def inside(self, p: np.ndarray, z: np.ndarray) -> np.ndarray:
         """(C, N) bool: projections `p` (C, N, 2) in front of the camera and inside its image."""

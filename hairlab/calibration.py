@@ -41,7 +41,7 @@ import pandas as pd
 from scipy.optimize import least_squares
 from scipy.sparse import lil_matrix
 
-from .camera import Camera, CameraGroup, distort_normalized
+from .camera import Camera, CameraGroup, calibrate_camera, distort_normalized, fisheye_distort, fisheye_undistort, project_points
 from .errors import HairlabError
 
 __all__ = [
@@ -246,15 +246,15 @@ def views_from_video(name: str, path: str | os.PathLike, board: Board, *, every:
 # ---------------------------------------------------------------------------
 # intrinsics
 # ---------------------------------------------------------------------------
-def _view_errors(obj, img, K, dist, rvecs, tvecs) -> np.ndarray:
+def _view_errors(obj, img, K, dist, rvecs, tvecs, model="pinhole") -> np.ndarray:
     out = []
     for o, p, r, t in zip(obj, img, rvecs, tvecs):
-        proj = cv2.projectPoints(o, r, t, K, dist)[0].reshape(-1, 2)
+        proj = project_points(o, r, t, K, dist, model)
         out.append(np.sqrt(np.mean(np.sum((proj - p) ** 2, axis=1))))
     return np.array(out)
 
 
-def calibrate_intrinsics(cv: CameraViews, board: Board, *, reject: float = 3.0) -> dict:
+def calibrate_intrinsics(cv: CameraViews, board: Board, *, reject: float = 3.0, fisheye: bool = False) -> dict:
     """Zhang calibration of one camera, rejecting outlier views and recalibrating.
 
     A view whose RMS error exceeds ``median + reject * 1.4826 * MAD`` (and twice the
@@ -275,8 +275,8 @@ def calibrate_intrinsics(cv: CameraViews, board: Board, *, reject: float = 3.0) 
     while True:
         obj = [objp[cv.views[k][0]].astype(np.float32) for k in keys]
         img = [cv.views[k][1].astype(np.float32) for k in keys]
-        rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, cv.size, None, None)
-        errs = _view_errors(obj, img, K, dist, rvecs, tvecs)
+        rms, K, dist, rvecs, tvecs = calibrate_camera(obj, img, cv.size, model="fisheye" if fisheye else "pinhole")
+        errs = _view_errors(obj, img, K, dist, rvecs, tvecs, "fisheye" if fisheye else "pinhole")
         med = float(np.median(errs))
         mad = float(np.median(np.abs(errs - med)))
         bad = (errs > med + reject * 1.4826 * mad) & (errs > 2 * med)
@@ -285,7 +285,7 @@ def calibrate_intrinsics(cv: CameraViews, board: Board, *, reject: float = 3.0) 
         rejected += [k for k, b in zip(keys, bad) if b]
         keys = [k for k, b in zip(keys, bad) if not b]
     return {
-        "matrix": K, "dist": np.asarray(dist, dtype=np.float64).reshape(-1)[:5], "rms": float(rms),
+        "matrix": K, "dist": dist, "rms": float(rms), "model": "fisheye" if fisheye else "pinhole",
         "poses": {k: (np.asarray(r, dtype=np.float64).reshape(3), np.asarray(t, dtype=np.float64).reshape(3))
                   for k, r, t in zip(keys, rvecs, tvecs)},
         "view_errors": dict(zip(keys, errs.tolist())), "rejected": rejected,
@@ -310,13 +310,18 @@ def _rodrigues(r: np.ndarray) -> np.ndarray:
     return R
 
 
-def _project(Xc: np.ndarray, intr: np.ndarray) -> np.ndarray:
+def _project(Xc: np.ndarray, intr: np.ndarray, fisheye: bool = False) -> np.ndarray:
     """Camera-frame points (N, 3) with per-point intrinsics (N, 9) -> pixels (N, 2).
 
-    intr = fx, fy, cx, cy, k1, k2, p1, p2, k3 (OpenCV's model).
+    intr = fx, fy, cx, cy, k1, k2, p1, p2, k3 (OpenCV's model), or with `fisheye`
+    fx, fy, cx, cy, k1, k2, k3, k4, 0 (OpenCV's fisheye model).
     """
     fx, fy, cx, cy, *coeffs = intr.T
-    xd, yd = distort_normalized(Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2], *coeffs)
+    if fisheye:
+        K = np.array([[1.0, 0, 0], [0, 1, 0], [0, 0, 1]])
+        xd, yd = fisheye_distort(Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2], K, coeffs[:4]).T
+    else:
+        xd, yd = distort_normalized(Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2], *coeffs)
     return np.stack([fx * xd + cx, fy * yd + cy], axis=1)
 
 
@@ -365,7 +370,7 @@ def _spanning_tree(names: list[str], shared: dict[tuple[int, int], int]) -> list
 
 
 def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics: bool = True,
-                  loss: str = "linear") -> RigCalibration:
+                  loss: str = "linear", fisheye: bool = False) -> RigCalibration:
     """Calibrate every camera of a rig from the board views they share.
 
     Parameters
@@ -379,6 +384,8 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
         adjustment too (else they stay at their single-camera values).
     loss : str
         ``scipy.optimize.least_squares`` loss (``"linear"``, ``"huber"``, ...).
+    fisheye : bool
+        Every camera has a fisheye lens (OpenCV's ``cv2.fisheye`` model, 4 coefficients).
 
     Returns
     -------
@@ -387,7 +394,7 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
     if not cameras:
         raise ValueError("cameras: at least one camera is needed")
     names = [c.name for c in cameras]
-    intr = [calibrate_intrinsics(c, board) for c in cameras]
+    intr = [calibrate_intrinsics(c, board, fisheye=fisheye) for c in cameras]
     objp = board.object_points
 
     # pairwise relative poses over a spanning tree of co-observing cameras
@@ -409,8 +416,8 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
                 Rb, tb = cv2.Rodrigues(intr[parent]["poses"][k2][0])[0], intr[parent]["poses"][k2][1]
                 Rx, tx = _compose(Rrel, trel, Rb, tb)
                 ids, pts = cameras[child].views[k2]
-                proj = cv2.projectPoints(objp[ids], cv2.Rodrigues(Rx)[0], tx, intr[child]["matrix"],
-                                         intr[child]["dist"])[0].reshape(-1, 2)
+                proj = project_points(objp[ids], cv2.Rodrigues(Rx)[0], tx, intr[child]["matrix"],
+                                      intr[child]["dist"], intr[child]["model"])
                 err += float(np.sum((proj - pts) ** 2))
             if err < best_err:
                 best, best_err = (Rrel, trel), err
@@ -443,7 +450,7 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
 
     def intr_vec(it):
         K, d = it["matrix"], it["dist"]
-        return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d[:5]])
+        return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *d[:5], *np.zeros(5 - len(d[:5]))])
 
     x0 = []
     for ci in range(C):
@@ -471,7 +478,7 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
         Xw = np.einsum("nij,nj->ni", Rv[ov], objp[op]) + views[ov, 3:6]
         Xc = np.einsum("nij,nj->ni", Rc[oc], Xw) + tc[oc]
         ip = cams[oc, 6:15] if refine_intrinsics else fixed_intr[oc]
-        return (_project(Xc, ip) - oxy).ravel()
+        return (_project(Xc, ip, fisheye) - oxy).ravel()
 
     # sparsity: each residual pair depends on its camera's and its view's parameters
     n_res = 2 * len(oc)
@@ -495,7 +502,8 @@ def calibrate_rig(cameras: list[CameraViews], board: Board, *, refine_intrinsics
     for ci, c in enumerate(cameras):
         p = cams[ci, 6:15] if refine_intrinsics else fixed_intr[ci]
         K = np.array([[p[0], 0, p[2]], [0, p[1], p[3]], [0, 0, 1]])
-        group_cams.append(Camera(c.name, c.size, K, p[4:9], cams[ci, 0:3], cams[ci, 3:6]))
+        group_cams.append(Camera(c.name, c.size, K, p[4:8] if fisheye else p[4:9], cams[ci, 0:3], cams[ci, 3:6],
+                                 model="fisheye" if fisheye else "pinhole"))
         camera_rms[c.name] = float(np.sqrt(np.mean(sq[oc == ci])))
     rms = float(np.sqrt(np.mean(sq)))
     rows = []
@@ -523,7 +531,8 @@ def extrinsics_from_points(matrix: np.ndarray, dist: np.ndarray, world: np.ndarr
     Parameters
     ----------
     matrix : (3, 3) array
-    dist : (5,) array
+    dist : (5,) or (4,) array
+        Pinhole coefficients, or 4 for a fisheye lens.
     world : (N, 3) array
         World points (N >= 4).
     image : (N, 2) array
@@ -537,6 +546,8 @@ def extrinsics_from_points(matrix: np.ndarray, dist: np.ndarray, world: np.ndarr
     image = np.asarray(image, dtype=np.float64).reshape(-1, 2)
     if len(world) < 4 or len(world) != len(image):
         raise ValueError("world, image: need at least 4 matching correspondences")
+    if len(np.ravel(dist)) == 4:  # a fisheye lens: solve on its undistorted normalised coordinates
+        image, matrix, dist = fisheye_undistort(image, matrix, dist), np.eye(3), np.zeros(5)
     ok, r, t = cv2.solvePnP(world, image, matrix, dist, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
         raise ValueError("solvePnP found no pose")
@@ -552,7 +563,7 @@ def _transform_group(group: CameraGroup, R: np.ndarray, t: np.ndarray) -> Camera
         # x_cam = Rc x_old + tc = Rc R^T (x_new - t) + tc
         Rn = Rc @ R.T
         tn = tc - Rn @ t
-        cams.append(Camera(c.name, c.size, c.matrix, c.dist, cv2.Rodrigues(Rn)[0].ravel(), tn))
+        cams.append(Camera(c.name, c.size, c.matrix, c.dist, cv2.Rodrigues(Rn)[0].ravel(), tn, model=c.model))
     return CameraGroup(cams, group.metadata)
 
 
@@ -594,7 +605,7 @@ def align_to_points(group: CameraGroup, measured: np.ndarray, world: np.ndarray,
     if scale and abs(s - 1) > 1e-12:
         cams = []
         for c in group.cameras:  # scaling the world scales camera translations
-            cams.append(Camera(c.name, c.size, c.matrix, c.dist, c.rvec, c.tvec * s))
+            cams.append(Camera(c.name, c.size, c.matrix, c.dist, c.rvec, c.tvec * s, model=c.model))
         group = CameraGroup(cams, group.metadata)
         ma = ma * s
     return _transform_group(group, R, mb - R @ ma)
@@ -632,6 +643,8 @@ def rectify_stereo(left: Camera, right: Camera) -> StereoRectification:
     """Rectify a calibrated pair for parallel stereo (``cv2.stereoRectify``)."""
     if left.size != right.size:
         raise ValueError("left, right: parallel stereo needs cameras of the same image size")
+    if "fisheye" in (left.model, right.model):
+        raise ValueError("left, right: parallel stereo is for pinhole cameras; use triangulate method 'robust' or 'dlt'")
     R = right.rotation_matrix @ left.rotation_matrix.T
     T = right.tvec - R @ left.tvec
     R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(left.matrix, left.dist, right.matrix, right.dist, left.size, R,

@@ -1,7 +1,8 @@
-"""Pinhole cameras with lens distortion, and calibrated camera groups.
+"""Pinhole and fisheye cameras with lens distortion, and calibrated camera groups.
 
-Mirrors aniposelib: a :class:`Camera` holds intrinsics (3x3 matrix, OpenCV
-distortion k1, k2, p1, p2, k3) and extrinsics (Rodrigues rotation and
+Mirrors aniposelib: a :class:`Camera` holds intrinsics (3x3 matrix and a lens
+model: OpenCV's pinhole distortion k1, k2, p1, p2, k3, or OpenCV's fisheye model
+``cv2.fisheye`` with k1, k2, k3, k4) and extrinsics (Rodrigues rotation and
 translation, world to camera, metres); a :class:`CameraGroup` projects and
 triangulates with ``C x N x 2`` arrays in which NaN marks a missing view.
 Calibration files are the anipose TOML format::
@@ -10,11 +11,16 @@ Calibration files are the anipose TOML format::
     name = "cam0"
     size = [1920, 1080]
     matrix = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]
-    distortions = [k1, k2, p1, p2, k3]
+    distortions = [k1, k2, p1, p2, k3]   # fisheye: [k1, k2, k3, k4]
     rotation = [rx, ry, rz]
     translation = [tx, ty, tz]
+    fisheye = true                       # only for a fisheye lens, as anipose writes it
     [metadata]
     error = 0.21
+
+A camera whose lens model hairlab does not know (a ``fisheye`` that is not true or
+false, a ``model`` other than pinhole or fisheye, OpenCV's rational or thin-prism
+coefficients, omnidirectional ``xi``) is refused, never read as another model.
 """
 
 from __future__ import annotations
@@ -30,7 +36,11 @@ import tomli_w
 
 from .errors import HairlabError
 
-__all__ = ["Camera", "CameraGroup", "look_at"]
+__all__ = ["Camera", "CameraGroup", "look_at", "MODELS", "fisheye_distort", "fisheye_undistort", "project_points",
+           "calibrate_camera"]
+
+#: lens models and their number of distortion coefficients
+MODELS = {"pinhole": 5, "fisheye": 4}
 
 
 @dataclass
@@ -44,12 +54,15 @@ class Camera:
         Image width and height in pixels.
     matrix : (3, 3) array
         Intrinsic matrix.
-    dist : (5,) array
-        OpenCV distortion coefficients k1, k2, p1, p2, k3.
+    dist : (5,) or (4,) array
+        Pinhole: OpenCV distortion coefficients k1, k2, p1, p2, k3 (4 given: k3 = 0).
+        Fisheye: ``cv2.fisheye``'s k1, k2, k3, k4.
     rvec : (3,) array
         Rodrigues rotation, world to camera.
     tvec : (3,) array
         Translation, world to camera, metres.
+    model : {"pinhole", "fisheye"}
+        The lens model.
     """
 
     name: str
@@ -58,13 +71,22 @@ class Camera:
     dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
     rvec: np.ndarray = field(default_factory=lambda: np.zeros(3))
     tvec: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    model: str = "pinhole"
 
     def __post_init__(self):
         self.size = (int(self.size[0]), int(self.size[1]))
         self.matrix = np.asarray(self.matrix, dtype=np.float64).reshape(3, 3)
-        dist = np.zeros(5)
+        if self.model not in MODELS:
+            raise ValueError(f"model: expected one of {', '.join(MODELS)}, got {self.model!r}")
+        n = MODELS[self.model]
         d = np.asarray(self.dist, dtype=np.float64).ravel()
-        dist[: min(5, d.size)] = d[:5]
+        if self.model == "fisheye" and d.size != 4:
+            raise ValueError(f"distortions: a fisheye lens has 4 coefficients (k1, k2, k3, k4), got {d.size}")
+        if self.model == "pinhole" and d.size > 5:
+            raise ValueError(f"distortions: {d.size} coefficients is a lens model hairlab does not know "
+                             "(pinhole: k1, k2, p1, p2[, k3]; fisheye: 4 with fisheye = true)")
+        dist = np.zeros(n)
+        dist[: d.size] = d
         self.dist = dist
         self.rvec = np.asarray(self.rvec, dtype=np.float64).reshape(3)
         self.tvec = np.asarray(self.tvec, dtype=np.float64).reshape(3)
@@ -104,7 +126,13 @@ class Camera:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         Xc = pts @ self.rotation_matrix.T + self.tvec
         with np.errstate(divide="ignore", invalid="ignore"):
-            return distort(Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2], self.matrix, self.dist)
+            return self.pixels(Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2])
+
+    def pixels(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Normalised undistorted coordinates ``(x/z, y/z)`` -> (N, 2) distorted pixels, with this lens model."""
+        if self.model == "fisheye":
+            return fisheye_distort(x, y, self.matrix, self.dist)
+        return distort(x, y, self.matrix, self.dist)
 
     def undistort_points(self, points: np.ndarray) -> np.ndarray:
         """Distorted pixels to normalised, undistorted image coordinates.
@@ -123,12 +151,15 @@ class Camera:
         out = np.full_like(pts, np.nan)
         ok = np.isfinite(pts).all(axis=1)
         if ok.any():
-            und = _undistort(pts[ok].reshape(-1, 1, 2), self.matrix, self.dist)
-            out[ok] = und.reshape(-1, 2)
+            if self.model == "fisheye":
+                out[ok] = fisheye_undistort(pts[ok], self.matrix, self.dist)
+            else:
+                und = _undistort(pts[ok].reshape(-1, 1, 2), self.matrix, self.dist)
+                out[ok] = und.reshape(-1, 2)
         return out
 
     def to_dict(self) -> dict:
-        return {
+        d = {
             "name": self.name,
             "size": list(self.size),
             "matrix": self.matrix.tolist(),
@@ -136,13 +167,27 @@ class Camera:
             "rotation": self.rvec.tolist(),
             "translation": self.tvec.tolist(),
         }
+        if self.model == "fisheye":
+            d["fisheye"] = True  # anipose's (aniposelib.cameras.FisheyeCamera) marker
+        return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "Camera":
+        """A camera from its anipose TOML table; ValueError for a lens model hairlab does not know."""
+        fisheye = d.get("fisheye", False)
+        if not isinstance(fisheye, bool):
+            raise ValueError(f"fisheye: expected true or false, got {fisheye!r}")
+        model = d.get("model", "fisheye" if fisheye else "pinhole")
+        if model not in MODELS:
+            raise ValueError(f"model: lens model {model!r} is not one hairlab knows ({', '.join(MODELS)})")
+        if (model == "fisheye") != fisheye and "fisheye" in d:
+            raise ValueError(f"model: {model!r} contradicts fisheye = {str(fisheye).lower()}")
+        if "xi" in d:
+            raise ValueError("xi: an omnidirectional (cv2.omnidir) lens, a model hairlab does not know")
         return cls(
             name=str(d["name"]), size=tuple(d["size"]), matrix=d["matrix"],
-            dist=d.get("distortions", np.zeros(5)), rvec=d.get("rotation", np.zeros(3)),
-            tvec=d.get("translation", np.zeros(3)),
+            dist=d.get("distortions", np.zeros(MODELS[model])), rvec=d.get("rotation", np.zeros(3)),
+            tvec=d.get("translation", np.zeros(3)), model=model,
         )
 
 
@@ -162,6 +207,117 @@ def distort_normalized(x, y, k1, k2, p1, p2, k3):
     xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
     yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
     return xd, yd
+
+
+def fisheye_distort(x: np.ndarray, y: np.ndarray, matrix: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Normalised undistorted coordinates -> distorted pixels with OpenCV's fisheye model (``cv2.fisheye``).
+
+    ``theta = atan(r)``, ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``,
+    the point moves radially to ``theta_d / r`` times its distance; same result as
+    ``cv2.fisheye.projectPoints`` (tested), vectorised.
+
+    Parameters
+    ----------
+    x, y : (N,) arrays
+        ``x/z``, ``y/z`` in the camera frame.
+    matrix : (3, 3) array
+    dist : (4,) array
+        k1, k2, k3, k4.
+
+    Returns
+    -------
+    (N, 2) array
+    """
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    r = np.hypot(x, y)
+    th = np.arctan(r)
+    t2 = th * th
+    k1, k2, k3, k4 = dist[:4]
+    thd = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4))))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(r > 1e-8, thd / r, 1.0)
+    xd, yd = x * scale, y * scale
+    return np.stack([matrix[0, 0] * xd + matrix[0, 1] * yd + matrix[0, 2], matrix[1, 1] * yd + matrix[1, 2]], axis=-1)
+
+
+def fisheye_undistort(points: np.ndarray, matrix: np.ndarray, dist: np.ndarray, *, iterations: int = 20) -> np.ndarray:
+    """Distorted pixels -> normalised undistorted coordinates with OpenCV's fisheye model.
+
+    Inverts :func:`fisheye_distort` by Newton's method on ``theta_d(theta)``; agrees with
+    ``cv2.fisheye.undistortPoints`` (tested) to far below a pixel.
+
+    Parameters
+    ----------
+    points : (N, 2) array
+        Pixels.
+    matrix : (3, 3) array
+    dist : (4,) array
+
+    Returns
+    -------
+    (N, 2) array
+        ``(x/z, y/z)``.
+    """
+    p = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    fx, s, cx, fy, cy = matrix[0, 0], matrix[0, 1], matrix[0, 2], matrix[1, 1], matrix[1, 2]
+    yd = (p[:, 1] - cy) / fy
+    xd = (p[:, 0] - cx - s * yd) / fx
+    thd = np.hypot(xd, yd)
+    k1, k2, k3, k4 = dist[:4]
+    # theta_d is monotonic over a lens's field of view; start at theta = theta_d, clamp to [0, pi/2)
+    th = np.minimum(thd, np.pi / 2 - 1e-6)
+    for _ in range(iterations):
+        t2 = th * th
+        f = th * (1 + t2 * (k1 + t2 * (k2 + t2 * (k3 + t2 * k4)))) - thd
+        df = 1 + t2 * (3 * k1 + t2 * (5 * k2 + t2 * (7 * k3 + t2 * 9 * k4)))
+        th = np.clip(th - f / np.where(np.abs(df) > 1e-12, df, 1e-12), 0.0, np.pi / 2 - 1e-6)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(thd > 1e-8, np.tan(th) / thd, 1.0)
+    return np.stack([xd * scale, yd * scale], axis=1)
+
+
+def project_points(points: np.ndarray, rvec: np.ndarray, tvec: np.ndarray, matrix: np.ndarray, dist: np.ndarray,
+                   model: str = "pinhole") -> np.ndarray:
+    """(N, 3) points -> (N, 2) distorted pixels for a pose (rvec, tvec) and a lens model; ``cv2.projectPoints``'s result."""
+    R = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3))[0]
+    Xc = np.asarray(points, dtype=np.float64).reshape(-1, 3) @ R.T + np.asarray(tvec, dtype=np.float64).reshape(3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = Xc[:, 0] / Xc[:, 2], Xc[:, 1] / Xc[:, 2]
+    if model == "fisheye":
+        return fisheye_distort(x, y, matrix, dist)
+    return distort(x, y, matrix, np.r_[np.asarray(dist, dtype=np.float64).ravel(), np.zeros(5)][:5])
+
+
+def calibrate_camera(object_points: list[np.ndarray], image_points: list[np.ndarray], size: tuple[int, int], *,
+                     model: str = "pinhole"):
+    """Zhang calibration of one camera with a lens model: ``cv2.calibrateCamera`` or ``cv2.fisheye.calibrate``.
+
+    Parameters
+    ----------
+    object_points : list of (M, 3) arrays
+        Board points per view.
+    image_points : list of (M, 2) arrays
+        Their pixels.
+    size : (2,) tuple of int
+    model : {"pinhole", "fisheye"}
+
+    Returns
+    -------
+    rms, matrix (3, 3), dist (5,) or (4,), rvecs, tvecs
+    """
+    if model == "fisheye":
+        obj = [np.asarray(o, dtype=np.float64).reshape(-1, 1, 3) for o in object_points]
+        img = [np.asarray(i, dtype=np.float64).reshape(-1, 1, 2) for i in image_points]
+        flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+        crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+        rms, K, D, rvecs, tvecs = cv2.fisheye.calibrate(obj, img, tuple(size), None, None, flags=flags, criteria=crit)
+        return float(rms), K, np.asarray(D, dtype=np.float64).reshape(-1)[:4], rvecs, tvecs
+    if model != "pinhole":
+        raise ValueError(f"model: expected one of {', '.join(MODELS)}, got {model!r}")
+    obj = [np.asarray(o, dtype=np.float32) for o in object_points]
+    img = [np.asarray(i, dtype=np.float32) for i in image_points]
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, tuple(size), None, None)
+    return float(rms), K, np.asarray(dist, dtype=np.float64).reshape(-1)[:5], rvecs, tvecs
 
 
 _CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)

@@ -235,6 +235,10 @@ def video_problems(video, *, deep: bool = False, reads: int | None = None) -> li
     The cheap check decodes the last frame a run reads (a video cut short cannot): the last of
     all, or of the first `reads` frames (a background plate's); `deep` decodes every frame.
     """
+    from .video import ImageSequence, sequence_problems
+
+    if isinstance(video, ImageSequence):
+        return sequence_problems(video, deep=deep)
     n = video.frame_count
     if n == 0:
         return ["video has no frames"]

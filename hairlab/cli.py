@@ -123,14 +123,17 @@ def _size(value: str) -> tuple[int, int]:
 @click.option("--head-motion", default=0.0, show_default=True, help="Head motion (0 = still, 1 = moving).")
 @click.option("--label-cameras", default=None, help="Comma-separated cameras with first-frame labels (default all).")
 @click.option("--force", is_flag=True, help="Replace an existing OUT/session.")
+@click.option("--fisheye", is_flag=True, help="Fisheye lenses (OpenCV's cv2.fisheye model) instead of pinhole ones.")
+@click.option("--format", "footage", type=click.Choice(["mp4", "png", "png16"]), default="mp4", show_default=True,
+              help="Footage: H.264 videos, or numbered 8- or 16-bit PNG sequences (videos/CAM/CAM_%05d.png).")
 @_command
-def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, force, progress):
+def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, force, fisheye, footage, progress):
     """Write a synthetic capture: OUT/session (videos, calibration, labels) and OUT/truth."""
     from .synth import SynthOptions, synthesize
 
     try:
         opts = SynthOptions(frames=frames, size=_size(size), seed=seed, cameras=cameras, wind=wind,
-                            head_motion=head_motion,
+                            head_motion=head_motion, fisheye=fisheye, format=footage,
                             label_cameras=tuple(label_cameras.split(",")) if label_cameras else None)
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None
@@ -298,12 +301,13 @@ VIDEO_SUFFIXES = (".mp4", ".mov", ".avi", ".mkv", ".m4v", ".mts")
 @click.option("--report", type=click.Path(file_okay=False, path_type=Path), help="Write per-camera error tables and corner images here.")
 @click.option("--every", default=5, show_default=True, help="Videos: examine every N-th frame.")
 @click.option("--fix-intrinsics", is_flag=True, help="Keep each camera's Zhang intrinsics in the bundle adjustment.")
+@click.option("--fisheye", is_flag=True, help="Fisheye lenses: OpenCV's cv2.fisheye model (4 coefficients), as anipose.")
 @click.option("--world-board", type=int, default=None, help="World frame = the board in this view (e.g. lying on the floor).")
 @click.option("--world-points", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="World frame from named points: CSV camera,name,x,y,X,Y,Z.")
 @_command
-def calibrate(board_spec, square, marker, dictionary, cameras, output, report, every, fix_intrinsics, world_board,
-              world_points, progress):
+def calibrate(board_spec, square, marker, dictionary, cameras, output, report, every, fix_intrinsics, fisheye,
+              world_board, world_points, progress):
     """Calibrate cameras from board images or videos -> calibration.toml (anipose format)."""
     from tqdm.auto import tqdm
 
@@ -322,7 +326,7 @@ def calibrate(board_spec, square, marker, dictionary, cameras, output, report, e
             views.append(cal.views_from_video(name, source, board, every=every))
         else:
             views.append(cal.views_from_images(name, source, board))
-    result = cal.calibrate_rig(views, board, refine_intrinsics=not fix_intrinsics)
+    result = cal.calibrate_rig(views, board, refine_intrinsics=not fix_intrinsics, fisheye=fisheye)
     group = result.group
     if world_board is not None:
         try:

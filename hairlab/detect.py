@@ -191,8 +191,8 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
 
 
 def _check_frame(rgb, background):
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ValueError(f"rgb: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype not in (np.uint8, np.float32):
+        raise ValueError(f"rgb: expected an (H, W, 3) uint8 (or float32, 8-bit levels) image, got {rgb.shape} {rgb.dtype}")
     if background is not None and background.shape != rgb.shape:
         raise ValueError(f"background: shape {background.shape} differs from the frame's {rgb.shape}")
 
@@ -204,6 +204,8 @@ def _no_regions():
 
 def _detect_arrays(rgb, background, o, roi, model=None):
     """(x, y, area, dye code, confidence, orientation, elongation) arrays of `o.method`'s detector."""
+    if background is not None and background.dtype != np.asarray(rgb).dtype:  # both in 8-bit levels
+        background = background.astype(np.asarray(rgb).dtype)
     if o.method == "paper":
         x, y, area, code = _paper_arrays(rgb, background, o, roi)
         nan = np.full(len(x), np.nan)
@@ -754,12 +756,12 @@ BACKGROUND_FRAMES = 15
 def background_plate(path: str | os.PathLike, *, max_frames: int = BACKGROUND_FRAMES) -> np.ndarray:
     """The per-pixel median of the first frames of an empty-backdrop video, (H, W, 3) uint8."""
     with VideoReader(path) as video:
-        frames = [img for _, img in video.frames(0, max_frames)]
+        frames = [img for _, img in video.frames(0, max_frames, format="rgb")]
     if not frames:
         from .errors import HairlabError
 
         raise HairlabError(path, "background video has no frames")
-    return np.median(np.stack(frames), axis=0).astype(np.uint8)
+    return np.median(np.stack(frames), axis=0).astype(frames[0].dtype)
 
 
 def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray | None = None,
@@ -791,8 +793,10 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
     parts = []
     with VideoReader(path) as video:
         n = (stop if stop is not None else video.frame_count) - start
-        for i, img in tqdm(video.frames(start, stop), total=n, desc=f"detect {camera}", unit="frame",
+        for i, img in tqdm(video.frames(start, stop, format="rgb"), total=n, desc=f"detect {camera}", unit="frame",
                            disable=not progress, leave=False):
+            if background is not None and background.dtype != img.dtype:  # 16-bit or float footage: 8-bit levels
+                background = background.astype(img.dtype)
             cols = _detect_arrays(img, background, options, True, color_model)
             parts.append((np.full(len(cols[0]), i, np.int64), *cols))
     if len(parts) < n:

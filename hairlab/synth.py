@@ -42,7 +42,7 @@ from .camera import Camera, CameraGroup, look_at
 from .config import CaptureConfig, Config, HairConfig, LabelsConfig, StrandsConfig, save_config
 from .io import write_csv, write_parquet
 from .tables import DYES, LABELS, TRUTH2D, TRUTH3D, conform
-from .video import write_video
+from .video import write_image_sequence, write_video
 
 __all__ = ["SynthOptions", "SynthCapture", "simulate", "make_cameras", "render_frame", "synthesize"]
 
@@ -92,6 +92,11 @@ class SynthOptions:
         Sensor noise standard deviation (8-bit levels).
     supersample : int
         Samples per pixel along each axis when rasterising.
+    fisheye : bool
+        The rig's lenses follow OpenCV's fisheye model (``cv2.fisheye``) instead of the pinhole one.
+    format : {"mp4", "png", "png16"}
+        Footage as H.264 videos, or as numbered image sequences (8- or 16-bit PNG:
+        ``videos/<cam>/<cam>_%05d.png``, the 16-bit ones from the exposure before 8-bit rounding).
     """
 
     frames: int = 60
@@ -111,8 +116,12 @@ class SynthOptions:
     noise: float = 2.0
     supersample: int = 4
     crf: int = 16
+    fisheye: bool = False
+    format: str = "mp4"
 
     def __post_init__(self):
+        if self.format not in ("mp4", "png", "png16"):
+            raise ValueError(f"format must be mp4, png or png16, got {self.format!r}")
         for name in ("frames", "cameras", "strands", "stripes", "supersample"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -146,8 +155,8 @@ class SynthCapture:
 # ---------------------------------------------------------------------------
 # scene
 # ---------------------------------------------------------------------------
-def make_cameras(n: int, size: tuple[int, int], rng: np.random.Generator) -> CameraGroup:
-    """`n` cameras on a circle around the head, with realistic intrinsics and distortion."""
+def make_cameras(n: int, size: tuple[int, int], rng: np.random.Generator, *, fisheye: bool = False) -> CameraGroup:
+    """`n` cameras on a circle around the head, with realistic intrinsics and distortion (`fisheye`: fisheye lenses)."""
     w, h = size
     cams = []
     target = HEAD_CENTER + np.array([0.0, 0.0, -0.13])  # the hair hangs below the head centre
@@ -162,7 +171,10 @@ def make_cameras(n: int, size: tuple[int, int], rng: np.random.Generator) -> Cam
                       [0, 0, 1]])
         dist = np.array([rng.uniform(-0.14, -0.05), rng.uniform(0.0, 0.08), rng.uniform(-5e-4, 5e-4),
                          rng.uniform(-5e-4, 5e-4), 0.0])
-        cams.append(Camera(f"cam{i}", (w, h), K, dist, rvec, tvec))
+        if fisheye:  # near-equidistant lenses from their own generator, so the rig and the scene stay the same
+            lens = np.random.default_rng([i, 18])
+            dist = np.array([lens.uniform(-0.05, 0.05), lens.uniform(-0.02, 0.02), lens.uniform(-0.005, 0.005), 0.0])
+        cams.append(Camera(f"cam{i}", (w, h), K, dist, rvec, tvec, model="fisheye" if fisheye else "pinhole"))
     return CameraGroup(cams, {"source": "hairlab.synth (ground truth)"})
 
 
@@ -208,7 +220,7 @@ def simulate(options: SynthOptions) -> SynthCapture:
     """
     o = options
     rng = np.random.default_rng(o.seed)
-    cameras = make_cameras(o.cameras, o.size, rng)
+    cameras = make_cameras(o.cameras, o.size, rng, fisheye=o.fisheye)
     S = o.strands
     stripe_s = o.spacing * (np.arange(o.stripes) + 1)  # arclength of stripe centres
     length = stripe_s[-1] + o.spacing * 0.75
@@ -397,12 +409,13 @@ def _shoelace(poly: np.ndarray) -> np.ndarray:
     return 0.5 * np.abs(np.sum(x * np.roll(y, -1, -1) - np.roll(x, -1, -1) * y, axis=-1))
 
 
-def render_frame(capture: SynthCapture, camera_index: int, frame: int) -> tuple[np.ndarray, np.ndarray]:
+def render_frame(capture: SynthCapture, camera_index: int, frame: int, *, depth: int = 8
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Render one camera's view of one frame.
 
     Returns
     -------
-    image : (H, W, 3) uint8
+    image : (H, W, 3) uint8 (or uint16 with ``depth=16``)
         RGB image with exposure, white balance and sensor noise.
     visible : (S, J) float
         Visible share of each stripe's band area (0..1), occlusion and frame edges included.
@@ -483,16 +496,18 @@ def render_frame(capture: SynthCapture, camera_index: int, frame: int) -> tuple[
             got = counts[seg_id[:, sel]].sum(axis=1)
             visible[:, j] = np.clip(got / np.maximum(full, 1e-9), 0, 1)
 
-    return _expose(base, capture, camera_index, frame), visible
+    return _expose(base, capture, camera_index, frame, depth=depth), visible
 
 
-def _expose(base: np.ndarray, capture: SynthCapture, camera_index: int, noise_key: int) -> np.ndarray:
-    """The camera's response: exposure, white balance, a soft vignette and sensor noise -> uint8."""
+def _expose(base: np.ndarray, capture: SynthCapture, camera_index: int, noise_key: int, *, depth: int = 8) -> np.ndarray:
+    """The camera's response: exposure, white balance, a soft vignette and sensor noise -> uint8 (or uint16)."""
     H, W = base.shape[:2]
     gain = capture.appearance["exposure"][camera_index] * capture.appearance["white_balance"][camera_index]
     rng = np.random.default_rng([capture.appearance["noise_seed"], camera_index, noise_key])
     img = base * (gain[None, None, :] * _vignette(W, H)[..., None]).astype(np.float32)
     img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(capture.options.noise)
+    if depth == 16:
+        return np.clip(img * np.float32(257) + 0.5, 0, 65535).astype(np.uint16)
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 
@@ -507,12 +522,12 @@ def _vignette(W: int, H: int) -> np.ndarray:
     return _VIGNETTE_CACHE[(W, H)]
 
 
-def render_background(capture: SynthCapture, camera_index: int, frame: int = 0) -> np.ndarray:
+def render_background(capture: SynthCapture, camera_index: int, frame: int = 0, *, depth: int = 8) -> np.ndarray:
     """The empty backdrop as camera `camera_index` sees it (a background plate frame)."""
     W, H = capture.cameras.cameras[camera_index].size
     base = np.empty((H, W, 3), np.float32)
     base[:] = _BACKDROP_RGB
-    return _expose(base, capture, camera_index, 10**6 + frame)  # noise independent of the capture's
+    return _expose(base, capture, camera_index, 10**6 + frame, depth=depth)  # noise independent of the capture's
 
 
 # ---------------------------------------------------------------------------
@@ -527,6 +542,11 @@ def _truth3d(capture: SynthCapture) -> pd.DataFrame:
         "x": pts[..., 0].ravel(), "y": pts[..., 1].ravel(), "z": pts[..., 2].ravel(),
     })
     return conform(df, TRUTH3D)
+
+
+def _footage(name: str, format: str) -> str:
+    """A camera's footage, relative to the session: a video, or a numbered image sequence."""
+    return f"videos/{name}.mp4" if format == "mp4" else f"videos/{name}/{name}_%05d.png"
 
 
 def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *, progress: bool = True,
@@ -569,15 +589,21 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
         depth = cam.world_to_camera(P3.reshape(-1, 3))[:, 2].reshape(F, S, J)
         vis = np.zeros((F, S, J))
 
+        depth = 16 if o.format == "png16" else 8
+
         def frames():
             for f in range(F):
-                img, vis[f] = render_frame(capture, ci, f)
+                img, vis[f] = render_frame(capture, ci, f, depth=depth)
                 bar.update(1)
                 yield img
 
-        write_video(session / "videos" / f"{cam.name}.mp4", frames(), o.fps, crf=o.crf)
-        write_video(session / "videos" / f"{cam.name}_empty.mp4",
-                    (render_background(capture, ci, f) for f in range(3)), o.fps, crf=o.crf)
+        plates = (render_background(capture, ci, f, depth=depth) for f in range(3))
+        if o.format == "mp4":
+            write_video(session / "videos" / f"{cam.name}.mp4", frames(), o.fps, crf=o.crf)
+            write_video(session / "videos" / f"{cam.name}_empty.mp4", plates, o.fps, crf=o.crf)
+        else:
+            write_image_sequence(session / _footage(cam.name, o.format), frames())
+            write_image_sequence(session / _footage(f"{cam.name}_empty", o.format), plates)
         W, H = cam.size
         inside = (depth > 0) & (proj[..., 0] >= -0.5) & (proj[..., 0] <= W - 0.5) \
             & (proj[..., 1] >= -0.5) & (proj[..., 1] <= H - 0.5)
@@ -618,8 +644,8 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
     cfg = Config(
         capture=CaptureConfig(
             fps=o.fps, calibration="calibration.toml",
-            videos={c: f"videos/{c}.mp4" for c in cams.names},
-            background={c: f"videos/{c}_empty.mp4" for c in cams.names},
+            videos={c: _footage(c, o.format) for c in cams.names},
+            background={c: _footage(f"{c}_empty", o.format) for c in cams.names},
         ),
         hair=HairConfig(strands=capture.strand_names, stripe_colors=capture.stripe_colors,
                         stripes_per_strand=o.stripes, stripe_spacing=o.spacing),
@@ -702,8 +728,16 @@ def render_board_view(cam: Camera, R: np.ndarray, t: np.ndarray, *, cols: int = 
     key = (W, H, cam.matrix.tobytes(), cam.dist.tobytes())
     if key not in _INVERSE_MAPS:
         _INVERSE_MAPS.clear()
-        _INVERSE_MAPS[key] = cv2.initInverseRectificationMap(cam.matrix, cam.dist, np.eye(3), cam.matrix,
-                                                              (W, H), cv2.CV_32FC1)
+        if cam.model == "fisheye":  # each image pixel's ray, seen by the ideal pinhole camera
+            grid = np.stack(np.meshgrid(np.arange(W), np.arange(H)), axis=-1).reshape(-1, 2).astype(float)
+            n = cam.undistort_points(grid)
+            K = cam.matrix
+            mx = (K[0, 0] * n[:, 0] + K[0, 1] * n[:, 1] + K[0, 2]).reshape(H, W).astype(np.float32)
+            my = (K[1, 1] * n[:, 1] + K[1, 2]).reshape(H, W).astype(np.float32)
+            _INVERSE_MAPS[key] = (mx, my)
+        else:
+            _INVERSE_MAPS[key] = cv2.initInverseRectificationMap(cam.matrix, cam.dist, np.eye(3), cam.matrix,
+                                                                  (W, H), cv2.CV_32FC1)
     mx, my = _INVERSE_MAPS[key]
     img = cv2.remap(ideal, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=110)
     rng = rng or np.random.default_rng(0)
@@ -724,7 +758,7 @@ def synthesize_board_sequence(out: str | os.PathLike, options: SynthOptions = Sy
     ``OUT/board/truth_board_poses.npz``.
     """
     o = options
-    cams = make_cameras(o.cameras, o.size, np.random.default_rng(o.seed))  # the capture's own rig
+    cams = make_cameras(o.cameras, o.size, np.random.default_rng(o.seed), fisheye=o.fisheye)  # the capture's own rig
     rng = np.random.default_rng([o.seed, 7])
     poses = board_poses(views, rng, cols=cols, rows=rows, square=square)
     root = Path(out) / "board"

@@ -109,8 +109,12 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
         raise ValueError(f"threshold: expected a positive number of pixels, got {threshold}")
     C, N, _ = p.shape
     cams = cameras.cameras
-    K = np.ascontiguousarray(np.stack([c.matrix for c in cams]) if cams else np.zeros((0, 3, 3)))
-    dist = np.ascontiguousarray(np.stack([c.dist for c in cams]) if cams else np.zeros((0, 5)))
+    # fisheye views: undistorted here, so the kernel (pinhole model) sees ideal normalised coordinates
+    p = np.stack([c.undistort_points(p[i]) if c.model == "fisheye" else p[i] for i, c in enumerate(cams)]) if cams else p
+    K = np.ascontiguousarray(np.stack([np.eye(3) if c.model == "fisheye" else c.matrix for c in cams])
+                             if cams else np.zeros((0, 3, 3)))
+    dist = np.ascontiguousarray(np.stack([np.zeros(5) if c.model == "fisheye" else c.dist for c in cams])
+                                if cams else np.zeros((0, 5)))
     P = np.ascontiguousarray(np.stack([c.extrinsics for c in cams]) if cams else np.zeros((0, 3, 4)))
     f = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cams], dtype=np.float64)
     X = np.empty((N, 3))

@@ -1,13 +1,24 @@
-"""Streaming video input and H.264 output with PyAV.
+"""Streaming video input and H.264 output with PyAV; numbered image sequences as footage.
 
 Frames stream through: a :class:`VideoReader` never holds more than the frame
 being decoded. Frame indices are 0-based and derived from presentation
 timestamps, so seeking is frame-accurate.
+
+A camera's footage may also be a numbered image sequence (machine-vision cameras,
+VFX pipelines): a printf pattern (``videos/cam0/cam0_%05d.png``) or a glob
+(``videos/cam0/*.tif``). ``VideoReader(pattern)`` then gives an :class:`ImageSequence`
+with the same interface, reading one image per frame when it is asked for; frame i
+is the i-th number in order (the numbers may start anywhere, 1001 say), and its
+time is ``i / fps`` at the capture's rate. PNG, TIFF and JPEG at 8 or 16 bits, and
+EXR where the installed OpenCV reads it; :func:`sequence_problems` tells missing or
+duplicate numbers and sizes that differ.
 """
 
 from __future__ import annotations
 
+import glob
 import os
+import re
 from fractions import Fraction
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -17,7 +28,8 @@ import numpy as np
 
 from .errors import HairlabError
 
-__all__ = ["VideoReader", "write_video", "fps_fraction"]
+__all__ = ["VideoReader", "ImageSequence", "write_video", "write_image_sequence", "fps_fraction", "is_sequence",
+           "sequence_problems"]
 
 
 def fps_fraction(fps: float) -> Fraction:
@@ -47,6 +59,11 @@ class VideoReader:
     ...     for index, rgb in video.frames():
     ...         ...
     """
+
+    def __new__(cls, path: str | os.PathLike = "", *args, **kwargs):
+        if cls is VideoReader and is_sequence(path):
+            return super().__new__(ImageSequence)
+        return super().__new__(cls)
 
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
@@ -103,9 +120,14 @@ class VideoReader:
             Frame range; `stop` defaults to the end.
         format : str or None
             PyAV pixel format of the returned arrays (``"rgb24"`` gives (H, W, 3) uint8);
-            None yields the decoded ``av.VideoFrame`` itself, unconverted (for callers that
-            skip most frames: conversion costs about as much as decoding).
+            ``"rgb"`` the frame at its full precision (a video's: uint8 RGB; an image
+            sequence's 16-bit or float frames: float32 in 8-bit levels, see
+            :class:`ImageSequence`); None yields the decoded ``av.VideoFrame`` itself,
+            unconverted (for callers that skip most frames: conversion costs about as much
+            as decoding).
         """
+        if format == "rgb":
+            format = "rgb24"
         i = None
         try:
             if start > 0:
@@ -169,6 +191,292 @@ class VideoReader:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+# ---------------------------------------------------------------------------
+# image sequences
+# ---------------------------------------------------------------------------
+_PRINTF = re.compile(r"%(0?)(\d*)d")
+_GLOB = re.compile(r"[*?\[]")
+#: image formats an image sequence may hold (EXR only where the installed OpenCV reads it)
+SEQUENCE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".exr")
+
+
+def is_sequence(path: str | os.PathLike) -> bool:
+    """True if `path` names an image sequence: a printf pattern (``%05d``, ``%d``) or a glob (``*``, ``?``, ``[``)."""
+    name = Path(path).name
+    return bool(_PRINTF.search(name) or _GLOB.search(name))
+
+
+def _sequence_files(pattern: Path) -> list[tuple[int, Path]]:
+    """(frame number, file) of every file the pattern matches, in number order (duplicates kept)."""
+    name = pattern.name
+    m = _PRINTF.search(name)
+    if m:
+        width = m.group(2)
+        digits = rf"\d{{{int(width)}}}" if m.group(1) and width else r"\d+"
+        rx = re.compile(re.escape(name[:m.start()]) + f"({digits})" + re.escape(name[m.end():]) + "$")
+        candidates = glob.glob(glob.escape(str(pattern.parent)) + "/" + glob.escape(name[:m.start()]) + "*"
+                               + glob.escape(name[m.end():]))
+        found = [(int(r.group(1)), Path(c)) for c in candidates if (r := rx.match(Path(c).name))]
+    else:
+        found = []
+        for c in glob.glob(str(pattern)):
+            digits = re.findall(r"\d+", Path(c).stem)
+            if digits:
+                found.append((int(digits[-1]), Path(c)))
+    return sorted(found, key=lambda nf: (nf[0], nf[1].name))
+
+
+def _to_rgb(img: np.ndarray, path: Path) -> np.ndarray:
+    """An image as OpenCV reads it (BGR, BGRA, grey) -> (H, W, 3) RGB of the same dtype."""
+    if img.ndim == 2:
+        return np.repeat(img[..., None], 3, axis=2)
+    if img.shape[2] == 4:
+        img = img[..., :3]
+    elif img.shape[2] != 3:
+        raise HairlabError(path, f"has {img.shape[2]} channels (expected 1, 3 or 4)")
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def to_levels(rgb: np.ndarray) -> np.ndarray:
+    """A frame in 8-bit levels at its full precision: uint8 as it is, 16-bit and float as float32.
+
+    16-bit frames are divided by 257 (65535 -> 255), float frames (EXR, float TIFF) scaled by
+    255 (1.0 -> 255) without a transfer function: hairlab's thresholds are in 8-bit levels.
+    """
+    if rgb.dtype == np.uint8:
+        return rgb
+    if rgb.dtype == np.uint16:
+        return rgb.astype(np.float32) * np.float32(1 / 257)
+    return rgb.astype(np.float32) * np.float32(255)
+
+
+class _SequenceFrame:
+    """One frame of an image sequence, read when converted (the stand-in for ``av.VideoFrame``)."""
+
+    def __init__(self, sequence: "ImageSequence", index: int):
+        self.sequence, self.index = sequence, index
+
+    def to_ndarray(self, format: str = "rgb24") -> np.ndarray:
+        return self.sequence.read(self.index, format=format)
+
+
+class ImageSequence(VideoReader):
+    """A numbered image sequence read like a video (see the module's docstring).
+
+    Parameters
+    ----------
+    path : path-like
+        A printf pattern (``cam0_%05d.png``) or a glob (``cam0_*.png``).
+
+    Frames are read one file at a time, on demand; nothing is held. ``read(i,
+    format="rgb24")`` gives (H, W, 3) uint8 (16-bit rounded to 8, float clipped to
+    [0, 1]); ``format="rgb"`` the full precision (:func:`to_levels`).
+
+    Raises
+    ------
+    HairlabError
+        If no file matches, or the images are not of a kind hairlab reads.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self._files = _sequence_files(self.path)
+        if not self._files:
+            raise HairlabError(self.path, "image sequence: no file matches this pattern")
+        suffix = self._files[0][1].suffix.lower()
+        if suffix not in SEQUENCE_SUFFIXES:
+            raise HairlabError(self.path, f"image sequence of {suffix or 'extensionless'} files "
+                                          f"(hairlab reads {', '.join(SEQUENCE_SUFFIXES)})")
+        if suffix == ".exr":
+            os.environ.setdefault("OPENCV_IO_ENABLE_OPENEXR", "1")
+            import cv2
+
+            if not cv2.haveImageReader(str(self._files[0][1])):
+                raise HairlabError(self.path, "image sequence of EXR files, which the installed OpenCV cannot read "
+                                              "(convert them to 16-bit TIFF or PNG)")
+        first = self._imread(0)
+        self._size = (int(first.shape[1]), int(first.shape[0]))
+        self._dtype = first.dtype
+
+    @property
+    def numbers(self) -> list[int]:
+        """The frame number of each file, in order (frame i is file i)."""
+        return [n for n, _ in self._files]
+
+    @property
+    def files(self) -> list[Path]:
+        return [f for _, f in self._files]
+
+    @property
+    def size(self) -> tuple[int, int]:
+        """(width, height) of the first image."""
+        return self._size
+
+    @property
+    def dtype(self) -> np.dtype:
+        """The first image's sample type (uint8, uint16 or float32)."""
+        return self._dtype
+
+    @property
+    def fps(self) -> float:
+        """An image sequence has no rate of its own: the capture's ``fps`` gives its timing."""
+        return float("nan")
+
+    @property
+    def frame_count(self) -> int:
+        return len(self._files)
+
+    def _imread(self, index: int) -> np.ndarray:
+        import cv2
+
+        f = self._files[index][1]
+        img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            raise HairlabError(f, "image cannot be read (damaged, empty, or not an image)")
+        if img.dtype not in (np.uint8, np.uint16, np.float32, np.float16):
+            raise HairlabError(f, f"image samples of type {img.dtype} (hairlab reads 8 and 16 bits and float)")
+        return img
+
+    def frames(self, start: int = 0, stop: int | None = None, *, format: str | None = "rgb24"
+               ) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield ``(index, image)`` for frames ``start <= index < stop``, one file read per frame."""
+        stop = self.frame_count if stop is None else min(stop, self.frame_count)
+        for i in range(max(start, 0), stop):
+            yield i, (_SequenceFrame(self, i) if format is None else self.read(i, format=format))
+
+    def read(self, index: int, *, format: str | None = "rgb24") -> np.ndarray:
+        """The frame at `index`; ``format``: ``"rgb24"`` (uint8), ``"rgb"`` (full precision) or None."""
+        if not 0 <= index < self.frame_count:
+            raise IndexError(f"{self.path}: frame {index} out of range (0..{self.frame_count - 1})")
+        if format is None:
+            return _SequenceFrame(self, index)
+        rgb = _to_rgb(self._imread(index), self._files[index][1])
+        if format == "rgb":
+            return to_levels(rgb)
+        if format != "rgb24":
+            raise ValueError(f"format: an image sequence gives 'rgb24', 'rgb' or None, got {format!r}")
+        if rgb.dtype == np.uint8:
+            return rgb
+        if rgb.dtype == np.uint16:
+            return ((rgb.astype(np.uint32) + 128) // 257).astype(np.uint8)
+        return np.clip(rgb.astype(np.float32) * 255 + 0.5, 0, 255).astype(np.uint8)
+
+    def can_read(self, index: int) -> bool:
+        try:
+            self._imread(index)
+            return True
+        except (HairlabError, IndexError):
+            return False
+
+    def count_decodable(self) -> int:
+        """Files that read as images (``hairlab check --deep``)."""
+        return sum(self.can_read(i) for i in range(self.frame_count))
+
+    def count_packets(self) -> int:
+        return self.frame_count
+
+    def close(self) -> None:
+        pass
+
+
+def sequence_problems(seq: ImageSequence, *, deep: bool = False) -> list[str]:
+    """Problems of an image sequence: missing or duplicate frame numbers, sizes or sample types that differ.
+
+    The cheap check reads the header of every file (its size and type); `deep` decodes every image.
+    """
+    import cv2
+
+    out = []
+    nums = np.array(seq.numbers)
+    dup = np.unique(nums[1:][np.diff(nums) == 0])
+    if len(dup):
+        names = [f.name for n, f in seq._files if n == dup[0]]
+        out.append(f"frame number(s) {_ranges(dup)} appear more than once ({' and '.join(names)})")
+    missing = np.setdiff1d(np.arange(nums.min(), nums.max() + 1), nums)
+    if len(missing):
+        out.append(f"frame number(s) {_ranges(missing)} missing between {nums.min()} and {nums.max()}")
+    for n, f in seq._files:
+        if deep:
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                out.append(f"{f.name}: cannot be read as an image")
+                continue
+            w, h, dtype = img.shape[1], img.shape[0], img.dtype
+        else:
+            hdr = _header(f)
+            if hdr is None:
+                out.append(f"{f.name}: cannot be read as an image")
+                continue
+            (w, h), dtype = hdr
+        if (w, h) != seq.size:
+            out.append(f"{f.name}: size {w}x{h} differs from the first image's {seq.size[0]}x{seq.size[1]}")
+        elif dtype is not None and dtype != seq.dtype:
+            out.append(f"{f.name}: {dtype} samples, the first image has {seq.dtype}")
+    return out
+
+
+def _header(f: Path):
+    """((width, height), dtype or None) from a PNG's header without decoding it, else by reading the image."""
+    import cv2
+
+    if f.suffix.lower() == ".png":
+        with open(f, "rb") as fh:
+            head = fh.read(26)
+        if len(head) == 26 and head[:8] == b"\x89PNG\r\n\x1a\n":
+            w, h = int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+            return (w, h), {8: np.dtype(np.uint8), 16: np.dtype(np.uint16)}.get(head[24])
+        return None
+    img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+    return None if img is None else ((img.shape[1], img.shape[0]), img.dtype)
+
+
+def _ranges(values) -> str:
+    """[3, 4, 5, 9] -> '3-5, 9' (at most five runs shown)."""
+    values = [int(v) for v in values]
+    runs, start = [], values[0]
+    for a, b in zip(values, values[1:] + [None]):
+        if b != a + 1:
+            runs.append(f"{start}" if start == a else f"{start}-{a}")
+            start = b
+    more = f" and {len(runs) - 5} more" if len(runs) > 5 else ""
+    return ", ".join(runs[:5]) + more
+
+
+def write_image_sequence(pattern: str | os.PathLike, frames: Iterable[np.ndarray], *, start: int = 0) -> int:
+    """Write RGB frames as a numbered image sequence (PNG, TIFF, JPEG), each file atomically.
+
+    Parameters
+    ----------
+    pattern : path-like
+        A printf pattern, ``videos/cam0/cam0_%05d.png``; the folder is made.
+    frames : iterable of (H, W, 3) uint8 or uint16 arrays
+        Streamed; 16-bit frames need PNG or TIFF.
+    start : int
+        Number of the first file.
+
+    Returns
+    -------
+    int
+        Number of frames written.
+    """
+    import cv2
+
+    from .io import atomic_path
+
+    pattern = Path(pattern)
+    if not _PRINTF.search(pattern.name):
+        raise ValueError(f"pattern: expected a printf pattern such as cam0_%05d.png, got {pattern.name}")
+    pattern.parent.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for img in frames:
+        path = pattern.parent / (pattern.name % (start + n))
+        with atomic_path(path, suffix=".tmp" + path.suffix) as tmp:  # OpenCV picks the format by extension
+            if not cv2.imwrite(str(tmp), np.ascontiguousarray(img[..., ::-1])):
+                raise ValueError(f"pattern: OpenCV cannot write {img.dtype} images as {path.suffix}")
+        n += 1
+    return n
 
 
 def _packets(container) -> Iterator:

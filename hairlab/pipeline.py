@@ -148,8 +148,10 @@ def _parts_dir(s: Session, tasks: list[tuple]) -> Path:
 
     parts = s.output_dir / ".detections-parts"
     videos = sorted({(t[0], t[2]) for t in tasks}, key=str)
+    from .video import footage_stamp
+
     stamp = json.dumps({"options": tasks[0][3] if tasks else {}, "chunks": [t[1:2] + t[4:] for t in tasks],
-                        "videos": [(v, os.path.getsize(v), os.path.getmtime(v)) for pair in videos for v in pair
+                        "videos": [(v, *footage_stamp(v)) for pair in videos for v in pair
                                    if v]}, default=str, sort_keys=True)
     key = hashlib.sha256(stamp.encode()).hexdigest()
     manifest = parts / "manifest.txt"

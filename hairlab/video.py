@@ -29,7 +29,7 @@ import numpy as np
 from .errors import HairlabError
 
 __all__ = ["VideoReader", "ImageSequence", "write_video", "write_image_sequence", "fps_fraction", "is_sequence",
-           "sequence_problems"]
+           "sequence_problems", "footage_stamp"]
 
 
 def fps_fraction(fps: float) -> Fraction:
@@ -442,6 +442,16 @@ def _ranges(values) -> str:
             start = b
     more = f" and {len(runs) - 5} more" if len(runs) > 5 else ""
     return ", ".join(runs[:5]) + more
+
+
+def footage_stamp(path: str | os.PathLike) -> tuple[int, int, float]:
+    """(files, bytes, newest modification time) of a video or an image sequence: what changes when it does."""
+    if is_sequence(path):
+        files = [f for _, f in _sequence_files(Path(path))]
+        st = [f.stat() for f in files]
+        return len(st), sum(x.st_size for x in st), max((x.st_mtime for x in st), default=0.0)
+    st = Path(path).stat()
+    return 1, st.st_size, st.st_mtime
 
 
 def write_image_sequence(pattern: str | os.PathLike, frames: Iterable[np.ndarray], *, start: int = 0) -> int:

@@ -45,7 +45,7 @@ def test_groom_reads_back_with_every_attribute(model, tmp_path):
         S = strands[strands.kind.isin(kinds[name])].strand.nunique()
         assert obj["positions"].shape == (6, S * NODES, 3)  # one sample per frame
         np.testing.assert_allclose(obj["times"], np.arange(6) / fps)
-        assert obj["type"] == "kLinear" and list(obj["counts"]) == [NODES] * S
+        assert (obj["type"], obj["basis"]) == ("kLinear", "kNoBasis") and list(obj["counts"]) == [NODES] * S
         for f in (0, 3, 5):
             want = _table(strands, kinds[name], f)
             np.testing.assert_allclose(obj["positions"][f], 100 * want[["x", "y", "z"]].to_numpy(), atol=1e-4)  # cm

@@ -228,8 +228,10 @@ def write_alembic(path: str | os.PathLike, strands: pd.DataFrame, *, fps: float,
         for p in xyz:
             p = (p.astype(np.float64) @ A.T).astype(np.float32)
             p = np.ascontiguousarray(np.where(np.isfinite(p), p, 0.0))
+            # basis "none" (the binding's default is Bezier, which Blender then reads as Bezier handles)
             schema.set(G.OCurvesSchemaSample(imath.V3fArrayFromBuffer(p), counts, G.CurveType.kLinear,
-                                             G.CurvePeriodicity.kNonPeriodic, widths))
+                                             G.CurvePeriodicity.kNonPeriodic, widths, G.OV2fGeomParamSample(),
+                                             G.ON3fGeomParamSample(), G.BasisType.kNoBasis))
 
     with atomic_path(path, suffix=".tmp.abc") as tmp:
         def write():  # every Alembic object must be gone before the archive is closed and renamed
@@ -253,7 +255,7 @@ def read_alembic(path: str | os.PathLike) -> dict:
     dict
         Per object name: ``positions`` (samples, points, 3) array in file units,
         ``counts`` (curves,) points per curve, ``times`` (samples,) seconds,
-        ``type`` / ``wrap`` (the curve type and periodicity names), ``names`` (the
+        ``type`` / ``wrap`` / ``basis`` (the curve type, periodicity and basis names), ``names`` (the
         ``hairlab_strands`` user property), ``widths`` (the curves' own, per vertex),
         and per ``groom_*`` geometry parameter a dict of ``values`` (array) and ``scope``
         (``"constant"``, ``"uniform"`` or ``"vertex"``).
@@ -292,7 +294,7 @@ def read_alembic(path: str | os.PathLike) -> dict:
             "positions": np.stack([np.array(s.getPositions()) for s in samples]),
             "counts": np.array(first.getCurvesNumVertices()),
             "times": np.array(times),
-            "type": str(first.getType()), "wrap": str(first.getWrap()),
+            "type": str(first.getType()), "wrap": str(first.getWrap()), "basis": str(first.getBasis()),
             "widths": np.array(schema.getWidthsParam().getExpandedValue().getVals()),
         }
         user = schema.getUserProperties()

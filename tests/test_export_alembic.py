@@ -116,3 +116,23 @@ def test_bad_input_leaves_nothing_behind(model, tmp_path):
     with pytest.raises(ValueError, match=r"\.abc"):
         write_alembic(tmp_path / "hair.usda", strands, fps=30)
     assert target.read_bytes() == b"previous result" and [p.name for p in tmp_path.iterdir()] == ["hair.abc"]
+
+
+@pytest.mark.skipif(not __import__("os").environ.get("HAIRLAB_BLENDER_PYTHON"),
+                    reason="set HAIRLAB_BLENDER_PYTHON to an interpreter with bpy (benchmarks/dcc_import.py)")
+def test_blender_imports_the_exports_where_hairlab_put_them():
+    """Optional: Blender's own USD and Alembic importers (bpy) put every point within 0.001 mm."""
+    import os
+    import re
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parents[1] / "benchmarks" / "dcc_import.py"
+    r = subprocess.run([sys.executable, str(script), "--blender-python", os.environ["HAIRLAB_BLENDER_PYTHON"],
+                        "--frames", "8"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    errors = {tuple(m.group(1, 2)): float(m.group(3)) for m in
+              re.finditer(r"^\s+(usd|abc_m_yup)\s+(\w+)\s+\{.*'max_error_mm': ([0-9.e+-]+)\}", r.stdout, re.M)}
+    assert len(errors) == 5 and max(errors.values()) < 1e-3, r.stdout
+    assert "hair_card" in r.stdout  # the glTF material came through

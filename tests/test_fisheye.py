@@ -129,6 +129,16 @@ def test_fisheye_rig_calibration_recovers_truth(tmp_path):
         angle = np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1)))
         assert angle < 0.15 and np.linalg.norm(-Rw.T @ tw - want.center) < 0.003, (got.name, angle)
         assert cal.camera_rms[got.name] < 0.3
+    # the command line, as a user calibrates two neighbouring fisheye cameras
+    out = tmp_path / "calibration.toml"
+    r = subprocess.run([sys.executable, "-m", "hairlab.cli", "calibrate", "--board", "chessboard:9x6", "--square",
+                        "0.04", "--fisheye", "--camera", "cam0", str(paths["board"] / "cam0" / "view_*.png"),
+                        "--camera", "cam1", str(paths["board"] / "cam1" / "view_*.png"), "--output", str(out), "-q"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert out.read_text().count("fisheye = true") == 2
+    back = CameraGroup.load(out)
+    assert [c.model for c in back.cameras] == ["fisheye", "fisheye"] and back.metadata["error"] < 0.3
 
 
 def test_fisheye_rig_reconstructs_as_accurately_as_a_pinhole_one(ran_capture, tmp_path):

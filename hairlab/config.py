@@ -155,7 +155,8 @@ class ExportConfig:
     formats: list[str] = field(default_factory=lambda: ["usd"])
     #: "usda" (text) or "usdc" (binary)
     usd_format: str = "usda"
-    #: Alembic groom units ("cm": Unreal's, "m", "mm") and up axis ("z": Unreal's, "y": Maya's, Houdini's)
+    #: Alembic groom units ("cm": Unreal's, "m", "mm") and frame ("z": Unreal's Z up, left-handed; "y": Y up,
+    #: Maya's, Houdini's, Blender's)
     abc_units: str = "cm"
     abc_up: str = "z"
 

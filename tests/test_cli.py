@@ -71,7 +71,8 @@ def test_strands_and_export_commands(ran_capture, tmp_path):
     abc = read_alembic(out / "hair.abc")
     assert abc["strands"]["positions"].shape == (12, 25 * 16, 3) and len(abc["guides"]["names"]) == 13
     guides5 = st[(st.kind == "captured") & (st.frame == 5)].sort_values(["strand", "node"])
-    np.testing.assert_allclose(abc["guides"]["positions"][5], 100 * guides5[["x", "y", "z"]].to_numpy(), atol=1e-4)
+    np.testing.assert_allclose(abc["guides"]["positions"][5], 100 * guides5[["x", "y", "z"]].to_numpy() * [1, -1, 1],
+                               atol=1e-4)  # Unreal's frame: cm, Z up, left-handed
     # bad input: one line naming the file, exit 2, nothing lost
     before = (out / "hair.usda").read_bytes()
     (out / "strands.parquet").write_text("not parquet")

@@ -48,7 +48,9 @@ def test_groom_reads_back_with_every_attribute(model, tmp_path):
         assert (obj["type"], obj["basis"]) == ("kLinear", "kNoBasis") and list(obj["counts"]) == [NODES] * S
         for f in (0, 3, 5):
             want = _table(strands, kinds[name], f)
-            np.testing.assert_allclose(obj["positions"][f], 100 * want[["x", "y", "z"]].to_numpy(), atol=1e-4)  # cm
+            # Unreal's frame: centimetres, Z up, left-handed (y negated)
+            np.testing.assert_allclose(obj["positions"][f], 100 * want[["x", "y", "z"]].to_numpy() * [1, -1, 1],
+                                       atol=1e-4)
         assert obj["names"] == list(dict.fromkeys(_table(strands, kinds[name], 0).strand))
         # the general attributes and the geometry parameters, with the scopes Epic's specification names
         for key, scope, value in [("groom_version_major", "constant", [1]), ("groom_version_minor", "constant", [4]),
@@ -89,9 +91,11 @@ def test_units_and_up_axis(model, tmp_path):
     zup = read_alembic(write_alembic(tmp_path / "a.abc", strands, fps=30, centers=centers))["guides"]["positions"]
     yup = read_alembic(write_alembic(tmp_path / "b.abc", strands, fps=30, centers=centers, units="m", up="y"))
     yup = yup["guides"]["positions"]
+    g0 = _table(strands, ("captured",), 0)[["x", "y", "z"]].to_numpy()
+    np.testing.assert_allclose(yup[0], g0 @ np.array([[1, 0, 0], [0, 0, -1], [0, 1, 0]]), atol=1e-6)  # (x, z, -y)
     np.testing.assert_allclose(yup[..., 0], zup[..., 0] / 100, atol=1e-6)
     np.testing.assert_allclose(yup[..., 1], zup[..., 2] / 100, atol=1e-6)  # height is y
-    np.testing.assert_allclose(yup[..., 2], -zup[..., 1] / 100, atol=1e-6)
+    np.testing.assert_allclose(yup[..., 2], zup[..., 1] / 100, atol=1e-6)  # Unreal's y is already negated
 
 
 def test_guide_weights_follow_the_densification():

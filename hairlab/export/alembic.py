@@ -21,9 +21,11 @@ names are in each object's user property ``hairlab_strands``.
 The curves are linear (the nodes are evenly spaced along the spline already), so
 every importer draws them through all nodes, root to tip. Positions are
 time-sampled, one sample per frame at the capture's rate (Unreal imports an animated
-groom as a Groom Cache). Units are centimetres by default (Unreal's "file unit" with
-the groom importer's default conversion scale of 1) and Z up (Unreal's; ``up="y"``
-writes the Y-up frame of Maya, Houdini and Blender's Alembic importer).
+groom as a Groom Cache). By default the file is in Unreal's frame, so the groom importer's
+default conversion (rotation 0, scale 1) puts the hair where hairlab's USD file lands in
+Unreal: centimetres, Z up, left-handed (hairlab's y negated, as Unreal's USD and FBX
+importers convert a right-handed Z-up scene). ``up="y"`` writes the right-handed Y-up frame
+of Maya, Houdini and Blender's Alembic importer, (x, y, z) -> (x, z, -y).
 """
 
 from __future__ import annotations
@@ -44,8 +46,10 @@ __all__ = ["write_alembic", "read_alembic", "guide_weights", "GROOM_VERSION"]
 GROOM_VERSION = (1, 4)
 #: file units per metre
 UNITS = {"cm": 100.0, "m": 1.0, "mm": 1000.0}
-#: hairlab's Z-up world to the file's axes
-UP_AXES = {"z": np.eye(3), "y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])}
+#: hairlab's right-handed Z-up world to the file's axes: "z" is Unreal's left-handed Z-up world, y negated
+#: as Unreal's own USD and FBX importers convert a right-handed Z-up scene; "y" the Y-up frame of Maya,
+#: Houdini and Blender's Alembic importer
+UP_AXES = {"z": np.diag([1.0, -1.0, 1.0]), "y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])}
 
 _DENSIFIED = re.compile(r"^(?P<a>.+)~(?P<b>.+)\.(?P<n>\d+)$")
 _INTERIOR = re.compile(r"^(?P<s>.+)/L(?P<r>\d+)$")
@@ -135,8 +139,8 @@ def write_alembic(path: str | os.PathLike, strands: pd.DataFrame, *, fps: float,
     units : {"cm", "m", "mm"}
         File units (Unreal reads centimetres).
     up : {"z", "y"}
-        The file's up axis: ``"z"`` for Unreal, ``"y"`` for Maya, Houdini and Blender
-        (x, y, z) -> (x, z, -y).
+        The file's frame: ``"z"`` Unreal's (Z up, left-handed: (x, y, z) -> (x, -y, z)),
+        ``"y"`` Maya's, Houdini's and Blender's ((x, y, z) -> (x, z, -y)).
     group_name : str
         ``groom_group_name`` of the one groom group.
 

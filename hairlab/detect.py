@@ -171,6 +171,8 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
     (H, W) uint8 array
     """
     rgb = np.asarray(rgb)
+    if background is not None and background.dtype != rgb.dtype:  # both in 8-bit levels
+        background = background.astype(rgb.dtype)
     out = np.zeros(rgb.shape[:2], np.uint8)
     cropped = _crop_to_hair(rgb, background, options, _is_coarse(options, color_model))
     if cropped is None:

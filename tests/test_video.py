@@ -100,6 +100,16 @@ def test_sixteen_bit_frames_keep_their_precision(tmp_path):
             np.testing.assert_allclose(full * 257, frames[1], rtol=0, atol=1e-2)  # every 16-bit level kept
             assert len(np.unique(full[..., 0])) > 256
             np.testing.assert_array_equal(seq.read(1), ((frames[1].astype(np.uint32) + 128) // 257).astype(np.uint8))
+    # float TIFF (linear 0..1): 8-bit levels, x 255, nothing rounded
+    import cv2
+
+    (tmp_path / "f").mkdir()
+    flt = np.random.default_rng(1).uniform(0, 1, (32, 48, 3)).astype(np.float32)
+    assert cv2.imwrite(str(tmp_path / "f" / "f_7.tif"), flt[..., ::-1])
+    with VideoReader(tmp_path / "f" / "f_%d.tif") as seq:
+        assert seq.dtype == np.float32 and seq.numbers == [7]
+        np.testing.assert_allclose(seq.read(0, format="rgb"), flt * 255, rtol=1e-6)
+        np.testing.assert_array_equal(seq.read(0), np.clip(flt * 255 + 0.5, 0, 255).astype(np.uint8))
     # 8-bit footage comes through as it is
     write_image_sequence(tmp_path / "e" / "e_%03d.jpg", _frames(1))
     with VideoReader(tmp_path / "e" / "e_%03d.jpg") as seq:

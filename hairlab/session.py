@@ -81,10 +81,14 @@ class Session:
     def output(self, name: str) -> Path:
         """Path of an output, by its name in :data:`hairlab.registry.OUTPUTS`: ``detections``,
         ``color_models``, ``tracks2d``, ``points3d``, ``review``, ``strands``, ``roots``, ``cards``,
-        and the exports ``usd`` (``hair.usda`` or ``.usdc``), ``gltf``, ``csv``."""
-        if name not in OUTPUTS:
+        and the exports ``usd`` (``hair.usda`` or ``.usdc``), ``gltf``, ``abc``, ``csv`` (or the
+        ``file`` of an exporter registered at run time)."""
+        file = OUTPUTS.get(name)
+        if file is None and name in registry.names("exporter"):
+            file = registry.method("exporter", name).flags.get("file")
+        if file is None:
             raise ValueError(f"name: unknown output {name!r} (known: {', '.join(OUTPUTS)})")
-        return self.output_dir / OUTPUTS[name].format(usd_format=self.config.export.usd_format)
+        return self.output_dir / file.format(usd_format=self.config.export.usd_format)
 
     def video_path(self, camera: str) -> Path:
         """The video of `camera` (``[capture.videos]``)."""

@@ -46,6 +46,9 @@ def rectify_stereo(left: Camera, right: Camera) -> StereoRectification:
     """Rectify a calibrated pair for parallel stereo (``cv2.stereoRectify``)."""
     if left.size != right.size:
         raise ValueError("left, right: parallel stereo needs cameras of the same image size")
+    if "fisheye" in (left.model, right.model):
+        raise ValueError("left, right: parallel stereo is for pinhole cameras; "
+                         "use triangulate method 'robust' or 'dlt'")
     R = right.rotation_matrix @ left.rotation_matrix.T
     T = right.tvec - R @ left.tvec
     R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(left.matrix, left.dist, right.matrix, right.dist, left.size, R,

@@ -76,11 +76,19 @@ def render_board_view(cam: Camera, R: np.ndarray, t: np.ndarray, *, cols: int = 
     Hom = cam.matrix @ M @ A
     ideal = cv2.warpPerspective(tex, Hom, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                 borderValue=110)
-    key = (W, H, cam.matrix.tobytes(), cam.dist.tobytes())
+    key = (W, H, cam.model, cam.matrix.tobytes(), cam.dist.tobytes())
     if key not in _INVERSE_MAPS:
         _INVERSE_MAPS.clear()
-        _INVERSE_MAPS[key] = cv2.initInverseRectificationMap(cam.matrix, cam.dist, np.eye(3), cam.matrix,
-                                                              (W, H), cv2.CV_32FC1)
+        if cam.model == "fisheye":  # each image pixel's ray, seen by the ideal pinhole camera
+            grid = np.stack(np.meshgrid(np.arange(W), np.arange(H)), axis=-1).reshape(-1, 2).astype(float)
+            n = cam.undistort_points(grid)
+            K = cam.matrix
+            mx = (K[0, 0] * n[:, 0] + K[0, 1] * n[:, 1] + K[0, 2]).reshape(H, W).astype(np.float32)
+            my = (K[1, 1] * n[:, 1] + K[1, 2]).reshape(H, W).astype(np.float32)
+            _INVERSE_MAPS[key] = (mx, my)
+        else:
+            _INVERSE_MAPS[key] = cv2.initInverseRectificationMap(cam.matrix, cam.dist, np.eye(3), cam.matrix,
+                                                                  (W, H), cv2.CV_32FC1)
     mx, my = _INVERSE_MAPS[key]
     img = cv2.remap(ideal, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=110)
     rng = rng or np.random.default_rng(0)
@@ -101,7 +109,7 @@ def synthesize_board_sequence(out: str | os.PathLike, options: SynthOptions = Sy
     ``OUT/board/truth_board_poses.npz``.
     """
     o = options
-    cams = make_cameras(o.cameras, o.size, np.random.default_rng(o.seed))  # the capture's own rig
+    cams = make_cameras(o.cameras, o.size, np.random.default_rng(o.seed), fisheye=o.fisheye)  # the capture's rig
     rng = np.random.default_rng([o.seed, 7])
     poses = board_poses(views, rng, cols=cols, rows=rows, square=square)
     root = Path(out) / "board"

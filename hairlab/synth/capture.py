@@ -13,7 +13,7 @@ from tqdm.auto import tqdm
 from ..config import CaptureConfig, Config, HairConfig, LabelsConfig, StrandsConfig, save_config
 from ..io import write_csv, write_parquet
 from ..tables import LABELS, TRUTH2D, TRUTH3D, conform
-from ..video import write_video
+from ..video import write_image_sequence, write_video
 from .render import render_background, render_frame
 from .scene import SynthCapture, SynthOptions
 from .simulate import simulate
@@ -31,6 +31,11 @@ def _truth3d(capture: SynthCapture) -> pd.DataFrame:
         "x": pts[..., 0].ravel(), "y": pts[..., 1].ravel(), "z": pts[..., 2].ravel(),
     })
     return conform(df, TRUTH3D)
+
+
+def _footage(name: str, format: str) -> str:
+    """A camera's footage, relative to the session: a video, or a numbered image sequence."""
+    return f"videos/{name}.mp4" if format == "mp4" else f"videos/{name}/{name}_%05d.png"
 
 
 def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *, progress: bool = True,
@@ -68,6 +73,7 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
     F, S, J, _ = P3.shape
     rows2d = []
     bar = tqdm(total=F * len(cams), desc="synth: rendering", unit="frame", disable=not progress)
+    bits = 16 if o.format == "png16" else 8
     for ci, cam in enumerate(cams.cameras):
         proj = cam.project(P3.reshape(-1, 3)).reshape(F, S, J, 2)
         depth = cam.world_to_camera(P3.reshape(-1, 3))[:, 2].reshape(F, S, J)
@@ -75,13 +81,17 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
 
         def frames(ci=ci, vis=vis):  # consumed by write_video before the loop moves on
             for f in range(F):
-                img, vis[f] = render_frame(capture, ci, f)
+                img, vis[f] = render_frame(capture, ci, f, depth=bits)
                 bar.update(1)
                 yield img
 
-        write_video(session / "videos" / f"{cam.name}.mp4", frames(), o.fps, crf=o.crf)
-        write_video(session / "videos" / f"{cam.name}_empty.mp4",
-                    (render_background(capture, ci, f) for f in range(3)), o.fps, crf=o.crf)
+        plates = (render_background(capture, ci, f, depth=bits) for f in range(3))
+        if o.format == "mp4":
+            write_video(session / "videos" / f"{cam.name}.mp4", frames(), o.fps, crf=o.crf)
+            write_video(session / "videos" / f"{cam.name}_empty.mp4", plates, o.fps, crf=o.crf)
+        else:
+            write_image_sequence(session / _footage(cam.name, o.format), frames())
+            write_image_sequence(session / _footage(f"{cam.name}_empty", o.format), plates)
         W, H = cam.size
         inside = (depth > 0) & (proj[..., 0] >= -0.5) & (proj[..., 0] <= W - 0.5) \
             & (proj[..., 1] >= -0.5) & (proj[..., 1] <= H - 0.5)
@@ -122,8 +132,8 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
     cfg = Config(
         capture=CaptureConfig(
             fps=o.fps, calibration="calibration.toml",
-            videos={c: f"videos/{c}.mp4" for c in cams.names},
-            background={c: f"videos/{c}_empty.mp4" for c in cams.names},
+            videos={c: _footage(c, o.format) for c in cams.names},
+            background={c: _footage(f"{c}_empty", o.format) for c in cams.names},
         ),
         hair=HairConfig(strands=capture.strand_names, stripe_colors=capture.stripe_colors,
                         stripes_per_strand=o.stripes, stripe_spacing=o.spacing),

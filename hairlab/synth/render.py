@@ -73,12 +73,13 @@ def _shoelace(poly: np.ndarray) -> np.ndarray:
     return 0.5 * np.abs(np.sum(x * np.roll(y, -1, -1) - np.roll(x, -1, -1) * y, axis=-1))
 
 
-def render_frame(capture: SynthCapture, camera_index: int, frame: int) -> tuple[np.ndarray, np.ndarray]:
+def render_frame(capture: SynthCapture, camera_index: int, frame: int, *, depth: int = 8
+                 ) -> tuple[np.ndarray, np.ndarray]:
     """Render one camera's view of one frame.
 
     Returns
     -------
-    image : (H, W, 3) uint8
+    image : (H, W, 3) uint8 (or uint16 with ``depth=16``)
         RGB image with exposure, white balance and sensor noise.
     visible : (S, J) float
         Visible share of each stripe's band area (0..1), occlusion and frame edges included.
@@ -159,16 +160,19 @@ def render_frame(capture: SynthCapture, camera_index: int, frame: int) -> tuple[
             got = counts[seg_id[:, sel]].sum(axis=1)
             visible[:, j] = np.clip(got / np.maximum(full, 1e-9), 0, 1)
 
-    return _expose(base, capture, camera_index, frame), visible
+    return _expose(base, capture, camera_index, frame, depth=depth), visible
 
 
-def _expose(base: np.ndarray, capture: SynthCapture, camera_index: int, noise_key: int) -> np.ndarray:
-    """The camera's response: exposure, white balance, a soft vignette and sensor noise -> uint8."""
+def _expose(base: np.ndarray, capture: SynthCapture, camera_index: int, noise_key: int, *, depth: int = 8
+            ) -> np.ndarray:
+    """The camera's response: exposure, white balance, a soft vignette and sensor noise -> uint8 (or uint16)."""
     H, W = base.shape[:2]
     gain = capture.appearance["exposure"][camera_index] * capture.appearance["white_balance"][camera_index]
     rng = np.random.default_rng([capture.appearance["noise_seed"], camera_index, noise_key])
     img = base * (gain[None, None, :] * _vignette(W, H)[..., None]).astype(np.float32)
     img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(capture.options.noise)
+    if depth == 16:
+        return np.clip(img * np.float32(257) + 0.5, 0, 65535).astype(np.uint16)
     return np.clip(img + 0.5, 0, 255).astype(np.uint8)
 
 
@@ -183,9 +187,9 @@ def _vignette(W: int, H: int) -> np.ndarray:
     return _VIGNETTE_CACHE[(W, H)]
 
 
-def render_background(capture: SynthCapture, camera_index: int, frame: int = 0) -> np.ndarray:
+def render_background(capture: SynthCapture, camera_index: int, frame: int = 0, *, depth: int = 8) -> np.ndarray:
     """The empty backdrop as camera `camera_index` sees it (a background plate frame)."""
     W, H = capture.cameras.cameras[camera_index].size
     base = np.empty((H, W, 3), np.float32)
     base[:] = _BACKDROP_RGB
-    return _expose(base, capture, camera_index, 10**6 + frame)  # noise independent of the capture's
+    return _expose(base, capture, camera_index, 10**6 + frame, depth=depth)  # noise independent of the capture's

@@ -31,7 +31,7 @@ from .tables import DYES
 
 __all__ = [
     "Config", "CaptureConfig", "HairConfig", "LabelsConfig", "DetectConfig",
-    "TrackConfig", "TriangulateConfig", "StrandsConfig", "ExportConfig", "EXPORT_FORMATS", "export_formats",
+    "TrackConfig", "TriangulateConfig", "StrandsConfig", "ExportConfig", "export_formats",
     "load_config", "config_from_dict", "config_to_dict", "save_config",
 ]
 
@@ -175,10 +175,14 @@ class StrandsConfig:
 class ExportConfig:
     """``[export]``: what ``hairlab run`` exports (:func:`hairlab.pipeline.run_export`)."""
 
-    #: what ``hairlab run`` exports: any of "usd", "gltf", "csv"
+    #: what ``hairlab run`` exports: any of the exporters (``hairlab methods``): "usd", "gltf", "abc", "csv"
     formats: list[str] = field(default_factory=lambda: ["usd"])
     #: "usda" (text) or "usdc" (binary)
     usd_format: str = "usda"
+    #: Alembic groom units ("cm": Unreal's, "m", "mm") and frame ("z": Unreal's Z up, left-handed; "y": Y up,
+    #: Maya's, Houdini's, Blender's)
+    abc_units: str = "cm"
+    abc_up: str = "z"
 
 
 @dataclass(frozen=True)
@@ -207,16 +211,14 @@ class Config:
 #: choices that are not methods (the methods' names come from :mod:`hairlab.registry`)
 _CHOICES = {
     ("export", "usd_format"): ("usda", "usdc"),
+    ("export", "abc_units"): ("cm", "m", "mm"),
+    ("export", "abc_up"): ("z", "y"),
 }
-
-#: the export formats while no exporter is registered (TEMPORARY: at the merge with issue 18 the
-#: exporters of hairlab/export/ register as kind "exporter" and :func:`export_formats` gives their names)
-EXPORT_FORMATS = ("usd", "gltf", "csv")
 
 
 def export_formats() -> tuple[str, ...]:
     """The valid ``[export] formats``: the registered exporters (:mod:`hairlab.registry`)."""
-    return registry.names("exporter") or EXPORT_FORMATS
+    return registry.names("exporter")
 
 
 def _choices(section: str, key: str) -> tuple[str, ...] | None:

@@ -166,8 +166,10 @@ def _parts_dir(s: Session, tasks: list[tuple]) -> Path:
 
     parts = s.output_dir / ".detections-parts"
     videos = sorted({(t[0], t[2]) for t in tasks}, key=str)
+    from .video import footage_stamp
+
     stamp = json.dumps({"options": tasks[0][3] if tasks else {}, "chunks": [t[1:2] + t[4:] for t in tasks],
-                        "videos": [(v, os.path.getsize(v), os.path.getmtime(v)) for pair in videos for v in pair
+                        "videos": [(v, *footage_stamp(v)) for pair in videos for v in pair
                                    if v]}, default=str, sort_keys=True)
     key = hashlib.sha256(stamp.encode()).hexdigest()
     manifest = parts / "manifest.txt"
@@ -353,32 +355,23 @@ def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
 
 
 def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Path]:
-    """Export the strands and cards: ``usd`` -> ``output/hair.usda`` (or ``.usdc``),
-    ``gltf`` -> ``output/hair.glb``, ``csv`` -> ``output/strands.csv``."""
-    from .config import export_formats
-    from .export import write_gltf, write_strands_csv, write_usd
-    from .strands import head_center
+    """Export the strands and cards with every ``[export] formats`` exporter (or `formats`), one file each:
+    ``usd`` -> ``output/hair.usda`` (or ``.usdc``), ``gltf`` -> ``output/hair.glb``, ``abc`` -> ``output/hair.abc``,
+    ``csv`` -> ``output/strands.csv`` (the exporters of :mod:`hairlab.registry`, kind ``"exporter"``)."""
+    from . import registry
 
     with _stage(session, labels=None) as s:
         cfg = s.config
         formats = list(formats or cfg.export.formats)
-        for f in formats:
-            if f not in export_formats():
-                raise ValueError(f"formats: unknown export format {f!r} (known: {', '.join(export_formats())})")
+        exporters = [registry.method("exporter", f) for f in formats]  # ValueError naming the known ones
         strands = read_parquet(s.output("strands"), list(STRANDS))
+        roots = read_parquet(s.output("roots"), list(ROOTS)) if any(m.flag("needs_roots") for m in exporters) else None
+        cards = read_parquet(s.output("cards"), list(CARDS)) if any(m.flag("needs_cards") for m in exporters) else None
         out = {}
-        for f in tqdm(formats, desc="export", unit="file", disable=not progress):
-            if f == "usd":
-                cards = read_parquet(s.output("cards"), list(CARDS))
-                out["usd"] = write_usd(s.output("usd"), strands, cards,
-                                       fps=cfg.capture.fps)
-            elif f == "gltf":
-                roots = read_parquet(s.output("roots"), list(ROOTS))
-                out["gltf"] = write_gltf(s.output("gltf"), strands, head_center(roots),
-                                         fps=cfg.capture.fps, width=cfg.strands.card_width,
-                                         taper=cfg.strands.card_taper)
-            else:
-                out["csv"] = write_strands_csv(s.output("csv"), strands)
+        for m in tqdm(exporters, desc="export", unit="file", disable=not progress):
+            out[m.name] = m.load()(s.output(m.name), strands, roots=roots, cards=cards, fps=cfg.capture.fps,
+                                   card_width=cfg.strands.card_width, card_taper=cfg.strands.card_taper,
+                                   options=cfg.export)
         return out
 
 

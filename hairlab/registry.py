@@ -18,7 +18,8 @@ triangulator    ``[triangulate] method`` ``fn(observations, cameras, options) ->
 fill            ``[triangulate] fill``   ``fn(points3d, *, max_interpolated_gap, spacing) -> POINTS3D``
 strand_cleanup  ``[strands] method``     ``fn(xyz, status, df, *, angle_threshold, spacing,
                                          max_interpolated_gap) -> rejected``
-exporter        ``[export] formats``     (none registered yet: ``config.EXPORT_FORMATS``)
+exporter        ``[export] formats``     ``fn(path, strands, *, roots, cards, fps, card_width, card_taper,
+                                         options) -> Path`` (its file: ``OUTPUTS[name]``)
 ==============  =======================  ==================================================================
 
 The built-in methods are listed here by import path, so that reading a
@@ -70,7 +71,9 @@ class Method:
         camera's :class:`~hairlab.detect.ColorModel`), ``needs_cameras`` (a tracker that needs
         the calibration), ``incremental`` (a tracker whose corrections rerun only what they
         change, :func:`hairlab.track.make_tracker`), ``follow_head`` (a strand cleanup whose
-        roots follow the head), ``pair`` (a triangulator of two cameras).
+        roots follow the head), ``pair`` (a triangulator of two cameras), ``needs_roots``,
+        ``needs_cards`` (an exporter given the ROOTS or CARDS table; else None), ``file`` (an
+        exporter's file in ``output/``, for a name not in :data:`OUTPUTS`).
     """
 
     kind: str
@@ -196,6 +199,13 @@ for _kind, _name, _target, _summary, _flags in (
      "rejected points refilled, the root follows the head", {"follow_head": True}),
     ("strand_cleanup", "paper", "hairlab.strands:reject_paper",
      "rejected points take the previous frame, the root stays still (§5.1)", {}),
+    ("exporter", "usd", "hairlab.export.usd:_usd_exporter",
+     "USD (hair.usda or .usdc): pinned curves and the card mesh, for Maya, Blender, Houdini", {"needs_cards": True}),
+    ("exporter", "gltf", "hairlab.export.gltf:_gltf_exporter",
+     "glTF 2.0 (hair.glb): skinned, textured cards for game engines", {"needs_roots": True}),
+    ("exporter", "abc", "hairlab.export.alembic:_alembic_exporter",
+     "Alembic groom (hair.abc) for Unreal's groom importer", {"needs_roots": True}),
+    ("exporter", "csv", "hairlab.export.table:_csv_exporter", "the strands table as CSV (strands.csv)", {}),
 ):
     register(_kind, _name, _target, summary=_summary, **_flags)
 
@@ -213,6 +223,7 @@ OUTPUTS = {
     "cards": "cards.parquet",
     "usd": "hair.{usd_format}",
     "gltf": "hair.glb",
+    "abc": "hair.abc",
     "csv": "strands.csv",
 }
 
@@ -260,7 +271,7 @@ STAGES: tuple[Stage, ...] = (
     Stage("strands", "clean, resample and densify the strands, build the cards", ("points3d", "calibration"),
           ("strands", "roots", "cards"), "strands"),
     Stage("export", "strands and cards for DCC tools and engines (the [export] formats)", ("strands", "roots", "cards"),
-          ("usd", "gltf", "csv"), "export"),
+          ("usd", "gltf", "abc", "csv"), "export"),
 )
 
 

@@ -6,8 +6,9 @@ from pathlib import Path
 import pytest
 
 from hairlab import pipeline, registry
-from hairlab.config import DetectConfig, config_from_dict
+from hairlab.config import DetectConfig, config_from_dict, export_formats
 from hairlab.errors import HairlabError
+from hairlab.io import read_csv, read_parquet
 
 DOCS = Path(__file__).resolve().parent.parent / "docs"
 BASE = {"capture": {"fps": 30.0, "videos": {"cam0": "v.mp4", "cam1": "w.mp4"}},
@@ -16,7 +17,7 @@ BASE = {"capture": {"fps": 30.0, "videos": {"cam0": "v.mp4", "cam1": "w.mp4"}},
 
 def test_config_choices_are_the_registered_methods():
     for kind, (section, key) in registry.KINDS.items():
-        if kind == "exporter":
+        if kind == "exporter":  # a list of them, checked item by item
             continue
         assert registry.choices(section, key) == registry.names(kind)
         for name in registry.names(kind):
@@ -26,6 +27,45 @@ def test_config_choices_are_the_registered_methods():
             config_from_dict({**BASE, section: {key: "magic"}})
     assert registry.names("detector") == ("default", "paper")
     assert registry.names("triangulator") == ("robust", "dlt", "parallel")
+
+
+def test_export_formats_are_the_registered_exporters():
+    assert export_formats() == registry.names("exporter") == ("usd", "gltf", "abc", "csv")
+    assert config_from_dict({**BASE, "export": {"formats": list(export_formats())}}).export.formats == \
+        ["usd", "gltf", "abc", "csv"]
+    with pytest.raises(HairlabError, match="export.formats: unknown format 'fbx' \\(use usd, gltf, abc, csv\\)"):
+        config_from_dict({**BASE, "export": {"formats": ["usd", "fbx"]}})
+    for name in registry.names("exporter"):  # each writes a file the session names
+        assert name in registry.OUTPUTS and name in registry.stage("export").writes
+
+
+def test_a_registered_exporter_is_run_by_the_export_stage(ran_capture, tmp_path):
+    """One registration: `[export] formats` accepts it, run_export calls it with its convention and file."""
+    import shutil
+
+    from hairlab.io import write_csv
+    from hairlab.session import Session
+
+    seen = {}
+
+    def roots_csv(path, strands, *, roots, cards, fps, card_width, card_taper, options):
+        seen.update(fps=fps, cards=cards, taper=card_taper)
+        write_csv(roots, path)
+        return path
+
+    shutil.copytree(ran_capture["session"], tmp_path / "s")
+    registry.register("exporter", "roots-csv", roots_csv, needs_roots=True, file="roots.csv")
+    try:
+        s = Session(tmp_path / "s")
+        out = pipeline.run_export(s, ["roots-csv", "csv"])
+        assert set(out) == {"roots-csv", "csv"} and out["roots-csv"] == s.output_dir / "roots.csv"
+        assert len(read_csv(out["roots-csv"])) == len(read_parquet(s.output("roots")))
+        assert seen == {"fps": s.config.capture.fps, "cards": None, "taper": s.config.strands.card_taper}
+        config_from_dict({**BASE, "export": {"formats": ["roots-csv"]}})
+    finally:
+        registry.unregister("exporter", "roots-csv")
+    with pytest.raises(ValueError, match="formats: unknown exporter 'roots-csv' \\(known: usd, gltf, abc, csv\\)"):
+        pipeline.run_export(s, ["roots-csv"])
 
 
 def test_every_built_in_method_loads_and_is_documented():

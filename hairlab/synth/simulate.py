@@ -28,7 +28,7 @@ def simulate(options: SynthOptions) -> SynthCapture:
     """
     o = options
     rng = np.random.default_rng(o.seed)
-    cameras = make_cameras(o.cameras, o.size, rng)
+    cameras = make_cameras(o.cameras, o.size, rng, fisheye=o.fisheye)
     S = o.strands
     stripe_s = o.spacing * (np.arange(o.stripes) + 1)  # arclength of stripe centres
     length = stripe_s[-1] + o.spacing * 0.75

@@ -117,8 +117,9 @@ class NamingWidget(_SessionWidget):
         pair.addWidget(self.cam_a)
         pair.addWidget(QLabel("and"))
         pair.addWidget(self.cam_b)
-        hint = QLabel("Click the target stripe in either camera: hairlab proposes the rest of its strand in both "
-                      "(magenta rings). Enter accepts; drag a ring to fix it; H over a ring: not visible there.")
+        hint = QLabel("Click the target's strand where you first see it (its root, or the next stripe up when the "
+                      "root is hidden) in either camera: hairlab proposes the rest of the strand in both (magenta "
+                      "rings). Enter accepts; drag a ring to fix it; H over a ring: not visible there.")
         hint.setWordWrap(True)
         layout = QVBoxLayout(self)
         layout.addWidget(self.active)

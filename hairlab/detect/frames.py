@@ -28,7 +28,8 @@ def detect_frame(rgb: np.ndarray, *, background: np.ndarray | None = None,
     Parameters
     ----------
     rgb : (H, W, 3) uint8 array
-        The frame, RGB order.
+        The frame, RGB order (or float32 in 8-bit levels: a 16-bit or float frame's
+        :meth:`hairlab.video.VideoReader.frames` ``format="rgb"``).
     background : (H, W, 3) uint8 array, optional
         The empty backdrop as this camera sees it; without it a white-backdrop model is used.
     options : DetectConfig
@@ -80,6 +81,8 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
     (H, W) uint8 array
     """
     rgb = np.asarray(rgb)
+    if background is not None and background.dtype != rgb.dtype:  # both in 8-bit levels
+        background = background.astype(rgb.dtype)
     out = np.zeros(rgb.shape[:2], np.uint8)
     cropped = _crop_to_hair(rgb, background, options, _is_coarse(options, color_model))
     if cropped is None:
@@ -103,6 +106,8 @@ def _detect_regions(rgb, background, options, roi, model=None) -> Regions:
     """The regions of `options.method`'s detector (:func:`hairlab.registry.method`)."""
     from .. import registry
 
+    if background is not None and background.dtype != np.asarray(rgb).dtype:  # both in 8-bit levels
+        background = background.astype(np.asarray(rgb).dtype)
     return registry.method("detector", options.method).load()(rgb, background, options, roi=roi, color_model=model)
 
 
@@ -111,14 +116,15 @@ BACKGROUND_FRAMES = 15
 
 
 def background_plate(path: str | os.PathLike, *, max_frames: int = BACKGROUND_FRAMES) -> np.ndarray:
-    """The per-pixel median of the first frames of an empty-backdrop video, (H, W, 3) uint8."""
+    """The per-pixel median of the first frames of an empty-backdrop video, (H, W, 3) uint8 (float32 in
+    8-bit levels for 16-bit or float footage)."""
     with VideoReader(path) as video:
-        frames = [img for _, img in video.frames(0, max_frames)]
+        frames = [img for _, img in video.frames(0, max_frames, format="rgb")]
     if not frames:
         from ..errors import HairlabError
 
         raise HairlabError(path, "background video has no frames")
-    return np.median(np.stack(frames), axis=0).astype(np.uint8)
+    return np.median(np.stack(frames), axis=0).astype(frames[0].dtype)
 
 
 def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray | None = None,
@@ -150,8 +156,10 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
     parts = []
     with VideoReader(path) as video:
         n = (stop if stop is not None else video.frame_count) - start
-        for i, img in tqdm(video.frames(start, stop), total=n, desc=f"detect {camera}", unit="frame",
-                           disable=not progress, leave=False):
+        for i, img in tqdm(video.frames(start, stop, format="rgb"), total=n, desc=f"detect {camera}",
+                           unit="frame", disable=not progress, leave=False):
+            if background is not None and background.dtype != img.dtype:  # 16-bit or float footage: 8-bit levels
+                background = background.astype(img.dtype)
             r = _detect_regions(img, background, options, True, color_model)
             parts.append((i, r))
     if len(parts) < n:

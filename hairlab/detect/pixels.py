@@ -62,7 +62,8 @@ def _crop_to_hair(rgb, background, options, coarse: bool = False):
 
 
 def _check_frame(rgb, background):
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ValueError(f"rgb: expected an (H, W, 3) uint8 image, got {rgb.shape} {rgb.dtype}")
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype not in (np.uint8, np.float32):
+        raise ValueError(f"rgb: expected an (H, W, 3) uint8 (or float32, 8-bit levels) image, got {rgb.shape} "
+                         f"{rgb.dtype}")
     if background is not None and background.shape != rgb.shape:
         raise ValueError(f"background: shape {background.shape} differs from the frame's {rgb.shape}")

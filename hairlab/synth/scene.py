@@ -49,6 +49,11 @@ class SynthOptions:
         Sensor noise standard deviation (8-bit levels).
     supersample : int
         Samples per pixel along each axis when rasterising.
+    fisheye : bool
+        The rig's lenses follow OpenCV's fisheye model (``cv2.fisheye``) instead of the pinhole one.
+    format : {"mp4", "png", "png16"}
+        Footage as H.264 videos, or as numbered image sequences (8- or 16-bit PNG:
+        ``videos/<cam>/<cam>_%05d.png``, the 16-bit ones from the exposure before 8-bit rounding).
     """
 
     frames: int = 60
@@ -68,8 +73,12 @@ class SynthOptions:
     noise: float = 2.0
     supersample: int = 4
     crf: int = 16
+    fisheye: bool = False
+    format: str = "mp4"
 
     def __post_init__(self):
+        if self.format not in ("mp4", "png", "png16"):
+            raise ValueError(f"format must be mp4, png or png16, got {self.format!r}")
         for name in ("frames", "cameras", "strands", "stripes", "supersample"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -103,8 +112,9 @@ class SynthCapture:
 # ---------------------------------------------------------------------------
 # scene
 # ---------------------------------------------------------------------------
-def make_cameras(n: int, size: tuple[int, int], rng: np.random.Generator) -> CameraGroup:
-    """`n` cameras on a circle around the head, with realistic intrinsics and distortion."""
+def make_cameras(n: int, size: tuple[int, int], rng: np.random.Generator, *, fisheye: bool = False) -> CameraGroup:
+    """`n` cameras on a circle around the head, with realistic intrinsics and distortion (`fisheye`: fisheye
+    lenses)."""
     w, h = size
     cams = []
     target = HEAD_CENTER + np.array([0.0, 0.0, -0.13])  # the hair hangs below the head centre
@@ -119,7 +129,10 @@ def make_cameras(n: int, size: tuple[int, int], rng: np.random.Generator) -> Cam
                       [0, 0, 1]])
         dist = np.array([rng.uniform(-0.14, -0.05), rng.uniform(0.0, 0.08), rng.uniform(-5e-4, 5e-4),
                          rng.uniform(-5e-4, 5e-4), 0.0])
-        cams.append(Camera(f"cam{i}", (w, h), K, dist, rvec, tvec))
+        if fisheye:  # near-equidistant lenses from their own generator, so the rig and the scene stay the same
+            lens = np.random.default_rng([i, 18])
+            dist = np.array([lens.uniform(-0.05, 0.05), lens.uniform(-0.02, 0.02), lens.uniform(-0.005, 0.005), 0.0])
+        cams.append(Camera(f"cam{i}", (w, h), K, dist, rvec, tvec, model="fisheye" if fisheye else "pinhole"))
     return CameraGroup(cams, {"source": "hairlab.synth (ground truth)"})
 
 

@@ -21,7 +21,6 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 WORKER = r"""
 import json, sys
@@ -100,17 +99,13 @@ def main() -> None:
     from hairlab.config import HairConfig, StrandsConfig
     from hairlab.export import write_alembic, write_gltf, write_usd
     from hairlab.strands import build_cards, build_strands, head_center
-    from hairlab.synth import SynthOptions, simulate
+    from hairlab.synth import SynthOptions, simulate, truth_points3d
 
     fps = 30.0
     cap = simulate(SynthOptions(frames=args.frames, size=(320, 180), cameras=2, seed=2))
-    P = cap.stripe_points
-    F, S, J, _ = P.shape
-    pts = pd.DataFrame({
-        "frame": np.repeat(np.arange(F), S * J), "strand": np.tile(np.repeat(cap.strand_names, J), F),
-        "stripe": np.tile(np.arange(J), F * S), "x": P[..., 0].ravel(), "y": P[..., 1].ravel(),
-        "z": P[..., 2].ravel(), "reprojection_error": 0.3, "n_cameras": 3, "status": "measured", "cameras": "a,b",
-    })
+    F, S, J, _ = cap.stripe_points.shape
+    # the truth as if triangulated: every stripe measured
+    pts = truth_points3d(cap).assign(reprojection_error=0.3, n_cameras=3, status="measured", cameras="a,b")
     hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripes_per_strand=J,
                       stripe_spacing=0.04)
     strands, _, roots = build_strands(pts, hair=hair, options=StrandsConfig(nodes=16, densify=1, layers=1),

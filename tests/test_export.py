@@ -5,19 +5,15 @@ import pytest
 from hairlab.config import HairConfig, StrandsConfig
 from hairlab.export import gltf_skinned_positions, read_usd_summary, write_gltf, write_strands_csv, write_usd
 from hairlab.strands import build_cards, build_strands, head_center
-from hairlab.synth import SynthOptions, simulate
+from hairlab.synth import SynthOptions, simulate, truth_points3d
 
 
 @pytest.fixture(scope="module")
 def model():
     cap = simulate(SynthOptions(frames=8, size=(320, 180), cameras=2, seed=2))
-    P = cap.stripe_points
-    F, S, J, _ = P.shape
-    pts = pd.DataFrame({
-        "frame": np.repeat(np.arange(F), S * J), "strand": np.tile(np.repeat(cap.strand_names, J), F),
-        "stripe": np.tile(np.arange(J), F * S), "x": P[..., 0].ravel(), "y": P[..., 1].ravel(),
-        "z": P[..., 2].ravel(), "reprojection_error": 0.3, "n_cameras": 3, "status": "measured", "cameras": "a,b",
-    })
+    J = cap.stripe_points.shape[2]
+    # the truth as if triangulated: every stripe measured
+    pts = truth_points3d(cap).assign(reprojection_error=0.3, n_cameras=3, status="measured", cameras="a,b")
     hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripes_per_strand=J)
     options = StrandsConfig(root_offset=0.03, nodes=12, densify=2, layers=1, card_width=0.02, card_taper=0.5)
     strands, _, roots = build_strands(pts, hair=hair, options=options, return_parts=True)

@@ -1,14 +1,13 @@
 """Alembic grooms (hairlab.export.alembic), read back with the same binding (alembic3d)."""
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from hairlab.config import HairConfig, StrandsConfig
 from hairlab.export import read_alembic, write_alembic
 from hairlab.export.alembic import guide_weights
 from hairlab.strands import build_strands, head_center
-from hairlab.synth import SynthOptions, simulate
+from hairlab.synth import SynthOptions, simulate, truth_points3d
 
 NODES = 12
 
@@ -16,13 +15,9 @@ NODES = 12
 @pytest.fixture(scope="module")
 def model():
     cap = simulate(SynthOptions(frames=6, size=(320, 180), cameras=2, seed=4))
-    P = cap.stripe_points
-    F, S, J, _ = P.shape
-    pts = pd.DataFrame({
-        "frame": np.repeat(np.arange(F), S * J), "strand": np.tile(np.repeat(cap.strand_names, J), F),
-        "stripe": np.tile(np.arange(J), F * S), "x": P[..., 0].ravel(), "y": P[..., 1].ravel(),
-        "z": P[..., 2].ravel(), "reprojection_error": 0.3, "n_cameras": 3, "status": "measured", "cameras": "a,b",
-    })
+    J = cap.stripe_points.shape[2]
+    # the truth as if triangulated: every stripe measured
+    pts = truth_points3d(cap).assign(reprojection_error=0.3, n_cameras=3, status="measured", cameras="a,b")
     hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripes_per_strand=J,
                       stripe_spacing=0.04)
     options = StrandsConfig(root_offset=0.03, nodes=NODES, densify=2, layers=1)

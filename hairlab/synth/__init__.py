@@ -33,11 +33,11 @@ Example
 from __future__ import annotations
 
 from .board import board_poses, render_board_view, synthesize_board_sequence
-from .capture import synthesize
+from .capture import synthesize, truth_points3d
 from .render import render_background, render_frame
 from .scene import HEAD_CENTER, HEAD_RADIUS, SynthCapture, SynthOptions, make_cameras
 from .simulate import simulate
 
 __all__ = ["SynthOptions", "SynthCapture", "simulate", "make_cameras", "render_frame", "render_background",
            "synthesize", "board_poses", "render_board_view", "synthesize_board_sequence", "HEAD_CENTER",
-           "HEAD_RADIUS"]
+           "HEAD_RADIUS", "truth_points3d"]

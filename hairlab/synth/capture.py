@@ -22,7 +22,14 @@ from .simulate import simulate
 # ---------------------------------------------------------------------------
 # writing a session
 # ---------------------------------------------------------------------------
-def _truth3d(capture: SynthCapture) -> pd.DataFrame:
+def truth_points3d(capture: SynthCapture) -> pd.DataFrame:
+    """The true stripe centres of `capture` as a table (``truth/points3d.parquet``).
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`~hairlab.tables.TRUTH3D` rows, frame by frame, strand by strand, root to tip.
+    """
     pts = capture.stripe_points  # (F, S, J, 3)
     F, S, J, _ = pts.shape
     f, s, j = np.meshgrid(np.arange(F), np.arange(S), np.arange(J), indexing="ij")
@@ -106,7 +113,7 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
 
     cams.dump(session / "calibration.toml")
     cams.dump(truth / "calibration.toml")
-    write_parquet(_truth3d(capture), truth / "points3d.parquet")
+    write_parquet(truth_points3d(capture), truth / "points3d.parquet")
     write_parquet(truth2d, truth / "points2d.parquet")
     write_parquet(pd.DataFrame(capture.head, columns=["x", "y", "z", "yaw"]).rename_axis("frame").reset_index(),
                   truth / "head.parquet")

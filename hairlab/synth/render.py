@@ -73,9 +73,20 @@ def _shoelace(poly: np.ndarray) -> np.ndarray:
     return 0.5 * np.abs(np.sum(x * np.roll(y, -1, -1) - np.roll(x, -1, -1) * y, axis=-1))
 
 
-def render_frame(capture: SynthCapture, camera_index: int, frame: int, *, depth: int = 8
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def render_frame(capture: SynthCapture, camera_index: int, frame: int, *, time: float | None = None,
+                 depth: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Render one camera's view of one frame.
+
+    Parameters
+    ----------
+    capture : SynthCapture
+    camera_index : int
+    frame : int
+        The frame's number (it keys the sensor noise).
+    time : float, optional
+        The instant the camera sees, in frames of the simulation (default `frame`); a camera that
+        is not in sync sees its frame `frame` at another instant.
+    depth : {8, 16}
 
     Returns
     -------
@@ -84,13 +95,27 @@ def render_frame(capture: SynthCapture, camera_index: int, frame: int, *, depth:
     visible : (S, J) float
         Visible share of each stripe's band area (0..1), occlusion and frame edges included.
     """
+    t = frame if time is None else time
+    base, visible = draw_scene(capture, camera_index, capture.nodes_at(t), capture.head_at(t)[:3])
+    return _expose(base, capture, camera_index, frame, depth=depth), visible
+
+
+def draw_scene(capture: SynthCapture, camera_index: int, nodes: np.ndarray, head_c: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Rasterise the strands `nodes` (S, P, 3) and the head centred at `head_c` (3,) into one camera's view.
+
+    Returns
+    -------
+    base : (H, W, 3) float32
+        Scene radiance in 8-bit levels, before the camera's response (:func:`_expose`).
+    visible : (S, J) float
+        Visible share of each stripe's band area (0..1).
+    """
     o = capture.options
     cam = capture.cameras.cameras[camera_index]
     W, H = cam.size
     k = o.supersample
-    nodes = capture.nodes[frame]
     S, P, _ = nodes.shape
-    head_c = capture.head[frame, :3]
     quads, dist, mid = _piece_geometry(cam, nodes, o.width, capture.band_nodes)
     behind = _behind_head(cam, mid, head_c)
     outline = _head_outline(cam, head_c)
@@ -160,7 +185,7 @@ def render_frame(capture: SynthCapture, camera_index: int, frame: int, *, depth:
             got = counts[seg_id[:, sel]].sum(axis=1)
             visible[:, j] = np.clip(got / np.maximum(full, 1e-9), 0, 1)
 
-    return _expose(base, capture, camera_index, frame, depth=depth), visible
+    return base, visible
 
 
 def _expose(base: np.ndarray, capture: SynthCapture, camera_index: int, noise_key: int, *, depth: int = 8

@@ -108,6 +108,32 @@ class SynthCapture:
         """(F, S, J, 3) true stripe centres."""
         return self.nodes[:, :, self.stripe_nodes]
 
+    def nodes_at(self, time: float) -> np.ndarray:
+        """(S, P, 3) simulation nodes at `time`, in frames (a float; whole numbers give ``nodes[time]``).
+
+        Between frames the nodes follow a Catmull-Rom cubic through the neighbouring frames: a
+        linear blend of recorded positions, so a dyed band's centre stays the midpoint of its ends.
+        Times outside the recorded frames are clamped to the first or last frame.
+        """
+        return _catmull_rom(self.nodes, time)
+
+    def head_at(self, time: float) -> np.ndarray:
+        """(4,) head centre x, y, z and yaw at `time` (frames), as :meth:`nodes_at` interpolates."""
+        return _catmull_rom(self.head, time)
+
+
+def _catmull_rom(samples: np.ndarray, time: float) -> np.ndarray:
+    """`samples` (F, ...) at fractional index `time`: a Catmull-Rom cubic, exact at whole indices."""
+    F = len(samples)
+    t = float(np.clip(time, 0, F - 1))
+    i = min(int(np.floor(t)), F - 1)
+    u = t - i
+    if u == 0.0:
+        return samples[i].copy()
+    p0, p1, p2, p3 = (samples[min(max(k, 0), F - 1)] for k in (i - 1, i, i + 1, i + 2))
+    u2, u3 = u * u, u * u * u
+    return 0.5 * ((2 * p1) + (-p0 + p2) * u + (2 * p0 - 5 * p1 + 4 * p2 - p3) * u2 + (-p0 + 3 * p1 - 3 * p2 + p3) * u3)
+
 
 # ---------------------------------------------------------------------------
 # scene

@@ -79,12 +79,12 @@ def test_marks_show_on_their_own_dye_and_say_who_put_them_there():
                       "confidence": [1.0, 0.9, 0.0, 0.1]})
     face, border = point_colors(f, colors)
     np.testing.assert_allclose(face[0], DYE_COLORS["red"])
-    assert face[2, 3] == 0 and face[[0, 1, 3], 3].min() == 1  # predicted: hollow, ringed in its dye
-    np.testing.assert_allclose(border[2], DYE_COLORS["blue"])
+    assert face[:, 3].min() == 1  # every point filled with its dye; a predicted one is a cross (point_symbols)
     np.testing.assert_allclose(border[3], (1.0, 0.55, 0.0, 1.0))  # low confidence: an orange ring
-    for i in (0, 1):  # a dark outline, unlike any dye and the white backdrop
+    for i in (0, 1, 2):  # a dark outline, unlike any dye and the white backdrop
         assert border[i, :3].max() < 0.1 and np.abs(border[i] - face[i])[:3].max() > 0.75
-    assert point_symbols(f).tolist() == ["diamond", "disc", "disc", "disc"]  # the user's: a diamond
+    # the user's: a diamond; no detection: a cross, told apart by its shape on any dye
+    assert point_symbols(f).tolist() == ["diamond", "disc", "cross", "disc"]
 
 
 def test_colour_by_strand_is_the_3d_views_palette_and_keeps_the_marks():
@@ -102,13 +102,12 @@ def test_colour_by_strand_is_the_3d_views_palette_and_keeps_the_marks():
     rgb = strand_rgb(list(colors), list(colors))
     assert np.abs(rgb[1:] - rgb[:-1]).max(axis=1).min() > 0.3
     assert (face[0] == face[5]).all() and np.abs(face[0] - face[1]).max() > 0.3
-    # the marks as by dye: dark outline, hollow predicted ringed in its colour, orange low confidence, diamonds
-    assert face[2, 3] == 0 and face[[0, 1, 3, 4, 5], 3].min() == 1
-    np.testing.assert_allclose(border[2, :3], want[2])
+    # the marks as by dye: dark outline, orange low confidence, a cross where predicted, diamonds
+    assert face[:, 3].min() == 1
     np.testing.assert_allclose(border[3], (1.0, 0.55, 0.0, 1.0))
-    for i in (0, 1, 4, 5):
+    for i in (0, 1, 2, 4, 5):
         assert border[i, :3].max() < 0.1
-    assert point_symbols(f).tolist() == ["disc", "disc", "disc", "disc", "diamond", "diamond"]
+    assert point_symbols(f).tolist() == ["disc", "disc", "cross", "disc", "diamond", "diamond"]
     by_dye = point_colors(f, colors)
     np.testing.assert_allclose(by_dye[0][0], DYE_COLORS["red"])
     with pytest.raises(ValueError, match="color_by"):

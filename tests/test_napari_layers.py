@@ -32,12 +32,12 @@ def test_key_c_colours_points_and_trajectories_by_strand_and_back(make_napari_vi
     feats = pts.features
     face, border = np.array(pts.face_color), np.array(pts.border_color)
     want = strand_rgb(feats.strand.astype(str), strands)
-    full = face[:, 3] == 1
-    np.testing.assert_allclose(face[full, :3], want[full], atol=1e-6)
-    hollow = (feats.status == "predicted").to_numpy()
-    assert (face[hollow, 3] == 0).all() and (~full == hollow).all()
-    np.testing.assert_allclose(border[hollow, :3], want[hollow], atol=1e-6)  # hollow, ringed in its strand
-    np.testing.assert_array_equal(border[~hollow], dye_border[~hollow])  # dark outline, orange rings kept
+    assert (face[:, 3] == 1).all()
+    np.testing.assert_allclose(face[:, :3], want, atol=1e-6)
+    np.testing.assert_array_equal(border, dye_border)  # dark outline, orange rings kept
+    predicted = (feats.status == "predicted").to_numpy()
+    symbols = np.array([str(getattr(s, "value", s)) for s in np.atleast_1d(pts.symbol)])
+    assert predicted.any() and (symbols[predicted] == "cross").all()  # told apart by its shape
     assert tracks.color_by == "strand_level"
     # each trajectory's vertices in its strand's colour
     tcol = np.asarray(tracks.track_colors)

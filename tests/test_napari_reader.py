@@ -51,8 +51,9 @@ def test_session_opens_as_one_mosaic_of_lazy_cameras(make_napari_viewer, ran_cap
     viewer.screenshot(canvas_only=True)  # a multiscale layer reads its data when the view is drawn
     grew = [len(src._cache) - n for src, n in zip(full.sources, decoded)]
     assert grew[cams.index("cam5")] >= 1 and sum(grew) <= 2  # cam5 (and a neighbour the view touches)
-    hollow = points.features.status.to_numpy() == "predicted"
-    assert (points.face_color[hollow, 3] == 0).all() and (points.face_color[~hollow, 3] > 0).all()
+    predicted = points.features.status.to_numpy() == "predicted"
+    symbols = np.array([str(getattr(s, "value", s)) for s in np.atleast_1d(points.symbol)])
+    assert (symbols[predicted] == "cross").all() and (symbols[~predicted] != "cross").all()
     shot = viewer.screenshot(str(tmp_path / "viewer.png"), canvas_only=True)
     assert shot.std() > 10  # the videos are drawn
 

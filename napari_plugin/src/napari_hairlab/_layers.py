@@ -26,8 +26,12 @@ __all__ = ["layers_of", "layout_of", "camera_at", "world_point", "refresh_names"
 #: per viewer: what the names' priorities depend on (selection, hover, recent edits, proposals)
 UI: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
-_TEXT = {"string": "{label}", "size": 9, "color": (0.05, 0.05, 0.05, 1.0), "anchor": "upper_left",
+_TEXT = {"string": "{label}", "size": 9, "color": (1.0, 1.0, 1.0, 1.0), "anchor": "upper_left",
          "translation": (0, -3, 5)}
+#: white names over a dark halo (the same texts, shifted by a pixel each way, drawn below them), so that
+#: a name reads on the white backdrop and on dark hair alike
+_HALO = {**_TEXT, "color": (0.0, 0.0, 0.0, 1.0)}
+_HALO_SHIFTS = np.array([(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0), (0.0, 1.4), (0.0, -1.4)])
 #: a name's box on screen (px): about six characters of the text above
 TEXT_BOX = (54.0, 13.0)
 
@@ -83,7 +87,7 @@ def _set_points(layer, data, kwargs) -> None:
 def _add(viewer, data, kwargs, kind: str):
     # above the cameras and their stripes, below the marks the widgets add
     layer = viewer.add_points(data, **kwargs) if kind != "tracks" else viewer.add_tracks(data, **kwargs)
-    order = ["video", "stripes", "tracks", "names", "points", "proposals", "labels", "selection"]
+    order = ["video", "stripes", "tracks", "names", "points", "proposals", "halo", "labels", "selection"]
     want = sorted(range(len(viewer.layers)), key=lambda i: order.index(viewer.layers[i].metadata.get("kind"))
                   if viewer.layers[i].metadata.get("kind") in order else len(order))
     if want != list(range(len(viewer.layers))):
@@ -216,6 +220,11 @@ def ensure_marks(viewer) -> None:
         if kind not in have:
             _add(viewer, np.empty((0, 3)), {"name": kind, "face_color": "transparent", "border_width": 0.22,
                                             **style, "metadata": meta(root, kind, lay)}, kind)
+    if "halo" not in have:
+        _add(viewer, np.empty((0, 3)), {"name": "names (halo)", "size": 1, "face_color": "transparent",
+                                        "border_width": 0, "text": _HALO,
+                                        "features": pd.DataFrame({"label": pd.Series(dtype=str)}),
+                                        "metadata": meta(root, "halo", lay)}, "halo")
     if "labels" not in have:
         _add(viewer, np.empty((0, 3)), {"name": "names (text)", "size": 1, "face_color": "transparent",
                                         "border_width": 0, "text": _TEXT,
@@ -325,8 +334,17 @@ def update_text(viewer) -> None:
         return
     data = np.c_[np.full(len(shown), float(frame)), shown.row.to_numpy(float), shown.col.to_numpy(float)]
     labels = [f"{s}:{j}{x}" for s, j, x in zip(shown.strand, shown.stripe, shown.suffix)]
+    _set_texts(layer, data.reshape(-1, 3), labels)
+    halo = have.get("halo")
+    if halo is not None:  # one screen pixel each way, whatever the zoom
+        shifts = _HALO_SHIFTS / zoom
+        around = (data[None, :, :] + np.c_[np.zeros(len(shifts)), shifts][:, None, :]).reshape(-1, 3)
+        _set_texts(halo, around, labels * len(shifts))
+
+
+def _set_texts(layer, data: np.ndarray, labels: list[str]) -> None:
     with layer.events.blocker_all():
-        layer.data = data.reshape(-1, 3)
+        layer.data = data
         layer.features = pd.DataFrame({"label": pd.Series(labels, dtype=str)})
     layer.text.refresh(layer.features)
     layer.refresh()

@@ -499,7 +499,7 @@ class View3DWidget(QWidget):
         return cmd
 
 
-_SWATCH = {"tracked": "●", "yours": "◆", "low": "●", "predicted": "○", "proposed": "○", "selected": "◎"}
+_SWATCH = {"tracked": "●", "yours": "◆", "low": "●", "predicted": "✚", "proposed": "○", "selected": "◎"}
 _SWATCH_COLOR = {"tracked": "#d22", "yours": "#2a4", "low": "#f80", "predicted": "#36f", "proposed": "#f0f",
                  "selected": "#fc0"}
 
@@ -517,7 +517,7 @@ class HelpWidget(QWidget):
 
         rows = "".join(f"<tr><td><b>{keys_of(a)}</b></td><td>{what}</td></tr>" for a, (_, what) in KEYS.items())
         marks = "".join(f"<tr><td><span style='color:{_SWATCH_COLOR[k]}; font-size:16px'>{_SWATCH[k]}</span></td>"
-                        f"<td>{what} ({ring} ring)</td></tr>" for k, (what, _, ring) in MARKS.items())
+                        f"<td>{what} ({symbol}, {ring})</td></tr>" for k, (what, symbol, ring) in MARKS.items())
         text = QLabel(f"<p>Keys work with the cursor over the canvas; rebind them in Preferences &gt; Shortcuts "
                       f"(napari-hairlab).</p><table>{rows}</table><p>Drag a point to move it; Shift+drag places it "
                       f"exactly. Arrows also step frames.</p><p><b>Marks</b> (the fill is the dye)</p>"

@@ -207,12 +207,12 @@ def tracks_layer_to_tracks(data: np.ndarray, features: pd.DataFrame, layout: Lay
 LOW_CONFIDENCE = 0.5
 _OUTLINE = (0.05, 0.05, 0.05, 1.0)   # dark: shows on the white backdrop and on every dye
 _LOW = (1.0, 0.55, 0.0, 1.0)
-#: the marks, for the legend: (what, symbol, ring)
+#: the marks, for the legend: (what, symbol, outline)
 MARKS = {
-    "tracked": ("a detection tracked to this point", "disc", "dark"),
-    "yours": ("your name or correction", "diamond", "dark"),
-    "low": ("tracked, but not sure (low confidence)", "disc", "orange"),
-    "predicted": ("no detection: where the 3D point projects", "ring", "the dye"),
+    "tracked": ("a detection tracked to this point", "disc", "dark outline"),
+    "yours": ("your name or correction", "diamond", "dark outline"),
+    "low": ("tracked, but not sure (low confidence)", "disc", "orange outline"),
+    "predicted": ("no detection: where the 3D point projects", "cross", "dark outline"),
     "proposed": ("proposed name: Enter accepts", "ring", "magenta"),
     "selected": ("selected", "ring", "yellow"),
 }
@@ -221,8 +221,9 @@ MARKS = {
 def point_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]], *,
                  color_by: str = "dye") -> tuple[np.ndarray, np.ndarray]:
     """(face, border) RGBA per tracked point: the dye (or, `color_by` "strand", the strand's colour,
-    :func:`strand_face_colors`) inside a dark outline (visible on the backdrop and on its own dye);
-    hollow in that colour where only predicted; an orange ring where confidence is low."""
+    :func:`strand_face_colors`) inside a dark outline (visible on the backdrop and on its own dye); an
+    orange ring where confidence is low. A predicted point keeps both: :func:`point_symbols` tells it
+    apart by its shape (a cross), which shows on any dye, where a hollow ring vanished on its own."""
     if color_by not in COLOR_BY:
         raise ValueError(f"color_by: expected one of {', '.join(COLOR_BY)}, got {color_by!r}")
     face = face_colors(features, stripe_colors) if color_by == "dye" else strand_face_colors(features, stripe_colors)
@@ -230,19 +231,19 @@ def point_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]], *,
     if not len(features):
         return face, border
     status = features.status.to_numpy()
-    hollow = status == "predicted"  # no detection there, only where the 3D point projects
-    border[hollow] = face[hollow]
-    face[hollow, 3] = 0.0
     low = (status == "tracked") & (features.confidence.to_numpy(float) < LOW_CONFIDENCE)
     border[low] = _LOW
     return face, border
 
 
 def point_symbols(features: pd.DataFrame) -> np.ndarray:
-    """(N,) symbol per point: a diamond where the user put it (labelled, corrected), else a disc."""
+    """(N,) symbol per point: a diamond where the user put it (labelled, corrected), a cross where no
+    detection was found (predicted: where the 3D point projects), else a disc."""
     if "status" not in features:
         return np.full(len(features), "diamond", dtype=object)
-    return np.where(np.isin(features.status.to_numpy(), ["corrected", "labelled"]), "diamond", "disc").astype(object)
+    status = features.status.to_numpy()
+    return np.select([np.isin(status, ["corrected", "labelled"]), status == "predicted"], ["diamond", "cross"],
+                     "disc").astype(object)
 
 
 def face_colors(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> np.ndarray:

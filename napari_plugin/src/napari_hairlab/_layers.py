@@ -31,7 +31,7 @@ _TEXT = {"string": "{label}", "size": 9, "color": (1.0, 1.0, 1.0, 1.0), "anchor"
 #: white names over a dark halo (the same texts, shifted by a pixel each way, drawn below them), so that
 #: a name reads on the white backdrop and on dark hair alike
 _HALO = {**_TEXT, "color": (0.0, 0.0, 0.0, 1.0)}
-_HALO_SHIFTS = np.array([(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0), (0.0, 1.4), (0.0, -1.4)])
+_HALO_SHIFTS = np.array([(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)])
 #: a name's box on screen (px): about six characters of the text above
 TEXT_BOX = (54.0, 13.0)
 

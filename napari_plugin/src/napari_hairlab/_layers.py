@@ -15,7 +15,16 @@ import weakref
 import numpy as np
 import pandas as pd
 
-from ._reader import meta, names_kwargs, names_layer, points_kwargs, points_layer, tracks_kwargs, tracks_layer
+from ._reader import (
+    STRIPE_CONTOUR,
+    meta,
+    names_kwargs,
+    names_layer,
+    points_kwargs,
+    points_layer,
+    tracks_kwargs,
+    tracks_layer,
+)
 from .convert import LOW_CONFIDENCE, Layout, labels_to_points, thin_labels, tracks_to_points, tracks_to_tracks_layer
 
 __all__ = ["layers_of", "layout_of", "camera_at", "world_point", "refresh_names", "refresh_tracks",
@@ -237,6 +246,10 @@ def ensure_marks(viewer) -> None:
                                        "anchor": "lower_left"},
                               "features": pd.DataFrame({"camera": pd.Series(list(lay.cameras), dtype=str)}),
                               "metadata": meta(root, "camera_names", lay)}, "camera_names")
+    stripes = have.get("stripes")
+    if stripes is not None and not stripes.metadata.get("outlined"):  # once: a user may set their own later
+        stripes.contour = STRIPE_CONTOUR
+        stripes.metadata["outlined"] = True
     if active is not None:  # adding a layer makes it the active one: keep the user's
         viewer.layers.selection.active = active
 

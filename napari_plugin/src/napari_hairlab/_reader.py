@@ -43,8 +43,11 @@ from .convert import (
 )
 
 #: Labels colours of the dye codes 1, 2, 3
-LABEL_COLORS = {0: (0, 0, 0, 0), 1: (1.0, 0.2, 0.2, 1.0), 2: (0.2, 1.0, 0.3, 1.0), 3: (0.3, 0.5, 1.0, 1.0),
+#: the detected stripes are outlined (``contour``) in pale tints of their dyes: a fill in the dye itself
+#: vanished on the stripe it covers, an outline in a tint shows on it and still says which dye was found
+LABEL_COLORS = {0: (0, 0, 0, 0), 1: (1.0, 0.72, 0.72, 1.0), 2: (0.72, 1.0, 0.72, 1.0), 3: (0.72, 0.84, 1.0, 1.0),
                 None: (0, 0, 0, 0)}
+STRIPE_CONTOUR = 2
 POINT_SIZE = 9
 NAME_SIZE = 13
 #: grey between the cameras: tells them apart from the white backdrop
@@ -168,7 +171,7 @@ def read_session(path):
     regions = mosaic_levels(stripes, layout.offsets, layout.shape)
     layers = [(image, {"name": "cameras", "rgb": True, "multiscale": True, "contrast_limits": (0, 255),
                        "metadata": meta(s.root, "video", layout)}, "image"),
-              (regions, {"name": "stripes", "multiscale": True, "opacity": 0.45, "colormap": LABEL_COLORS,
+              (regions, {"name": "stripes", "multiscale": True, "opacity": 0.9, "colormap": LABEL_COLORS,
                          "metadata": meta(s.root, "stripes", layout)}, "labels")]
     if st.tracks is not None:
         tdata, tfeats = tracks_to_tracks_layer(st.tracks, layout, st.points)

@@ -101,14 +101,15 @@ def test_a_new_session_is_named_the_fast_way_then_tracked(make_napari_viewer, fr
     # track, triangulate, review: saves the names first, detects again with the colours they give
     for s in pipe.checks:
         pipe.checks[s].setChecked(s in ("track", "triangulate", "review"))
-    with T.StallMeter() as m:
-        pipe.run()
-        m.run(lambda: pipe.worker is None, 300)
-        T.wait_until(lambda: False, 0.2)
+    before = {kind: id(layer) for kind, layer in layers_of(viewer).items()}
+    pipe.run()
+    T.wait_until(lambda: pipe.worker is None, 300)
+    T.wait_until(lambda: False, 0.2)
     assert st.saved and (root / "output" / "color_models.json").exists() and len(st.review)
     assert {"points", "tracks"} <= set(layers_of(viewer))
     assert set(layers_of(viewer)["points"].features.camera) >= {"cam0", "cam1", "cam3"}  # named everywhere
-    assert m.worst < 2.0  # the end of a Run updates layers in place (the benchmark holds the real figure)
+    # the end of a Run updates the layers in place, never rebuilds them (benchmarks/napari_ux.py times it)
+    assert all(id(layers_of(viewer)[kind]) == i for kind, i in before.items())
 
 
 def test_every_edit_undoes_with_the_keys(make_napari_viewer, tracked, tmp_path):

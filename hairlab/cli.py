@@ -127,15 +127,40 @@ def _size(value: str) -> tuple[int, int]:
 @click.option("--fisheye", is_flag=True, help="Fisheye lenses (OpenCV's cv2.fisheye model) instead of pinhole ones.")
 @click.option("--format", "footage", type=click.Choice(["mp4", "png", "png16"]), default="mp4", show_default=True,
               help="Footage: H.264 videos, or numbered 8- or 16-bit PNG sequences (videos/CAM/CAM_%05d.png).")
+@click.option("--studio", is_flag=True,
+              help="Studio-like footage: every effect below on, each strength drawn from the seed.")
+@click.option("--studio-strength", default=1.0, show_default=True, help="Scales the --studio effects (0..1.5).")
+@click.option("--shutter", type=float, default=None, help="Shutter time as a share of the frame (0..1): motion blur.")
+@click.option("--specular", type=float, default=None, help="Highlights along the strands (0..2).")
+@click.option("--fibre", type=float, default=None, help="Fibre texture on the strands (0..1).")
+@click.option("--band-jitter", type=float, default=None,
+              help="Hand-dyed bands: up to this much shorter and shifted (metres).")
+@click.option("--body/--no-body", default=None, help="Neck and shoulders in clothing under the hair.")
+@click.option("--backdrop", type=float, default=None, help="Backdrop shading and wrinkles (0..1).")
+@click.option("--shadow", type=float, default=None, help="The subject's shadow on the backdrop (0..1).")
+@click.option("--objects", type=int, default=None, help="At most this many dye-coloured objects per view.")
+@click.option("--crf", type=int, default=None, help="H.264 compression (constant rate factor; default 16).")
+@click.option("--noise", type=float, default=None, help="Sensor noise (8-bit levels; default 2).")
 @_command
-def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, force, fisheye, footage, progress):
-    """Write a synthetic capture: OUT/session (videos, calibration, labels) and OUT/truth."""
-    from .synth import SynthOptions, synthesize
+def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, force, fisheye, footage, studio,
+          studio_strength, progress, **effects):
+    """Write a synthetic capture: OUT/session (videos, calibration, labels) and OUT/truth.
 
+    --studio makes it look like a studio's footage (motion blur, highlights, fibres, hand-dyed
+    bands, clothing, a shaded backdrop with shadow and props, stronger compression); the
+    individual options override its strengths, or turn single effects on in a clean capture.
+    """
+    from .synth import SynthOptions, studio_options, synthesize
+
+    given = {k: v for k, v in effects.items() if v is not None}
+    common = dict(frames=frames, size=_size(size), cameras=cameras, wind=wind, head_motion=head_motion,
+                  fisheye=fisheye, format=footage,
+                  label_cameras=tuple(label_cameras.split(",")) if label_cameras else None)
     try:
-        opts = SynthOptions(frames=frames, size=_size(size), seed=seed, cameras=cameras, wind=wind,
-                            head_motion=head_motion, fisheye=fisheye, format=footage,
-                            label_cameras=tuple(label_cameras.split(",")) if label_cameras else None)
+        if studio:
+            opts = studio_options(seed=seed, strength=studio_strength, **common, **given)
+        else:
+            opts = SynthOptions(seed=seed, **common, **given)
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None
     try:

@@ -1,3 +1,5 @@
+import dataclasses
+
 import cv2
 import numpy as np
 import pandas as pd
@@ -102,3 +104,83 @@ def test_options_are_checked():
         SynthOptions(size=(63, 64))
     with pytest.raises(ValueError, match="frames"):
         SynthOptions(frames=0)
+
+
+# -- studio-like captures ------------------------------------------------------------------------
+def test_studio_options_validate_and_vary_with_the_seed():
+    from hairlab.synth import studio_options
+
+    with pytest.raises(ValueError, match="shutter"):
+        SynthOptions(shutter=1.5)
+    with pytest.raises(ValueError, match="band_jitter"):
+        SynthOptions(band_jitter=0.02)
+    with pytest.raises(ValueError, match="crf"):
+        SynthOptions(crf=60)
+    with pytest.raises(ValueError, match="strength"):
+        studio_options(strength=3)
+    a, b = studio_options(seed=1), studio_options(seed=2)
+    assert a.studio and b.studio and not SynthOptions().studio
+    assert a.shutter != b.shutter and a.specular != b.specular and a.crf > 16
+    weak = studio_options(seed=1, strength=0.5)
+    assert weak.shutter == pytest.approx(a.shutter / 2) and weak.backdrop < a.backdrop
+    assert studio_options(seed=1, shutter=0.0).shutter == 0.0  # a given field overrides the drawn one
+
+
+def test_hand_dyed_bands_truth_is_each_bands_centre():
+    cap = simulate(SynthOptions(frames=3, size=(960, 540), seed=5, band_jitter=0.004))
+    plain = simulate(SynthOptions(frames=3, size=(960, 540), seed=5))
+    np.testing.assert_array_equal(cap.nodes, plain.nodes)  # the same scene, dyed differently
+    shift = np.linalg.norm(cap.stripe_points - plain.stripe_points, axis=-1)
+    assert 0.0005 < shift.max() <= 0.002 + 1e-9  # centres moved by up to half the jitter
+    length = np.diff(cap.bands, axis=-1)[..., 0] * 0.01
+    assert 0.016 - 1e-9 <= length.min() and length.max() <= 0.02 and length.std() > 0.0007
+    spacing = np.linalg.norm(np.diff(cap.stripe_points, axis=2), axis=-1)
+    assert spacing.std() > 0.0008  # uneven spacing, not 4 cm everywhere
+    errs = _isolated_centroid_errors(cap, frames=(1,))
+    assert len(errs) > 80 and np.median(errs) < 0.15, np.median(errs)  # the rendered band is centred on the truth
+
+
+def test_studio_rendering_blur_backdrop_and_plate():
+    from hairlab.synth import render_background, studio_options
+    from hairlab.synth.render import _shutter_instants
+
+    o = studio_options(seed=3, frames=4, size=(480, 270), cameras=3, wind=2.0)
+    cap = simulate(o)
+    img, vis = render_frame(cap, 0, 2)
+    plate = render_background(cap, 0).astype(float)
+    assert img.shape == (270, 480, 3) and vis.shape == (13, 6) and 0 < vis.mean() <= 1
+
+    def shading(im):  # the backdrop's light and folds, without the sensor noise
+        return cv2.GaussianBlur(cv2.cvtColor(im.astype(np.float32), cv2.COLOR_RGB2GRAY), (0, 0), 3).std()
+
+    # a shaded backdrop, not a flat one; the plate holds no subject and no shadow
+    flat = render_background(simulate(SynthOptions(frames=2, size=(480, 270), cameras=3, seed=3)), 0)
+    assert shading(plate) > 1.8 * shading(flat)
+    assert np.abs(img.astype(float) - plate).mean(axis=2).max() > 60
+    # the shutter: several instants for fast hair, the same frame without it is sharper
+    assert len(_shutter_instants(cap, 0, 2)) >= 2
+    sharp = simulate(dataclasses.replace(o, shutter=0.0))
+    s_img, _ = render_frame(sharp, 0, 2)
+
+    def edges(im):
+        g = cv2.cvtColor(im, cv2.COLOR_RGB2GRAY).astype(float)
+        return np.abs(np.diff(g, axis=1)).mean()
+
+    assert edges(img) < 0.97 * edges(s_img)
+
+
+def test_studio_synth_cli(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    run = [sys.executable, "-m", "hairlab.cli", "-q", "synth"]
+    r = subprocess.run([*run, tmp_path / "c", "--frames", "3", "--size", "320x180", "--cameras", "2", "--studio",
+                        "--seed", "4", "--crf", "30"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((tmp_path / "c" / "truth" / "synth.json").read_text())
+    assert meta["crf"] == 30 and meta["body"] and meta["shutter"] > 0 and meta["band_jitter"] > 0
+    t3 = pd.read_parquet(tmp_path / "c" / "truth" / "points3d.parquet")
+    assert len(t3) == 3 * 13 * 6
+    r = subprocess.run([*run, tmp_path / "d", "--shutter", "2"], capture_output=True, text=True)
+    assert r.returncode == 2 and "shutter" in r.stderr

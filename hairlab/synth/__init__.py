@@ -5,7 +5,11 @@ gusty wind in a position-based dynamics simulation with head collision, and
 filmed by cameras on a circle against a white backdrop. The result is a
 complete hairlab session (H.264 videos, calibration, hairlab.toml, first-frame
 labels as a user would click them) plus the ground truth kept outside the
-session::
+session. :func:`studio_options` (``hairlab synth --studio``) turns on what a real
+studio records: motion blur over the shutter, highlights and fibres along the
+strands, hand-dyed bands of uneven length and spacing (the truth follows each
+band's real centre), neck and clothing, a shaded, wrinkled backdrop with the
+subject's shadow and props of dye-like colours, stronger compression::
 
     OUT/session/...                  what a user would have
     OUT/truth/points3d.parquet       frame, strand, stripe, x, y, z (stripe centres, metres)
@@ -35,9 +39,9 @@ from __future__ import annotations
 from .board import board_poses, render_board_view, synthesize_board_sequence
 from .capture import synthesize, truth_points3d
 from .render import render_background, render_frame
-from .scene import HEAD_CENTER, HEAD_RADIUS, SynthCapture, SynthOptions, make_cameras
+from .scene import HEAD_CENTER, HEAD_RADIUS, SynthCapture, SynthOptions, make_cameras, studio_options
 from .simulate import simulate
 
 __all__ = ["SynthOptions", "SynthCapture", "simulate", "make_cameras", "render_frame", "render_background",
            "synthesize", "board_poses", "render_board_view", "synthesize_board_sequence", "HEAD_CENTER",
-           "HEAD_RADIUS", "truth_points3d"]
+           "HEAD_RADIUS", "truth_points3d", "studio_options"]

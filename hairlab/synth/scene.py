@@ -54,6 +54,30 @@ class SynthOptions:
     format : {"mp4", "png", "png16"}
         Footage as H.264 videos, or as numbered image sequences (8- or 16-bit PNG:
         ``videos/<cam>/<cam>_%05d.png``, the 16-bit ones from the exposure before 8-bit rounding).
+    crf : int
+        H.264 constant rate factor (0-51; higher = stronger compression).
+
+    Studio-like effects (all off by default; :func:`studio_options` draws a set from the seed):
+
+    shutter : float
+        Exposure time as a share of the frame interval (0..1): sub-frame motion blur, centred on
+        the frame's instant (the truth's).
+    specular : float
+        Strength of the light's highlights along the strands, with round shading across them (0..2).
+    fibre : float
+        Strength of the fibre texture: streaks along the strands (0..1).
+    band_jitter : float
+        Bands dyed by hand (metres): each band is up to this much shorter than `band_length` and
+        shifted along its strand within the straight dyed section, so lengths and spacings vary;
+        the truth is each band's real centre.
+    body : bool
+        A neck and shoulders in clothing under the hair.
+    backdrop : float
+        Shading and wrinkles of the backdrop (0 = flat white, 1 = a cloth backdrop lit unevenly).
+    shadow : float
+        Darkness of the subject's shadow on the backdrop (0..1).
+    objects : int
+        At most this many objects of dye-like colours per view (some views get none).
     """
 
     frames: int = 60
@@ -75,6 +99,14 @@ class SynthOptions:
     crf: int = 16
     fisheye: bool = False
     format: str = "mp4"
+    shutter: float = 0.0
+    specular: float = 0.0
+    fibre: float = 0.0
+    band_jitter: float = 0.0
+    body: bool = False
+    backdrop: float = 0.0
+    shadow: float = 0.0
+    objects: int = 0
 
     def __post_init__(self):
         if self.format not in ("mp4", "png", "png16"):
@@ -87,6 +119,73 @@ class SynthOptions:
             raise ValueError(f"size must be even and at least 64x64, got {w}x{h}")
         if self.band_length >= self.spacing:
             raise ValueError("band_length must be shorter than spacing")
+        for name, hi in (("shutter", 1.0), ("specular", 2.0), ("fibre", 1.0), ("backdrop", 1.0), ("shadow", 1.0)):
+            v = getattr(self, name)
+            if not 0 <= v <= hi:
+                raise ValueError(f"{name} must be between 0 and {hi:g}, got {v}")
+        if not 0 <= self.band_jitter <= self.band_length / 2:
+            raise ValueError(f"band_jitter must be between 0 and band_length / 2 ({self.band_length / 2:g} m), "
+                             f"got {self.band_jitter}")
+        if self.objects < 0:
+            raise ValueError(f"objects must be at least 0, got {self.objects}")
+        if not 0 <= self.crf <= 51:
+            raise ValueError(f"crf must be between 0 and 51, got {self.crf}")
+
+    @property
+    def studio(self) -> bool:
+        """Whether any studio-like effect is on."""
+        return bool(self.shutter or self.specular or self.fibre or self.band_jitter or self.body or self.backdrop
+                    or self.shadow or self.objects)
+
+
+#: the studio-like effects of :class:`SynthOptions`
+STUDIO_FIELDS = ("shutter", "specular", "fibre", "band_jitter", "body", "backdrop", "shadow", "objects", "crf",
+                 "noise")
+
+
+def studio_options(*, seed: int = 0, strength: float = 1.0, **fields) -> SynthOptions:
+    """Options for a studio-like capture: every effect on, each strength drawn from `seed`.
+
+    Parameters
+    ----------
+    seed : int
+        The capture's seed; it also draws the strengths (so captures differ in their effects, not
+        only in their scenes).
+    strength : float
+        Scales every effect (0..1.5; 1 = a typical studio).
+    **fields
+        Other :class:`SynthOptions` fields; an effect given here overrides the drawn one.
+
+    Returns
+    -------
+    SynthOptions
+
+    Examples
+    --------
+    >>> o = studio_options(seed=3, frames=10)
+    >>> o.studio and 0 < o.shutter <= 1 and o.crf > 16
+    True
+    """
+    if not 0 <= strength <= 1.5:
+        raise ValueError(f"strength must be between 0 and 1.5, got {strength}")
+    r = np.random.default_rng([seed, 2023])
+    k = strength
+    preset = {
+        "shutter": min(1.0, k * r.uniform(0.3, 0.65)),
+        "specular": min(2.0, k * r.uniform(0.5, 1.1)),
+        "fibre": min(1.0, k * r.uniform(0.35, 0.8)),
+        "band_jitter": min(0.01, k * r.uniform(0.002, 0.004)),
+        "body": k > 0,
+        "backdrop": min(1.0, k * r.uniform(0.5, 1.0)),
+        "shadow": min(1.0, k * r.uniform(0.25, 0.55)),
+        "objects": int(round(k * r.integers(1, 4))),
+        "crf": int(round(16 + k * r.uniform(7, 12))),
+        "noise": 2.0 + k * r.uniform(0.3, 1.5),
+    }
+    preset.update(fields)
+    if "band_length" in preset:
+        preset["band_jitter"] = min(preset["band_jitter"], preset["band_length"] / 2)
+    return SynthOptions(seed=seed, **preset)
 
 
 @dataclass
@@ -102,11 +201,22 @@ class SynthCapture:
     head: np.ndarray  # (F, 4) head centre x, y, z and yaw (radians)
     cameras: CameraGroup
     appearance: dict = field(default_factory=dict)
+    band_span: np.ndarray | None = None  # (S, J, 2) dyed ends of each band, in node units (None: band_nodes)
+
+    @property
+    def bands(self) -> np.ndarray:
+        """(S, J, 2) first and last point of each dyed band along its strand, in node units (floats)."""
+        if self.band_span is not None:
+            return self.band_span
+        S, J = self.nodes.shape[1], len(self.stripe_nodes)
+        return np.broadcast_to(self.band_nodes[None].astype(float), (S, J, 2))
 
     @property
     def stripe_points(self) -> np.ndarray:
-        """(F, S, J, 3) true stripe centres."""
-        return self.nodes[:, :, self.stripe_nodes]
+        """(F, S, J, 3) true stripe centres: the middle of each dyed band."""
+        if self.band_span is None:
+            return self.nodes[:, :, self.stripe_nodes]
+        return along_strands(self.nodes, self.band_span.mean(axis=-1))
 
     def nodes_at(self, time: float) -> np.ndarray:
         """(S, P, 3) simulation nodes at `time`, in frames (a float; whole numbers give ``nodes[time]``).
@@ -120,6 +230,18 @@ class SynthCapture:
     def head_at(self, time: float) -> np.ndarray:
         """(4,) head centre x, y, z and yaw at `time` (frames), as :meth:`nodes_at` interpolates."""
         return _catmull_rom(self.head, time)
+
+
+def along_strands(nodes: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Points at node parameters `u` (S, N) along the strands `nodes` (..., S, P, 3), linearly between nodes.
+
+    Returns (..., S, N, 3).
+    """
+    P = nodes.shape[-2]
+    i = np.clip(np.floor(u).astype(int), 0, P - 2)
+    w = (u - i)[..., None]
+    s = np.arange(u.shape[0])[:, None]
+    return nodes[..., s, i, :] * (1 - w) + nodes[..., s, i + 1, :] * w
 
 
 def _catmull_rom(samples: np.ndarray, time: float) -> np.ndarray:

@@ -154,4 +154,18 @@ def simulate(options: SynthOptions) -> SynthCapture:
         "noise_seed": int(rng.integers(2**31)),
         "click_seed": int(rng.integers(2**31)),
     }
-    return SynthCapture(o, names, colors, out, stripe_nodes, band_nodes, head, cameras, appearance)
+    return SynthCapture(o, names, colors, out, stripe_nodes, band_nodes, head, cameras, appearance,
+                        band_span=_hand_dyed(band_nodes, S, o) if o.band_jitter > 0 else None)
+
+
+def _hand_dyed(band_nodes: np.ndarray, strands: int, o: SynthOptions) -> np.ndarray:
+    """(S, J, 2) dyed ends of bands dyed by hand: each up to `band_jitter` shorter than its straight
+    section and shifted within it, in node units (from their own generator: the scene stays the same)."""
+    r = np.random.default_rng([o.seed, 23, 1])
+    a = band_nodes[:, 0].astype(float)
+    section = (band_nodes[:, 1] - band_nodes[:, 0]).astype(float)
+    J = len(band_nodes)
+    length = section - r.uniform(0, o.band_jitter / NODE_SPACING, (strands, J))
+    slack = section - length
+    start = a + slack / 2 + r.uniform(-0.5, 0.5, (strands, J)) * slack
+    return np.stack([start, start + length], axis=-1)

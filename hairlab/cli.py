@@ -525,7 +525,12 @@ def evaluate(session, truth, within, progress):
         f"covered           {100 * r['covered']:.1f} %  (measured {100 * r['measured']:.1f} %)\n"
         f"within {within:g} mm     {100 * r['within']:.2f} %\n"
         f"error, all        median {r['median_mm']:.2f} mm, RMSE {r['rmse_mm']:.2f} mm\n"
-        f"error, measured   median {r['measured_median_mm']:.2f} mm, RMSE {r['measured_rmse_mm']:.2f} mm")
+        f"error, measured   median {r['measured_median_mm']:.2f} mm, RMSE {r['measured_rmse_mm']:.2f} mm\n"
+        f"95th percentile   {r['p95_mm']:.2f} mm\n"
+        f"jitter            95th percentile {r['jitter_p95_mm']:.2f} mm, max {r['jitter_max_mm']:.2f} mm"
+        "  (frame-to-frame second difference of the error)\n"
+        f"error over time   {' '.join(f'{v:.2f}' for v in r['tenths_mm'])} mm per tenth of the take; "
+        f"last / first {r['last_first']:.2f}")
 
 
 @main.command(context_settings=CONTEXT)

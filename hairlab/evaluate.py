@@ -15,7 +15,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["compare_points3d", "point_errors", "oracle_tracks", "compare_detections"]
+__all__ = ["compare_points3d", "point_errors", "jitter", "error_over_time", "compare_tracks2d", "oracle_tracks",
+           "compare_detections"]
 
 KEY = ["frame", "strand", "stripe"]
 
@@ -36,8 +37,11 @@ def compare_points3d(points3d: pd.DataFrame, truth3d: pd.DataFrame, *, within_mm
     -------
     dict
         ``points`` (truth rows), ``covered`` (share with an estimate), ``within`` (share of all
-        truth points within `within_mm`), ``median_mm``, ``rmse_mm``, and the same two over
-        measured points only (``measured_median_mm``, ``measured_rmse_mm``).
+        truth points within `within_mm`), ``median_mm``, ``rmse_mm``, ``p95_mm``, the same over
+        measured points only (``measured_median_mm``, ``measured_rmse_mm``), the jitter
+        (``jitter_p95_mm``, ``jitter_max_mm``: :func:`jitter`) and the error over time
+        (``tenths_mm``: the mean error per tenth of the take, ``last_first``: the last tenth's
+        over the first's; :func:`error_over_time`).
     """
     m = point_errors(points3d, truth3d)
     e = m.error_mm.to_numpy()
@@ -49,12 +53,88 @@ def compare_points3d(points3d: pd.DataFrame, truth3d: pd.DataFrame, *, within_mm
 
     med, rmse = stats(e[ok])
     mmed, mrmse = stats(e[meas])
+    jit = jitter(m)
+    tenths = error_over_time(m)
+    d2 = jit["d2_mm"]
     return {
         "points": int(len(m)), "covered": float(ok.mean()) if len(m) else float("nan"),
         "within": float((e[ok] <= within_mm).sum() / max(len(m), 1)), "within_mm": within_mm,
-        "median_mm": med, "rmse_mm": rmse, "measured": float(meas.mean()) if len(m) else float("nan"),
+        "median_mm": med, "rmse_mm": rmse, "p95_mm": float(np.percentile(e[ok], 95)) if ok.any() else float("nan"),
+        "measured": float(meas.mean()) if len(m) else float("nan"),
         "measured_median_mm": mmed, "measured_rmse_mm": mrmse,
+        "jitter_p95_mm": float(np.percentile(d2, 95)) if len(d2) else float("nan"),
+        "jitter_max_mm": float(d2.max()) if len(d2) else float("nan"),
+        "tenths_mm": tenths.tolist(),
+        "last_first": float(tenths[-1] / tenths[0]) if len(tenths) and tenths[0] > 0 else float("nan"),
     }
+
+
+def jitter(errors: pd.DataFrame) -> dict:
+    """The frame-to-frame second difference of the 3D error vector, per point track.
+
+    A smooth error (a steady offset, a slow drift) gives none; popping from frame to frame
+    gives a lot, whatever the error's size.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`point_errors`' table (``frame``, ``strand``, ``stripe``, ``x, y, z``, ``tx, ty, tz``).
+
+    Returns
+    -------
+    dict
+        ``d2_mm`` (N,) float: the norm of ``e[f+1] - 2 e[f] + e[f-1]`` (mm) wherever a track has
+        estimates at three consecutive frames.
+    """
+    if not len(errors):
+        return {"d2_mm": np.empty(0)}
+    m = errors.sort_values(["strand", "stripe", "frame"])
+    e = 1000 * (m[["x", "y", "z"]].to_numpy(dtype=float) - m[["tx", "ty", "tz"]].to_numpy(dtype=float))
+    f = m.frame.to_numpy()
+    track = m.groupby(["strand", "stripe"], sort=False).ngroup().to_numpy()
+    same = (track[2:] == track[:-2]) & (f[2:] - f[:-2] == 2) & (track[1:-1] == track[:-2])
+    d2 = np.linalg.norm(e[2:] - 2 * e[1:-1] + e[:-2], axis=1)
+    good = same & np.isfinite(d2)
+    return {"d2_mm": d2[good]}
+
+
+def error_over_time(errors: pd.DataFrame, *, parts: int = 10) -> np.ndarray:
+    """(parts,) mean 3D error (mm) of the estimated points in each of `parts` equal spans of the take.
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`point_errors`' table.
+    parts : int
+        Spans (10: tenths); a take shorter than that has one span per frame.
+    """
+    if parts < 1:
+        raise ValueError(f"parts must be at least 1, got {parts}")
+    frames = np.sort(errors.frame.unique())
+    if not len(frames):
+        return np.empty(0)
+    mean = errors.groupby("frame").error_mm.mean().reindex(frames).to_numpy()
+    return np.array([np.nanmean(c) if np.isfinite(c).any() else np.nan
+                     for c in np.array_split(mean, min(parts, len(frames)))])
+
+
+def compare_tracks2d(tracks2d: pd.DataFrame, truth2d: pd.DataFrame, *, tolerance: float = 3.0) -> dict:
+    """How far the tracked 2D points are from their stripe's true centre.
+
+    Returns
+    -------
+    dict
+        ``tracked`` (rows with status ``tracked``), ``off``: the share of them more than
+        `tolerance` pixels from the projected centre of the stripe they are named after,
+        ``median_px``.
+    """
+    key = ["camera", "frame", "strand", "stripe"]
+    t = tracks2d[tracks2d.status == "tracked"]
+    m = t[key + ["x", "y"]].merge(truth2d[key + ["x", "y"]], on=key, how="left", suffixes=("", "_t"))
+    d = np.hypot(m.x - m.x_t, m.y - m.y_t).to_numpy()
+    d = np.where(np.isfinite(d), d, np.inf)
+    return {"tracked": int(len(m)), "off": float((d > tolerance).mean()) if len(m) else float("nan"),
+            "median_px": float(np.median(d)) if len(m) else float("nan"), "tolerance": tolerance}
 
 
 def oracle_tracks(detections: pd.DataFrame, truth2d: pd.DataFrame, *, stripe_colors: dict[str, list[str]],

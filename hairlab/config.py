@@ -31,7 +31,8 @@ from .tables import DYES
 
 __all__ = [
     "Config", "CaptureConfig", "HairConfig", "LabelsConfig", "DetectConfig",
-    "TrackConfig", "TriangulateConfig", "AgreementConfig", "StrandsConfig", "ExportConfig", "export_formats",
+    "TrackConfig", "TriangulateConfig", "SmoothConfig", "AgreementConfig", "StrandsConfig", "ExportConfig",
+    "export_formats",
     "load_config", "config_from_dict", "config_to_dict", "save_config",
 ]
 
@@ -145,6 +146,25 @@ class TriangulateConfig:
 
 
 @dataclass(frozen=True)
+class SmoothConfig:
+    """``[smooth]``: temporal smoothing of the 3D points after triangulation (:mod:`hairlab.smooth`),
+    bounded by each point's measurement error, never by a fixed window."""
+
+    #: "kalman" (constant-acceleration Kalman/RTS, process noise chosen per track) or "none"
+    method: str = "kalman"
+    #: the smallest process noise tried (white-jerk spectral density, m^2/s^5) ...
+    process_noise: float = 0.5
+    #: ... and how many strengths are tried, each 4x the last (a gusty track picks a strong one)
+    levels: int = 7
+    #: smallest pixel error assumed of a measured point (its reprojection error, or this)
+    floor_px: float = 0.3
+    #: standard deviation (m) of a point that was filled, not measured by two cameras or more
+    fill_noise: float = 0.003
+    #: a smoothed point stays within this many standard deviations of its measurement (0 = unbounded)
+    bound: float = 3.0
+
+
+@dataclass(frozen=True)
 class AgreementConfig:
     """``[agreement]``: the agreement stage (:func:`hairlab.agreement.agreement_table`) and its rows
     in the review list (:func:`hairlab.agreement.agreement_problems`)."""
@@ -215,6 +235,7 @@ class Config:
     detect: DetectConfig = field(default_factory=DetectConfig)
     track: TrackConfig = field(default_factory=TrackConfig)
     triangulate: TriangulateConfig = field(default_factory=TriangulateConfig)
+    smooth: SmoothConfig = field(default_factory=SmoothConfig)
     agreement: AgreementConfig = field(default_factory=AgreementConfig)
     strands: StrandsConfig = field(default_factory=StrandsConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
@@ -370,6 +391,11 @@ _RANGES = {
     ("track", "refine_gate"): (0, 10, False, True, "m"),
     ("triangulate", "outlier_threshold"): (0, 10_000, False, True, "px"),
     ("triangulate", "max_interpolated_gap"): (0, 100_000, True, True, "frames"),
+    ("smooth", "process_noise"): (0, 1e9, False, True, "m^2/s^5"),
+    ("smooth", "levels"): (1, 20, True, True, ""),
+    ("smooth", "floor_px"): (0, 100, True, True, "px"),
+    ("smooth", "fill_noise"): (0, 1, False, True, "m"),
+    ("smooth", "bound"): (0, 100, True, True, "standard deviations; 0 = unbounded"),
     ("agreement", "radius"): (0, 1000, True, True, "px"),
     ("agreement", "width"): (0, 1, False, True, "m"),
     ("agreement", "band_length"): (0, 1, True, True, "m; 0 = half the stripe spacing"),

@@ -306,11 +306,16 @@ def run_track(session, *, progress: bool = False) -> Path:
 
 
 def run_triangulate(session, *, progress: bool = False) -> Path:
-    """Triangulate and fill gaps; writes ``output/points3d.parquet``."""
+    """Triangulate, fill gaps and smooth over time (``[smooth]``, :mod:`hairlab.smooth`); writes
+    ``output/points3d.parquet``."""
+    from .registry import method
+
     with _stage(session, labels=False) as s:
         tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
         pts = triangulate(tracks, s.calibration, hair=s.config.hair, n_frames=s.n_frames,
                           options=s.config.triangulate)
+        smoother = method("smoother", s.config.smooth.method).load()
+        pts = smoother(pts, s.calibration, fps=s.config.capture.fps, options=s.config.smooth)
         return write_parquet(pts, s.output("points3d"))
 
 

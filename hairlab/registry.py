@@ -16,6 +16,7 @@ tracker         ``[track] method``       ``fn(detections, seeds, *, hair, n_fram
                                          outlier_threshold, corrections, progress) -> TRACKS2D``
 triangulator    ``[triangulate] method`` ``fn(observations, cameras, options) -> (points, used)``
 fill            ``[triangulate] fill``   ``fn(points3d, *, max_interpolated_gap, spacing) -> POINTS3D``
+smoother        ``[smooth] method``      ``fn(points3d, cameras, *, fps, options) -> POINTS3D``
 strand_cleanup  ``[strands] method``     ``fn(xyz, status, df, *, angle_threshold, spacing,
                                          max_interpolated_gap) -> rejected``
 exporter        ``[export] formats``     ``fn(path, strands, *, roots, cards, fps, card_width, card_taper,
@@ -49,6 +50,7 @@ KINDS = {
     "tracker": ("track", "method"),
     "triangulator": ("triangulate", "method"),
     "fill": ("triangulate", "fill"),
+    "smoother": ("smooth", "method"),
     "strand_cleanup": ("strands", "method"),
     "exporter": ("export", "formats"),
 }
@@ -195,6 +197,9 @@ for _kind, _name, _target, _summary, _flags in (
     ("fill", "spline", "hairlab.triangulate:fill_spline",
      "short gaps cubic, long gaps follow the neighbours", {}),
     ("fill", "paper", "hairlab.triangulate:fill_paper", "short gaps linear, then hold (§4.4)", {}),
+    ("smoother", "kalman", "hairlab.smooth:smooth_kalman",
+     "constant-acceleration Kalman/RTS, bounded by each point's measurement error", {}),
+    ("smoother", "none", "hairlab.smooth:smooth_none", "no smoothing", {}),
     ("strand_cleanup", "default", "hairlab.strands:reject_default",
      "rejected points refilled, the root follows the head", {"follow_head": True}),
     ("strand_cleanup", "paper", "hairlab.strands:reject_paper",
@@ -265,8 +270,8 @@ STAGES: tuple[Stage, ...] = (
           ("detections", "color_models"), "detect"),
     Stage("track", "name and follow every stripe point in every camera",
           ("detections", "calibration", "labels", "corrections"), ("tracks2d",), "track"),
-    Stage("triangulate", "named 2D points to 3D, gaps filled", ("tracks2d", "calibration"), ("points3d",),
-          "triangulate"),
+    Stage("triangulate", "named 2D points to 3D, gaps filled, smoothed ([smooth])", ("tracks2d", "calibration"),
+          ("points3d",), "triangulate"),
     Stage("strands", "clean, resample and densify the strands, build the cards", ("points3d", "calibration"),
           ("strands", "roots", "cards"), "strands"),
     Stage("agreement", "per camera and frame, the 3D stripes reprojected against the detected dye regions",

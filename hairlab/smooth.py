@@ -15,7 +15,8 @@ Example
 >>> import pandas as pd
 >>> from hairlab.config import SmoothConfig
 >>> pts = pd.DataFrame({"frame": range(5), "strand": "s00", "stripe": 0, "x": [0.0, 1e-3, 0, 1e-3, 0],
-...                     "y": 0.0, "z": 1.5, "reprojection_error": 0.5, "n_cameras": 4, "status": "measured"})
+...                     "y": 0.0, "z": 1.5, "reprojection_error": 0.5, "n_cameras": 4, "status": "measured",
+...                     "cameras": "cam0,cam1,cam2,cam3"})
 >>> out = smooth_kalman(pts, None, fps=30.0, options=SmoothConfig())
 >>> bool(out.x.std() < pts.x.std())
 True

@@ -18,6 +18,7 @@ the first; and every clean capture's smoothed output against its unsmoothed one 
     .venv/bin/python benchmarks/studio.py                  # six captures, 30 frames (tens of minutes on 2 cores)
     .venv/bin/python benchmarks/studio.py --quick          # two 960x540 captures of 16 frames
     .venv/bin/python benchmarks/studio.py --keep /tmp/studio   # keep the captures; a rerun reuses them
+    .venv/bin/python benchmarks/studio.py --keep /tmp/studio --reuse-output   # and the tracking (smoothing only)
 """
 
 from __future__ import annotations
@@ -70,8 +71,10 @@ def tip_speeds(points3d) -> np.ndarray:
     return np.nanmax(np.linalg.norm(np.diff(xyz, axis=1), axis=-1), axis=1)
 
 
-def measure(folder: Path, options: SynthOptions) -> dict:
-    """Render (unless already there), run and evaluate one capture: figures before and after smoothing."""
+def measure(folder: Path, options: SynthOptions, *, reuse_output: bool = False) -> dict:
+    """Render (unless already there), run and evaluate one capture: figures before and after smoothing.
+
+    `reuse_output`: keep an unsmoothed ``output/points3d.parquet`` of an earlier run of this benchmark."""
     timing = {}
     meta = folder / "truth" / "synth.json"
     want = {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(options).items()}
@@ -83,11 +86,13 @@ def measure(folder: Path, options: SynthOptions) -> dict:
     cfg = load_config(session / "hairlab.toml")
     smooth = cfg.smooth
     save_config(dataclasses.replace(cfg, smooth=dataclasses.replace(smooth, method="none")), session / "hairlab.toml")
-    t = time.perf_counter()
-    run_detect(session)
-    run_track(session)
-    run_triangulate(session)
-    timing["run_s"] = time.perf_counter() - t
+    raw_file = session / "output" / "points3d.parquet"
+    if not (reuse_output and raw_file.is_file() and "render_s" not in timing):
+        t = time.perf_counter()
+        run_detect(session)
+        run_track(session)
+        run_triangulate(session)
+        timing["run_s"] = time.perf_counter() - t
     s = Session(session)
     raw = read_parquet(s.output("points3d"), list(POINTS3D))
     t = time.perf_counter()
@@ -122,6 +127,8 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="Two 960x540 captures of at most 16 frames.")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--keep", type=Path, help="Keep the captures in this folder (a rerun reuses them).")
+    ap.add_argument("--reuse-output", action="store_true",
+                    help="With --keep: evaluate the unsmoothed points3d of an earlier run again (no detect/track).")
     a = ap.parse_args()
     tmp = None
     if a.keep is None:
@@ -132,7 +139,7 @@ def main() -> None:
         root.mkdir(parents=True, exist_ok=True)
     results = {}
     for name, options in captures(a.quick, a.frames):
-        results[name] = (options, measure(root / name, options))
+        results[name] = (options, measure(root / name, options, reuse_output=a.reuse_output))
         t = results[name][1]["timing"]
         print(f"{name}: " + ", ".join(f"{k} {v:.0f}" for k, v in t.items()), flush=True)
     print("\nidentity = share of truth points within 20 mm; jitter = 2nd difference of the error over frames;"

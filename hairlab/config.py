@@ -160,8 +160,9 @@ class SmoothConfig:
     floor_px: float = 0.3
     #: standard deviation (m) of a point that was filled, not measured by two cameras or more
     fill_noise: float = 0.003
-    #: a smoothed point stays within this many standard deviations of its measurement (0 = unbounded)
-    bound: float = 3.0
+    #: a smoothed point stays within this many standard deviations of its measurement (0 = unbounded;
+    #: 4 = the 99.9 % quantile of a three-dimensional Gaussian's distance)
+    bound: float = 4.0
 
 
 @dataclass(frozen=True)

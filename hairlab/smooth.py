@@ -3,8 +3,9 @@
 Each point track (one stripe of one strand over the frames) is smoothed by a
 constant-acceleration Kalman filter and a Rauch-Tung-Striebel smoother: no fixed window,
 no lag. The measurement noise of a point comes from its own triangulation: its
-reprojection error (pixels, with a floor) times the size of a pixel at the point's
-distance, over the square root of its cameras beyond the first. The process noise (white
+reprojection error (pixels, corrected for the residual's degrees of freedom, with a floor)
+times the size of a pixel at the point's distance, over the square root of its cameras
+beyond the first. The process noise (white
 jerk) is chosen per track by likelihood from a ladder of strengths, so a track that a gust
 whips around keeps its speed and a calm one is smoothed more. Finally no point moves more
 than `bound` standard deviations of its measurement error from where it was measured
@@ -67,7 +68,9 @@ def measurement_sigma(points3d: pd.DataFrame, cameras, *, floor_px: float, fill_
     rep = points3d.reprojection_error.to_numpy(float)
     rep = np.where(np.isfinite(rep), rep, 0.0)
     n = points3d.n_cameras.to_numpy(float)
-    sigma = px * np.sqrt(rep**2 + floor_px**2) * 2.0 / np.sqrt(np.maximum(n - 1, 1))
+    # the RMS residual of n views has 2n - 3 degrees of freedom of 2n: two views' residual is half the error
+    dof = np.maximum(2 * n - 3, 1) / np.maximum(2 * n, 1)
+    sigma = px * np.sqrt(rep**2 / dof + floor_px**2) * 2.0 / np.sqrt(np.maximum(n - 1, 1))
     measured = (points3d.status.to_numpy() == "measured") & (n >= 2)
     return np.where(measured, sigma, fill_noise)
 
@@ -134,7 +137,7 @@ def _filter(z, sigma, has, z0, A, Q):
     N, F, _ = z.shape
     x = np.zeros((N, 3, 3))
     x[:, :, 0] = z0
-    P = np.broadcast_to(np.diag([1.0, 1e-4, 1e-5]), (N, 3, 3)).copy()
+    P = np.broadcast_to(np.diag([1.0, 1e-2, 1e-3]), (N, 3, 3)).copy()  # m, m/frame, m/frame^2: uninformed
     xf = np.empty((N, F, 3, 3))
     Pf = np.empty((N, F, 3, 3))
     xp = np.empty((N, F, 3, 3))

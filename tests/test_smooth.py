@@ -46,7 +46,7 @@ def test_smoothing_cuts_noise_and_jitter_but_keeps_gust_speeds(gusty):
     assert v_out[peak] == pytest.approx(v_true[peak], rel=0.08)
     # bounded by each point's measurement error
     moved = np.linalg.norm(out[["x", "y", "z"]].to_numpy() - meas[["x", "y", "z"]].to_numpy(), axis=1)
-    assert np.all(moved <= 3.0 * sigma * (1 + 1e-9))
+    assert np.all(moved <= SmoothConfig().bound * sigma * (1 + 1e-9))
     assert list(out.columns) == list(POINTS3D) and len(out) == len(meas)
 
 

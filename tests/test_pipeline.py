@@ -15,6 +15,7 @@ from hairlab.io import read_csv, read_parquet
 from hairlab.registry import OUTPUTS, STAGES
 from hairlab.review import review_list
 from hairlab.session import Session
+from hairlab.smooth import smooth_kalman
 from hairlab.strands import build_cards, build_strands, head_center
 from hairlab.synth import SynthOptions, synthesize
 from hairlab.tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, REVIEW, ROOTS, STRANDS, TRACKS2D, conform
@@ -74,6 +75,7 @@ def test_track_triangulate_review_strands_with_defaults_are_the_run(ran):
                    corrections=s.corrections())
     _same(tracks, read_parquet(s.output("tracks2d")), TRACKS2D)
     points = triangulate(tracks, s.calibration, hair=hair, n_frames=s.n_frames)
+    points = smooth_kalman(points, s.calibration, fps=s.config.capture.fps, options=s.config.smooth)
     _same(points, read_parquet(s.output("points3d")), POINTS3D)
     from hairlab.agreement import AGREEMENT, agreement_table
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from hairlab import registry
-from hairlab.config import load_config, save_config
+from hairlab.config import SmoothConfig, load_config, save_config
 from hairlab.evaluate import compare_points3d, compare_tracks2d
 from hairlab.io import read_parquet
 from hairlab.pipeline import run_detect, run_track, run_triangulate
@@ -84,7 +84,7 @@ def measure(folder: Path, options: SynthOptions, *, reuse_output: bool = False) 
         timing["render_s"] = time.perf_counter() - t
     session = folder / "session"
     cfg = load_config(session / "hairlab.toml")
-    smooth = cfg.smooth
+    smooth = SmoothConfig()  # today's defaults, not those a kept capture was written with
     save_config(dataclasses.replace(cfg, smooth=dataclasses.replace(smooth, method="none")), session / "hairlab.toml")
     raw_file = session / "output" / "points3d.parquet"
     if not (reuse_output and raw_file.is_file() and "render_s" not in timing):
@@ -99,7 +99,7 @@ def measure(folder: Path, options: SynthOptions, *, reuse_output: bool = False) 
     smoothed = registry.method("smoother", smooth.method).load()(raw, s.calibration, fps=cfg.capture.fps,
                                                                   options=smooth)
     timing["smooth_s"] = time.perf_counter() - t
-    save_config(cfg, session / "hairlab.toml")  # the session as synthesised, default smoothing
+    save_config(dataclasses.replace(cfg, smooth=smooth), session / "hairlab.toml")  # default smoothing
     truth3d = read_parquet(folder / "truth" / "points3d.parquet", list(TRUTH3D))
     truth2d = read_parquet(folder / "truth" / "points2d.parquet", list(TRUTH2D))
     tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))

@@ -242,14 +242,37 @@ def export(session, formats, progress):
 
 
 @main.command(context_settings=CONTEXT)
-@SESSION
+@click.argument("sessions", nargs=-1, required=True, type=click.Path(exists=False, path_type=Path),
+                metavar="SESSION [SESSION ...]")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Run each take as a task on an existing dask.distributed cluster (the one detect uses).")
+@click.option("--workers", default=1, show_default=True, type=click.IntRange(min=1),
+              help="Takes run at once in worker processes on this machine (several sessions).")
 @_command
-def run(session, progress):
-    """Run every stage in order (detect, track, triangulate, strands, agreement, review, export)."""
+def run(sessions, scheduler, workers, progress):
+    """Run every stage in order (detect, track, triangulate, strands, agreement, review, export).
+
+    Several sessions are several takes: each runs as a task (one progress line each), a take that
+    fails stops no other, and its error is listed at the end (exit status 2, or 1 for a bug).
+    """
+    from .pipeline import RunReport, run_sessions
     from .pipeline import run as run_all
 
-    report = run_all(session, progress=progress)
-    click.echo("\n".join(report.lines()))
+    if len(sessions) == 1 and not scheduler:
+        report = run_all(sessions[0], progress=progress)
+        click.echo("\n".join(report.lines()))
+        return
+    results = run_sessions(sessions, scheduler=scheduler, workers=workers, progress=progress)
+    failed = [r for r in results if not isinstance(r, RunReport)]
+    for r in results:
+        if isinstance(r, RunReport):
+            click.echo(f"{r.session}: ok, {r.frames} frames, {r.measured} of {r.points} points triangulated, "
+                       f"median reprojection {r.median_reprojection_error:.3f} px, {r.seconds:.1f} s")
+    for r in failed:
+        click.echo(f"hairlab: take {r.session}: {r.message}", err=True)
+    if failed:
+        click.echo(f"hairlab: {len(failed)} of {len(results)} take(s) failed", err=True)
+        sys.exit(1 if any(r.status == 1 for r in failed) else 2)
 
 
 def _frame_range(value: str | None) -> range | None:

@@ -18,7 +18,10 @@ import pandas as pd
 from .errors import HairlabError
 
 __all__ = ["atomic_path", "remove_stale_temporaries", "write_parquet", "write_csv", "write_text", "read_parquet",
-           "read_csv"]
+           "read_csv", "ParquetAppender"]
+
+#: rows converted to Arrow at a time when a table is written (the copy a write makes is this big, not the table)
+ROW_GROUP = 1 << 17
 
 #: the name :func:`atomic_path` gives a temporary file: ``.<name>.<8 random characters>.tmp[<suffix>]``
 _TEMPORARY = re.compile(r"^\..+\.[a-z0-9_]{8}\.tmp(\.[A-Za-z0-9]+)?$")
@@ -68,10 +71,73 @@ def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
 
 
 def write_parquet(df: pd.DataFrame, path: str | os.PathLike) -> Path:
-    """Write `df` to Parquet atomically and return the path."""
-    with atomic_path(path) as tmp:
-        df.to_parquet(tmp, index=False)
+    """Write `df` to Parquet atomically and return the path.
+
+    A long table is converted and written :data:`ROW_GROUP` rows at a time, so the write
+    holds one slice's Arrow copy, not the whole table's (what ``DataFrame.to_parquet`` does).
+    """
+    if len(df) <= ROW_GROUP:
+        with atomic_path(path) as tmp:
+            df.to_parquet(tmp, index=False)
+        return Path(path)
+    with ParquetAppender(path) as out:
+        for a in range(0, len(df), ROW_GROUP):
+            out.write(df.iloc[a:a + ROW_GROUP])
     return Path(path)
+
+
+class ParquetAppender:
+    """A Parquet table written a part at a time, atomically: renamed into place when the ``with`` block ends.
+
+    Parameters
+    ----------
+    path : path-like
+        The table.
+
+    The first part fixes the schema (column names, types and the pandas metadata); every
+    later part is cast to it. Nothing but the part being written is held, so a stage can
+    write a table longer than memory. On an error inside the block nothing is written and an
+    existing `path` is untouched. With no part written, the file is not made (write the
+    empty table with :func:`write_parquet`).
+
+    Examples
+    --------
+    >>> with ParquetAppender("output/detections.parquet") as out:  # doctest: +SKIP
+    ...     for part in parts:
+    ...         out.write(part)
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self.rows = 0
+        self._writer = self._schema = None
+        self._atomic = None
+
+    def __enter__(self) -> "ParquetAppender":
+        self._atomic = atomic_path(self.path)
+        self._tmp = self._atomic.__enter__()
+        return self
+
+    def write(self, df: pd.DataFrame) -> None:
+        """Append the rows of `df` (its columns those of the first part)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        if self._writer is None:
+            self._schema = pa.Schema.from_pandas(df, preserve_index=False)
+            self._writer = pq.ParquetWriter(self._tmp, self._schema)
+        self._writer.write_table(pa.Table.from_pandas(df, schema=self._schema, preserve_index=False))
+        self.rows += len(df)
+
+    def __exit__(self, *exc) -> None:
+        if self._writer is not None:
+            self._writer.close()
+        if self._writer is None and exc[0] is None:
+            exc = (RuntimeError, RuntimeError(f"{self.path}: no part written"), None)
+            with contextlib.suppress(RuntimeError):
+                self._atomic.__exit__(*exc)
+            return
+        self._atomic.__exit__(*exc)
 
 
 def write_csv(df: pd.DataFrame, path: str | os.PathLike) -> Path:
@@ -102,7 +168,8 @@ def read_parquet(path: str | os.PathLike, columns: list[str] | tuple[str, ...] =
     if not path.is_file():
         raise HairlabError(path, "file not found (run the stage that writes it first)")
     try:
-        df = pd.read_parquet(path)
+        # Arrow's buffers freed as each column is converted: a read peaks near the table's size, not twice it
+        df = pd.read_parquet(path, to_pandas_kwargs={"self_destruct": True, "split_blocks": True})
     except Exception as exc:  # pyarrow raises several unrelated types for corrupt files
         raise HairlabError(path, f"not a readable Parquet file ({type(exc).__name__}: {exc})") from None
     missing = [c for c in columns if c not in df.columns]

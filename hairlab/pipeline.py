@@ -22,17 +22,18 @@ import numpy as np
 import pandas as pd
 from tqdm.auto import tqdm
 
-from .detect import background_plate, detect_video
 from .geometry import pixel_size
-from .io import read_parquet, write_parquet, write_text
+from .io import ParquetAppender, read_parquet, write_parquet, write_text
 from .lock import session_lock
 from .session import Session
 from .tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
-from .track import track
-from .triangulate import triangulate
+
+# the stages' modules are imported by the stage that needs them: `hairlab detect` does not load
+# the tracker's SciPy, nor a detection worker the triangulation (a second of start-up each)
 
 __all__ = ["run_detect", "run_track", "run_triangulate", "run_agreement", "run_review", "run_strands", "run_export",
-           "run", "RunReport", "pixel_size", "color_models", "color_models_stale", "learns_colors"]
+           "run", "run_sessions", "RunReport", "RunFailure", "pixel_size", "color_models", "color_models_stale",
+           "learns_colors"]
 
 
 def _session(session) -> Session:
@@ -88,7 +89,7 @@ def _detect_chunk(video: str, camera: str, background: str | None, options: dict
                   stop: int, color_model: dict | None = None) -> pd.DataFrame:
     """One task: frames [start, stop) of one camera. Opens its own decoder, returns a table (never frames)."""
     from .config import DetectConfig
-    from .detect import ColorModel
+    from .detect import ColorModel, detect_video
 
     plate = _plate(background) if background else None
     model = ColorModel.from_dict(color_model) if color_model else None
@@ -144,6 +145,8 @@ def color_models(session) -> dict:
 @functools.lru_cache(maxsize=16)
 def _plate(path: str) -> np.ndarray:
     # each worker computes a camera's background plate once, not once per chunk
+    from .detect import background_plate
+
     return background_plate(path)
 
 
@@ -280,13 +283,21 @@ def _end_workers(pool) -> None:
 
 
 def _write_detections(s: Session, tasks: list[tuple], parts: Path, models: dict) -> Path:
-    """Gather the finished tasks into ``output/detections.parquet``, then the colour models (once all succeeded)."""
+    """Gather the finished tasks into ``output/detections.parquet``, then the colour models (once all succeeded).
+
+    The parts are appended one at a time (:class:`hairlab.io.ParquetAppender`): the table of a
+    whole take is never in memory.
+    """
     import shutil
 
-    tables = [read_parquet(_part_path(parts, t), list(DETECTIONS)) for t in tasks]
     schema = {**DETECTIONS, **DETECTION_SHAPE}
-    det = conform(pd.concat(tables, ignore_index=True), schema) if tables else empty(schema)
-    out = write_parquet(det, s.output("detections"))
+    out = s.output("detections")
+    with ParquetAppender(out) as table:
+        for t in tasks:
+            part = read_parquet(_part_path(parts, t), list(DETECTIONS))
+            table.write(conform(part, schema) if len(part) else empty(schema))
+    if not tasks:
+        write_parquet(empty(schema), out)
     if models:
         write_text(json.dumps({c: m.to_dict() for c, m in models.items()}, indent=1), s.output("color_models"))
     shutil.rmtree(parts, ignore_errors=True)
@@ -295,6 +306,8 @@ def _write_detections(s: Session, tasks: list[tuple], parts: Path, models: dict)
 
 def run_track(session, *, progress: bool = False) -> Path:
     """Snap labels, track, apply ``labels/corrections.csv``; writes ``output/tracks2d.parquet``."""
+    from .track import track
+
     with _stage(session, labels=True) as s:
         cfg = s.config
         det = read_parquet(s.output("detections"), list(DETECTIONS))
@@ -307,6 +320,8 @@ def run_track(session, *, progress: bool = False) -> Path:
 
 def run_triangulate(session, *, progress: bool = False) -> Path:
     """Triangulate and fill gaps; writes ``output/points3d.parquet``."""
+    from .triangulate import triangulate
+
     with _stage(session, labels=False) as s:
         tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
         pts = triangulate(tracks, s.calibration, hair=s.config.hair, n_frames=s.n_frames,
@@ -426,9 +441,12 @@ class RunReport:
         ] + [f"output            {p}" for p in self.outputs.values()]
 
 
-def run(session, *, progress: bool = False) -> RunReport:
+def run(session, *, progress: bool = False, on_stage=None) -> RunReport:
     """Run every stage of :data:`hairlab.registry.STAGES` in order: detect, track, triangulate, strands,
-    agreement, review, export (``[export] formats``)."""
+    agreement, review, export (``[export] formats``).
+
+    `on_stage`, if given, is called as ``on_stage(name)`` after each stage (a progress line's update).
+    """
     from .registry import STAGES
 
     t0 = time.perf_counter()
@@ -437,8 +455,167 @@ def run(session, *, progress: bool = False) -> RunReport:
         for stage in STAGES:
             written = stage.run(s, progress=progress)
             outputs.update(written if isinstance(written, dict) else {stage.writes[0]: written})
-        pts = read_parquet(outputs["points3d"], list(POINTS3D))
+            if on_stage is not None:
+                on_stage(stage.name)
+        pts = read_parquet(outputs["points3d"], ["status", "reprojection_error"])
         measured = pts.status == "measured"
         med = float(np.nanmedian(pts.reprojection_error[measured])) if measured.any() else float("nan")
         return RunReport(s.root, len(s.config.cameras), s.n_frames, len(pts), int(measured.sum()), med,
                          time.perf_counter() - t0, outputs)
+
+
+@dataclass
+class RunFailure:
+    """A take of :func:`run_sessions` that failed: its session, the one line saying why, and the exit status
+    the CLI would give it alone (2: a problem with the input; 1: anything else)."""
+
+    session: Path
+    message: str
+    status: int = 2
+
+
+def _run_session(path: str, on_stage=None) -> "RunReport | RunFailure":
+    """One task of :func:`run_sessions`: :func:`run` on one session, its failure returned (never raised), so
+    that one take's error stops no other."""
+    from .errors import HairlabError
+
+    try:
+        return run(path, on_stage=on_stage)
+    except HairlabError as exc:
+        return RunFailure(Path(path), f"error: {exc}")
+    except (MemoryError, OSError) as exc:
+        return RunFailure(Path(path), f"error: {type(exc).__name__}: {exc}")
+    except Exception as exc:  # a bug: still one take's, reported with the others at the end
+        return RunFailure(Path(path), f"failed: {type(exc).__name__}: {exc}", 1)
+
+
+def _stages_done(path: Path, since: float) -> int:
+    """How many stages of a run that started at `since` (a time.time()) have written their first output."""
+    from .registry import STAGES
+
+    s = Session(path)
+    n = 0
+    for stage in STAGES:
+        try:
+            out = s.output(stage.writes[0])
+        except (KeyError, ValueError):
+            break
+        if not (out.exists() and out.stat().st_mtime >= since):
+            break
+        n += 1
+    return n
+
+
+def run_sessions(sessions, *, scheduler: str | None = None, workers: int = 1, progress: bool = False,
+                 on_done=None) -> list:
+    """Run several takes (:func:`run` on each session) as tasks; one take's failure stops no other.
+
+    Parameters
+    ----------
+    sessions : sequence of path-like
+        Session folders (a folder named twice runs once).
+    scheduler : str, optional
+        Address of a running dask.distributed scheduler (``tcp://HOST:PORT``), the one
+        ``hairlab detect --scheduler`` uses; each take is one task there (its stages run one
+        after another in that worker, detection with one process). The workers must see the
+        sessions at the same paths.
+    workers : int
+        Without a scheduler: takes run at once in local worker processes (1: one after another here).
+    progress : bool
+        One tqdm line per take: the stages it has finished (read from its ``output/`` folder,
+        wherever it runs).
+    on_done : callable, optional
+        Called as ``on_done(result)`` as each take ends.
+
+    Returns
+    -------
+    list of RunReport or RunFailure
+        In the order of `sessions`.
+    """
+    from .registry import STAGES
+
+    if workers < 1:
+        raise ValueError(f"workers: expected >= 1, got {workers}")
+    paths = list(dict.fromkeys(str(Path(p).resolve()) for p in sessions))
+    since = time.time() - 1  # file times may be a second coarse
+    width = max((len(Path(p).name) for p in paths), default=0)
+    bars = {p: tqdm(total=len(STAGES), desc=Path(p).name.ljust(width), unit="stage", position=i, leave=True,
+                    disable=not progress, bar_format="{desc} {bar:20} {n_fmt}/{total_fmt} stages{postfix}")
+            for i, p in enumerate(paths)}
+    results: dict[str, object] = {}
+
+    def finished(p, result):
+        results[p] = result
+        bar = bars[p]
+        if isinstance(result, RunReport):
+            bar.update(bar.total - bar.n)
+            bar.set_postfix_str(f"done in {result.seconds:.0f} s")
+        else:
+            bar.set_postfix_str("FAILED")
+        bar.refresh()
+        if on_done is not None:
+            on_done(result)
+
+    def poll():
+        for p, bar in bars.items():
+            if p not in results:
+                n = _stages_done(Path(p), since)
+                if n > bar.n:
+                    bar.update(n - bar.n)
+
+    try:
+        if scheduler:
+            from distributed import Client, as_completed
+
+            with Client(scheduler) as client:
+                futures = {client.submit(_run_session, p, pure=False): p for p in paths}
+                pending = as_completed(futures)
+                while not pending.is_empty():
+                    if pending.has_ready():
+                        for fut in pending.next_batch(block=False):
+                            finished(futures[fut], _result(fut, futures[fut]))
+                    else:
+                        poll()
+                        time.sleep(0.5)
+        elif workers > 1 and len(paths) > 1:
+            _sessions_in_processes(paths, workers, finished, poll)
+        else:
+            for p in paths:
+                def stage_done(name, p=p):
+                    bars[p].update()
+
+                result = _run_session(p, stage_done)
+                finished(p, result)
+    finally:
+        for bar in bars.values():
+            bar.close()
+    return [results[p] for p in paths]
+
+
+def _result(fut, path: str) -> "RunReport | RunFailure":
+    """A take's result, or its failure if the task itself died (a worker lost, the result unreadable)."""
+    try:
+        return fut.result()
+    except Exception as exc:
+        return RunFailure(Path(path), f"failed: its worker: {type(exc).__name__}: {exc}", 1)
+
+
+def _sessions_in_processes(paths: list[str], workers: int, finished, poll) -> None:
+    """Takes in a process pool that ends with this run (as the detection pool does)."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    pool = ProcessPoolExecutor(min(workers, len(paths)), mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_worker_init, initargs=(os.getpid(),))
+    try:
+        pending = {pool.submit(_run_session, p): p for p in paths}
+        while pending:
+            done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            for fut in done:
+                p = pending.pop(fut)
+                finished(p, _result(fut, p))
+            poll()
+    except BaseException:
+        _end_workers(pool)
+        raise
+    pool.shutdown()

@@ -105,3 +105,43 @@ def test_session_names_every_file_a_run_writes(ran):
         ran.config = load_config(ran.config_path)
     with pytest.raises(ValueError, match="name: unknown output 'hair'"):
         ran.output("hair")
+
+
+def _take(ran, tmp_path, name: str):
+    """A copy of the run capture's session without its outputs (another take to run)."""
+    import shutil
+
+    dst = tmp_path / name
+    shutil.copytree(ran.root, dst, ignore=shutil.ignore_patterns("output"))
+    return dst
+
+
+def test_several_takes_on_a_dask_cluster_one_failing(ran, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    from hairlab.pipeline import RunFailure, RunReport, run_sessions
+
+    good, bad = _take(ran, tmp_path, "take1"), _take(ran, tmp_path, "take2")
+    (bad / "labels" / "first_frame.csv").unlink()
+    done = []
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        results = run_sessions([bad, good, good], scheduler=c.scheduler_address, on_done=done.append)
+    assert len(results) == 2 == len(done)  # a take named twice runs once; the results in the order given
+    failure, report = results
+    assert isinstance(failure, RunFailure) and failure.status == 2 and failure.session == bad.resolve()
+    assert "first_frame.csv: file not found" in failure.message
+    assert isinstance(report, RunReport) and report.frames == 10 and report.measured > 0.7 * report.points
+    # the take run as a task is the take run alone
+    _same(read_parquet(good / "output" / "points3d.parquet"), read_parquet(ran.output("points3d")), POINTS3D)
+
+
+def test_cli_runs_several_takes_and_reports_the_failed_one_at_the_end(ran, tmp_path):
+    good, bad = _take(ran, tmp_path, "good"), _take(ran, tmp_path, "bad")
+    (bad / "hairlab.toml").write_text("[capture\n")
+    result = CliRunner().invoke(main, ["-q", "run", str(bad), str(good)])
+    assert result.exit_code == 2
+    out = result.stdout.splitlines()
+    assert len(out) == 1 and out[0].startswith(f"{good.resolve()}: ok, 10 frames")
+    err = [ln for ln in result.stderr.splitlines() if ln.startswith("hairlab: take")]
+    assert len(err) == 1 and str(bad.resolve()) in err[0] and "hairlab.toml" in err[0]
+    assert result.stderr.rstrip().endswith("1 of 2 take(s) failed")
+    _same(read_parquet(good / "output" / "strands.parquet"), read_parquet(ran.output("strands")), STRANDS)

@@ -164,11 +164,26 @@ class VideoReader:
 
     def can_read(self, index: int) -> bool:
         """True if frame `index` decodes (the cheap check that a video is not cut short)."""
+        # frames no other frame refers to are skipped on the way (the check's cost is most of a decode
+        # of the video when its last keyframe is the first), all from the target frame on are decoded
+        cc = self._stream.codec_context
         try:
-            self.read(index, format=None)
-            return True
-        except (HairlabError, IndexError):
+            if not 0 <= index < self.frame_count:
+                return False
+            self._seek(index) if index > 0 else self._container.seek(0)
+            cc.skip_frame = "NONREF"
+            skipping = True
+            for packet in self._container.demux(self._stream):
+                if skipping and (packet.pts is None or self._index_of(packet) >= index):
+                    cc.skip_frame, skipping = "DEFAULT", False
+                for frame in packet.decode():
+                    if self._index_of(frame) == index:
+                        return True
             return False
+        except (av.FFmpegError, HairlabError, IndexError):
+            return False
+        finally:
+            cc.skip_frame = "DEFAULT"
 
     def count_decodable(self) -> int:
         """Frames that decode, counted by decoding every packet, past damaged ones (``hairlab check --deep``)."""

@@ -1,4 +1,4 @@
-"""Detection throughput against the decoder, in one run on one 1920x1080 H.264 video.
+"""Detection throughput against the decoder: in-process on one 1920x1080 video, and end to end on a session.
 
 Times (a) decode only with PyAV (frames to RGB, the form the detector takes),
 (b) decode + hairlab's default detector and its paper detector, and (c) decode + a plain scikit-image
@@ -10,6 +10,12 @@ median round counts: the machines are shared.
     .venv/bin/python benchmarks/detect_throughput.py [--video cam0.mp4] [--frames 60]
 
 Without ``--video`` it renders a 1920x1080 capture of two cameras first (about a minute).
+
+``--end-to-end SESSION`` times, on one core (``--core``, by CPU affinity), the whole command
+``hairlab detect SESSION --workers 1`` (start-up, checks, colour models, background plates,
+every camera's frames, the table written) against decoding the same videos to RGB, each in a
+fresh process, interleaved over ``--rounds`` rounds, and prints that ratio beside the
+in-process one of its first camera's video (the goal: at least 0.5, stretch 0.8).
 """
 
 from __future__ import annotations
@@ -44,6 +50,67 @@ def skimage_detect(rgb: np.ndarray, *, ratio: float = 0.5, min_brightness: int =
     return out
 
 
+_DECODE = r"""
+import sys, time
+from hairlab.video import VideoReader
+t = time.perf_counter()
+n = 0
+for path in sys.argv[1:]:
+    with VideoReader(path) as v:
+        for _ in v.frames(format="rgb"):
+            n += 1
+print(n, time.perf_counter() - t)
+"""
+
+
+def _on_core(core: int):
+    return lambda: os.sched_setaffinity(0, {core})
+
+
+def end_to_end(session: Path, *, core: int, rounds: int) -> None:
+    """`hairlab detect SESSION --workers 1` against decode-only of its videos, both on one core, in one run."""
+    import shutil
+    import subprocess
+    import sys
+
+    from hairlab.session import Session
+
+    s = Session(session)
+    videos = [str(s.video_path(c)) for c in s.config.cameras]
+    hairlab = str(Path(sys.executable).with_name("hairlab"))
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+
+    def fresh():
+        for name in ("detections", "color_models"):
+            s.output(name).unlink(missing_ok=True)
+        shutil.rmtree(s.output_dir / ".detections-parts", ignore_errors=True)
+
+    def decode():
+        out = subprocess.run([sys.executable, "-c", _DECODE, *videos], capture_output=True, text=True, check=True,
+                             preexec_fn=_on_core(core), env=env).stdout.split()
+        return int(out[0]), float(out[1])
+
+    def detect():
+        fresh()
+        t = time.perf_counter()
+        subprocess.run([hairlab, "-q", "detect", str(session), "--workers", "1"], check=True,
+                       preexec_fn=_on_core(core), env=env, stdout=subprocess.DEVNULL)
+        return time.perf_counter() - t
+
+    detect()  # warm-up: compiled kernels' caches, the page cache
+    dec, det = [], []
+    for _ in range(rounds):
+        n, t = decode()
+        dec.append(t)
+        det.append(detect())
+    d, e = float(np.median(dec)), float(np.median(det))
+    w, h = s.calibration.cameras[0].size
+    print(f"session: {session}, {len(videos)} cameras x {s.n_frames} frames at {w}x{h}, core {core}, "
+          f"median of {rounds} rounds, load {os.getloadavg()[0]:.1f}")
+    print(f"{'(a) decode only, every video to RGB':<44}{d:8.2f} s   ({n / d:.1f} frames/s)")
+    print(f"{'(b) hairlab detect SESSION --workers 1':<44}{e:8.2f} s   ratio a/b {d / e:.2f}  (goal 0.5, stretch 0.8)")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--video", type=Path, help="A 1920x1080 H.264 video (default: render one).")
@@ -52,7 +119,17 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--skimage-frames", type=int, default=10, help="Frames for the (slow) scikit-image version.")
     ap.add_argument("--rounds", type=int, default=3, help="Interleaved rounds of each timing (the median counts).")
+    ap.add_argument("--end-to-end", type=Path, metavar="SESSION",
+                    help="Also time the whole command on this session against decode-only (one core).")
+    ap.add_argument("--core", type=int, default=0, help="The core of the end-to-end timings.")
     a = ap.parse_args()
+    if a.end_to_end is not None:
+        end_to_end(a.end_to_end, core=a.core, rounds=a.rounds)
+        if a.video is None:
+            from hairlab.session import Session
+
+            s = Session(a.end_to_end)
+            a.video, a.session = s.video_path(s.config.cameras[0]), a.end_to_end
     tmp = None
     if a.video is None:
         from hairlab.synth import SynthOptions, synthesize

@@ -229,11 +229,13 @@ def camera_problems(cam) -> list[str]:
     return out
 
 
-def video_problems(video, *, deep: bool = False, reads: int | None = None) -> list[str]:
+def video_problems(video, *, deep: bool = False, reads: int | None = None, decode: bool = True) -> list[str]:
     """Problems of an open :class:`~hairlab.video.VideoReader`: no frames, or fewer than it claims.
 
     The cheap check decodes the last frame a run reads (a video cut short cannot): the last of
-    all, or of the first `reads` frames (a background plate's); `deep` decodes every frame.
+    all, or of the first `reads` frames (a background plate's); `deep` decodes every frame;
+    ``decode=False`` decodes none, it counts the packets the file holds (for detection, which
+    decodes every frame and names a video that ends early).
     """
     from .video import ImageSequence, sequence_problems
 
@@ -243,6 +245,10 @@ def video_problems(video, *, deep: bool = False, reads: int | None = None) -> li
     if n == 0:
         return ["video has no frames"]
     last = n - 1 if reads is None else min(n, reads) - 1
+    if not decode and not deep:
+        readable = video.count_packets()
+        return [] if readable > last else [f"frame {last} cannot be decoded: at most {readable} of the {n} frames "
+                                           f"the container promises are in the file (is it cut short?)"]
     decoded = video.count_decodable() if deep else (n if video.can_read(last) else None)
     if decoded is None:
         readable = video.count_packets()

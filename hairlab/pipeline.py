@@ -41,15 +41,16 @@ def _session(session) -> Session:
 
 
 @contextlib.contextmanager
-def _stage(session, *, labels: bool | None = None):
+def _stage(session, *, labels: bool | None = None, decode: bool = True):
     """Check what a stage reads, then hold the session lock (:mod:`hairlab.lock`) while it writes.
 
     `labels`: True checks the labels and corrections, False only labels that exist, None
-    no input file (the stage reads only the configuration and earlier outputs).
+    no input file (the stage reads only the configuration and earlier outputs). `decode`:
+    False when the stage decodes every frame itself (detection: the check then counts packets).
     """
     s = _session(session)
     if labels is not None:
-        s.validate(labels=labels)
+        s.validate(labels=labels, decode=decode)
     with session_lock(s.output_dir):
         yield s
 
@@ -218,7 +219,8 @@ def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk
     if workers < 1 or chunk_frames < 1:
         raise ValueError(f"workers, chunk_frames: expected >= 1, got {workers}, {chunk_frames}")
     # detection needs no names (the user names points on the detections), but checks those there are
-    with _stage(session, labels=False) as s:
+    # detection decodes every frame and names a video that ends early: the check need not decode too
+    with _stage(session, labels=False, decode=False) as s:
         models = color_models(s) if learns_colors(s.config) else {}
         tasks = _chunks(s, chunk_frames, models)
         parts = _parts_dir(s, tasks)
@@ -236,6 +238,7 @@ def run_detect(session, *, workers: int = 1, scheduler: str | None = None, chunk
 
         _run_tasks(todo, done, workers=workers, scheduler=scheduler)
         bar.close()
+        s._decoded = True  # every frame decoded: the later stages of a run need not check that again
         return _write_detections(s, tasks, parts, models)
 
 
@@ -450,7 +453,7 @@ def run(session, *, progress: bool = False, on_stage=None) -> RunReport:
     from .registry import STAGES
 
     t0 = time.perf_counter()
-    with _stage(session, labels=True) as s:
+    with _stage(session, labels=True, decode=False) as s:  # detection, first, decodes every frame
         outputs = {}
         for stage in STAGES:
             written = stage.run(s, progress=progress)

@@ -64,6 +64,7 @@ class Session:
         self.root = path.parent
         self.config: Config = load_config(path)
         self._videos: tuple[list[str], dict, dict] | None = None  # the videos' problems, sizes, frame counts
+        self._decoded = False  # whether that check decoded the last frames
 
     def __repr__(self) -> str:
         return f"Session({str(self.root)!r}, cameras={self.config.cameras})"
@@ -173,7 +174,7 @@ class Session:
         return conform(df[list(CORRECTIONS)], CORRECTIONS)
 
     # -- validation -------------------------------------------------------
-    def problems(self, *, labels: bool = True, deep: bool = False) -> list[str]:
+    def problems(self, *, labels: bool = True, deep: bool = False, decode: bool = True) -> list[str]:
         """Every problem found, each one line naming its file.
 
         Parameters
@@ -183,6 +184,9 @@ class Session:
             which detection learns its colours from).
         deep : bool
             Decode every frame of every video (else only the last).
+        decode : bool
+            False: decode no frame, only count each video's packets (for a stage that decodes
+            every frame anyway and says where a video ends early: detection).
         """
         out: list[str] = []
         try:
@@ -190,26 +194,28 @@ class Session:
         except HairlabError as exc:
             out += exc.lines
             group = None
-        out += self._video_problems(group, deep)
+        out += self._video_problems(group, deep, decode)
         if labels or self.labels_path.exists():
             out += _prefixed(self.labels_path, self._label_problems(required=labels))
         if labels and self.corrections_path.exists():
             out += _prefixed(self.corrections_path, self._correction_problems())
         return out
 
-    def validate(self, *, labels: bool = True) -> None:
-        """Raise the first problem found, if any (`labels`: check the labels and corrections too)."""
-        problems = self.problems(labels=labels)
+    def validate(self, *, labels: bool = True, decode: bool = True) -> None:
+        """Raise the first problem found, if any (`labels`: check the labels and corrections too; `decode`: see
+        :meth:`problems`)."""
+        problems = self.problems(labels=labels, decode=decode)
         if problems:
             raise HairlabErrors(None, problems)
 
-    def _video_problems(self, group, deep: bool) -> list[str]:
+    def _video_problems(self, group, deep: bool, decode: bool = True) -> list[str]:
         """Problems of the videos and background plates (the cheap check is made once per Session)."""
-        if deep or self._videos is None:
-            self._videos = self._check_videos(group, deep)
+        if deep or self._videos is None or (decode and not self._decoded):
+            self._videos = self._check_videos(group, deep, decode)
+            self._decoded = decode or deep
         return self._videos[0]
 
-    def _check_videos(self, group, deep: bool) -> tuple[list[str], dict, dict]:
+    def _check_videos(self, group, deep: bool, decode: bool = True) -> tuple[list[str], dict, dict]:
         out, counts, sizes = [], {}, {}
         cfg = self.config
         for cam in cfg.cameras:
@@ -217,7 +223,7 @@ class Session:
             try:
                 with VideoReader(path) as v:
                     counts[cam], sizes[cam] = v.frame_count, tuple(v.size)
-                    out += _prefixed(path, video_problems(v, deep=deep))
+                    out += _prefixed(path, video_problems(v, deep=deep, decode=decode))
             except HairlabError as exc:
                 out.append(str(exc))
                 continue
@@ -225,7 +231,7 @@ class Session:
                 out.append(f"{path}: frame size {_wxh(sizes[cam])} differs from the calibrated size "
                            f"{_wxh(group[cam].size)}")
         for cam, rel in cfg.capture.background.items():
-            out += self._background_problems(self.path(rel), sizes.get(cam), cam, deep)
+            out += self._background_problems(self.path(rel), sizes.get(cam), cam, deep, decode)
         if len(set(counts.values())) > 1:
             desc = ", ".join(f"{c}={n}" for c, n in counts.items())
             out.append(f"{self.video_path(cfg.cameras[0]).parent}: videos have different frame counts ({desc})")
@@ -233,14 +239,14 @@ class Session:
             sizes = {c.name: tuple(c.size) for c in group.cameras} | sizes
         return out, sizes, counts
 
-    def _background_problems(self, path: Path, size, cam: str, deep: bool) -> list[str]:
+    def _background_problems(self, path: Path, size, cam: str, deep: bool, decode: bool = True) -> list[str]:
         from .detect import BACKGROUND_FRAMES  # (detect loads compiled kernels: only when needed)
 
         try:
             with VideoReader(path) as v:
                 if size is not None and tuple(v.size) != size:
                     return [f"{path}: frame size {_wxh(v.size)} differs from camera {cam}'s video ({_wxh(size)})"]
-                return _prefixed(path, video_problems(v, deep=deep, reads=BACKGROUND_FRAMES))
+                return _prefixed(path, video_problems(v, deep=deep, reads=BACKGROUND_FRAMES, decode=decode))
         except HairlabError as exc:
             return [str(exc)]
 
@@ -251,7 +257,7 @@ class Session:
                 group = self.calibration
             except HairlabError:
                 group = None
-            self._video_problems(group, deep=False)
+            self._video_problems(group, deep=False, decode=False)
         _, sizes, counts = self._videos
         n = set(counts.values())
         return sizes, (n.pop() if len(n) == 1 else None)

@@ -361,3 +361,12 @@ def test_full_hd_regions_found_at_half_resolution_are_measured_at_full(tmp_path)
 
     assert ColorModel.from_dict(model.to_dict()).stripe_area == model.stripe_area
     assert dataclasses.replace(model, stripe_area=None).to_dict().get("stripe_area") is None
+
+
+def test_background_median_kernel_is_numpys():
+    from hairlab.detect import _engine
+
+    rng = np.random.default_rng(0)
+    for n in (1, 4, 15):
+        stack = rng.integers(0, 256, (n, 7, 9, 3)).astype(np.uint8)
+        np.testing.assert_array_equal(_engine.median_u8(stack), np.median(stack, axis=0).astype(np.uint8))

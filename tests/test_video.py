@@ -29,6 +29,9 @@ def test_write_read_and_seek(tmp_path):
             assert abs(bar - (4 * i + 4)) <= 1
         with pytest.raises(IndexError):
             v.read(20)
+        # the check skips unreferenced frames on its way, and reads every frame (B-frames too) after it
+        assert all(v.can_read(i) for i in (19, 0, 13, 6)) and not v.can_read(20) and not v.can_read(-1)
+        np.testing.assert_array_equal(v.read(13), seq[13][1])
 
 
 def test_missing_and_broken_video(tmp_path):

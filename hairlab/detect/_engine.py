@@ -232,3 +232,25 @@ def region_pixels(lab, rgb, x0, y0, x1, y1, label):
                 bright[j] = np.float64(rgb[y, x, 0]) + np.float64(rgb[y, x, 1]) + np.float64(rgb[y, x, 2])
                 j += 1
     return xs, ys, bright
+
+
+@njit(cache=True, nogil=True)
+def median_u8(stack):
+    """``np.median(stack, axis=0).astype(np.uint8)`` of an (n, H, W, 3) uint8 stack (n >= 1), without the
+    float64 copy and the partition of every pixel (the background plate: an eighth of the time)."""
+    n, H, W, C = stack.shape
+    out = np.empty((H, W, C), np.uint8)
+    buf = np.empty(n, np.int32)
+    for y in range(H):
+        for x in range(W):
+            for c in range(C):
+                for i in range(n):  # insertion sort of the pixel's n values
+                    v = np.int32(stack[i, y, x, c])
+                    j = i
+                    while j > 0 and buf[j - 1] > v:
+                        buf[j] = buf[j - 1]
+                        j -= 1
+                    buf[j] = v
+                # an even count: the mean of the middle two, truncated as astype(uint8) truncates it
+                out[y, x, c] = buf[n // 2] if n % 2 else (buf[n // 2 - 1] + buf[n // 2]) // 2
+    return out

@@ -124,7 +124,12 @@ def background_plate(path: str | os.PathLike, *, max_frames: int = BACKGROUND_FR
         from ..errors import HairlabError
 
         raise HairlabError(path, "background video has no frames")
-    return np.median(np.stack(frames), axis=0).astype(frames[0].dtype)
+    stack = np.stack(frames)
+    if stack.dtype == np.uint8:
+        from . import _engine
+
+        return _engine.median_u8(stack)
+    return np.median(stack, axis=0).astype(frames[0].dtype)
 
 
 def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray | None = None,

@@ -458,6 +458,7 @@ def run(session, *, progress: bool = False, on_stage=None) -> RunReport:
         for stage in STAGES:
             written = stage.run(s, progress=progress)
             outputs.update(written if isinstance(written, dict) else {stage.writes[0]: written})
+            _release_memory()
             if on_stage is not None:
                 on_stage(stage.name)
         pts = read_parquet(outputs["points3d"], ["status", "reprojection_error"])
@@ -465,6 +466,27 @@ def run(session, *, progress: bool = False, on_stage=None) -> RunReport:
         med = float(np.nanmedian(pts.reprojection_error[measured])) if measured.any() else float("nan")
         return RunReport(s.root, len(s.config.cameras), s.n_frames, len(pts), int(measured.sum()), med,
                          time.perf_counter() - t0, outputs)
+
+
+def _release_memory() -> None:
+    """Give back what a finished stage freed (Arrow's pool and the C heap keep it), so that a run's peak is
+    its largest stage's, not their sum."""
+    import ctypes
+    import gc
+    import sys
+
+    gc.collect()
+    try:
+        import pyarrow
+
+        pyarrow.default_memory_pool().release_unused()
+    except (ImportError, AttributeError):
+        pass
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None).malloc_trim(0)
+        except (OSError, AttributeError):
+            pass
 
 
 @dataclass

@@ -168,8 +168,7 @@ def read_parquet(path: str | os.PathLike, columns: list[str] | tuple[str, ...] =
     if not path.is_file():
         raise HairlabError(path, "file not found (run the stage that writes it first)")
     try:
-        # Arrow's buffers freed as each column is converted: a read peaks near the table's size, not twice it
-        df = pd.read_parquet(path, to_pandas_kwargs={"self_destruct": True, "split_blocks": True})
+        df = pd.read_parquet(path)  # (self_destruct would save a copy, but gives read-only columns)
     except Exception as exc:  # pyarrow raises several unrelated types for corrupt files
         raise HairlabError(path, f"not a readable Parquet file ({type(exc).__name__}: {exc})") from None
     missing = [c for c in columns if c not in df.columns]

@@ -469,8 +469,8 @@ def run(session, *, progress: bool = False, on_stage=None) -> RunReport:
 
 
 def _release_memory() -> None:
-    """Give back what a finished stage freed (Arrow's pool and the C heap keep it), so that a run's peak is
-    its largest stage's, not their sum."""
+    """Give back what a finished stage freed (Arrow's pool and the C heap keep it), so that the next stage
+    does not start on top of it."""
     import ctypes
     import gc
     import sys

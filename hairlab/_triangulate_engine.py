@@ -56,28 +56,29 @@ def _solve3(H, g, out):
 
 
 @njit(cache=True, inline="always")
-def _dlt(un, use, P, X, H, g):
+def _dlt(un, use, wt, P, X, H, g):
     H[:] = 0.0
     g[:] = 0.0
     for c in range(un.shape[0]):
         if not use[c]:
             continue
         u, v = un[c, 0], un[c, 1]
+        k = wt[c]
         for r in range(2):
             w = u if r == 0 else v
             a0 = w * P[c, 2, 0] - P[c, r, 0]
             a1 = w * P[c, 2, 1] - P[c, r, 1]
             a2 = w * P[c, 2, 2] - P[c, r, 2]
             a3 = w * P[c, 2, 3] - P[c, r, 3]
-            H[0, 0] += a0 * a0
-            H[0, 1] += a0 * a1
-            H[0, 2] += a0 * a2
-            H[1, 1] += a1 * a1
-            H[1, 2] += a1 * a2
-            H[2, 2] += a2 * a2
-            g[0] -= a0 * a3
-            g[1] -= a1 * a3
-            g[2] -= a2 * a3
+            H[0, 0] += k * a0 * a0
+            H[0, 1] += k * a0 * a1
+            H[0, 2] += k * a0 * a2
+            H[1, 1] += k * a1 * a1
+            H[1, 2] += k * a1 * a2
+            H[2, 2] += k * a2 * a2
+            g[0] -= k * a0 * a3
+            g[1] -= k * a1 * a3
+            g[2] -= k * a2 * a3
     H[1, 0], H[2, 0], H[2, 1] = H[0, 1], H[0, 2], H[1, 2]
     return _solve3(H, g, X)
 
@@ -95,7 +96,7 @@ def _view_error(X, P, c, un, f):
 
 
 @njit(cache=True, inline="always")
-def _gauss_newton(X, un, use, P, f, iterations, H, g, step):
+def _gauss_newton(X, un, use, wt, P, f, iterations, H, g, step):
     for _ in range(iterations):
         H[:] = 0.0
         g[:] = 0.0
@@ -108,7 +109,7 @@ def _gauss_newton(X, un, use, P, f, iterations, H, g, step):
             if not abs(zc) > 1e-12:
                 continue
             x, y = xc / zc, yc / zc
-            w = f[c] * f[c]
+            w = wt[c] * f[c] * f[c]
             rx, ry = x - un[c, 0], y - un[c, 1]
             # Jacobian rows (R1 - x R3) / z and (R2 - y R3) / z
             jx0 = (P[c, 0, 0] - x * P[c, 2, 0]) / zc
@@ -135,8 +136,9 @@ def _gauss_newton(X, un, use, P, f, iterations, H, g, step):
 
 
 @njit(cache=True, parallel=True)
-def triangulate_kernel(p, K, dist, P, f, robust, threshold, refine, undistort_iterations, X_out, used_out):
-    """p (C, N, 2) distorted pixels -> X_out (N, 3), used_out (C, N); see triangulate_points."""
+def triangulate_kernel(p, weights, K, dist, P, f, robust, threshold, refine, undistort_iterations, min_weight, X_out,
+                       used_out):
+    """p (C, N, 2) distorted pixels, weights (C, N) -> X_out (N, 3), used_out (C, N); see triangulate_points."""
     C, N = p.shape[0], p.shape[1]
     for n in prange(N):
         un = np.empty((C, 2))
@@ -145,14 +147,16 @@ def triangulate_kernel(p, K, dist, P, f, robust, threshold, refine, undistort_it
         g = np.empty(3)
         X = np.empty(3)
         step = np.empty(3)
+        wt = np.empty(C)
         nuse = 0
         for c in range(C):
             u, v = p[c, n, 0], p[c, n, 1]
-            if np.isfinite(u) and np.isfinite(v):
+            wt[c] = weights[c, n]
+            if np.isfinite(u) and np.isfinite(v) and wt[c] > 0:
                 un[c, 0], un[c, 1] = _undistort(u, v, K[c], dist[c], undistort_iterations)
                 use[c] = True
                 nuse += 1
-        ok = nuse >= 2 and _dlt(un, use, P, X, H, g)
+        ok = nuse >= 2 and _dlt(un, use, wt, P, X, H, g)
         if ok and robust:
             while nuse > 2:
                 worst, werr = -1, -1.0
@@ -165,11 +169,11 @@ def triangulate_kernel(p, K, dist, P, f, robust, threshold, refine, undistort_it
                     break
                 use[worst] = False
                 nuse -= 1
-                if not _dlt(un, use, P, X, H, g):
+                if not _dlt(un, use, wt, P, X, H, g):
                     ok = False
                     break
         if ok and refine:
-            _gauss_newton(X, un, use, P, f, 3, H, g, step)
+            _gauss_newton(X, un, use, wt, P, f, 3, H, g, step)
         if ok and robust:
             # views that still disagree beyond the threshold (two-view points have no view to
             # spare): a wrong measurement is worse than a gap the filler can bridge
@@ -178,6 +182,14 @@ def triangulate_kernel(p, K, dist, P, f, robust, threshold, refine, undistort_it
                 if use[c]:
                     total += _view_error(X, P, c, un, f)
             if not total / nuse <= threshold:
+                ok = False
+        if ok and min_weight > 0:
+            # views that count for little (partly hidden, merged): together they must add up to a measurement
+            wsum = 0.0
+            for c in range(C):
+                if use[c]:
+                    wsum += wt[c]
+            if not wsum >= min_weight:
                 ok = False
         if ok and not (np.isfinite(X[0]) and np.isfinite(X[1]) and np.isfinite(X[2])):
             ok = False

@@ -124,6 +124,12 @@ class TrackConfig:
     #: "multiview": matching gate around the 3D prediction, and around the refined point (metres)
     gate: float = 0.02
     refine_gate: float = 0.008
+    #: rounds of triangulate -> predict what other strands hide of each band -> fix the observations
+    #: (:func:`hairlab.track.occlusion.observation_quality`; 0: observations as detected, weight 1)
+    occlusion_passes: int = 2
+    #: a band seen less than this share is dropped (``hidden``); less than `partial_visible`: ``partial``
+    min_visible: float = 0.25
+    partial_visible: float = 0.98
 
 
 @dataclass(frozen=True)
@@ -135,6 +141,9 @@ class TriangulateConfig:
     method: str = "robust"
     #: a view reprojecting farther than this (pixels) is rejected by "robust"
     outlier_threshold: float = 3.0
+    #: "robust": a point whose views kept weigh less than this in all (tracks2d ``weight``: partly hidden or
+    #: merged views count for less) is not measured but filled; 0: any two views measure
+    min_weight: float = 0.5
     #: the two cameras of method = "parallel" (default: the first two of [capture.videos])
     stereo_pair: list[str] = field(default_factory=list)
     #: "spline" (short gaps cubic, long gaps follow the neighbours) or "paper" (linear, then hold)

@@ -301,7 +301,7 @@ def run_track(session, *, progress: bool = False) -> Path:
         tracks = track(det, s.labels(), hair=cfg.hair, n_frames=s.n_frames, cameras=s.calibration,
                        options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
                        outlier_threshold=cfg.triangulate.outlier_threshold, corrections=s.corrections(),
-                       progress=progress)
+                       progress=progress, band_width=cfg.agreement.width, band_length=cfg.agreement.band_length)
         return write_parquet(tracks, s.output("tracks2d"))
 
 

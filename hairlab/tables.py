@@ -17,6 +17,7 @@ __all__ = [
     "DETECTIONS", "DETECTION_SHAPE", "TRACKS2D", "POINTS3D", "LABELS", "TRUTH3D", "TRUTH2D", "STRANDS", "ROOTS",
     "CARDS", "REVIEW", "CORRECTIONS", "NOT_VISIBLE",
     "STRAND_KINDS",
+    "TRACKS2D_QUALITY", "OBSERVATION_FLAGS",
     "DYES", "TRACK_STATUS", "POINT_STATUS", "empty", "conform",
 ]
 
@@ -46,6 +47,18 @@ TRACKS2D = {
     "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",
     "x": "float64", "y": "float64", "status": "str", "confidence": "float64",
 }
+#: What the track stage says of each observation besides TRACKS2D (:mod:`hairlab.track.occlusion`): the shift
+#: in pixels from the detection to the stripe's estimated centre (x + dx, y + dy is triangulated), its
+#: weight in the triangulation (0: dropped) and why (one of :data:`OBSERVATION_FLAGS`). Tables without
+#: these columns count every observation at its detection with weight 1.
+TRACKS2D_QUALITY = {"dx": "float64", "dy": "float64", "weight": "float64", "flag": "str"}
+
+#: Why an observation has the weight it has: seen whole (clean); partly hidden by other strands or the frame
+#: edge (partial: shifted back to the band's centre, weighted by what is seen); too little seen (hidden),
+#: seen in pieces (split), touching another strand's band of its dye (merged), all dropped; the user's own
+#: point (user); not a measurement (predicted, lost).
+OBSERVATION_FLAGS = ("clean", "partial", "hidden", "split", "merged", "user", "predicted", "lost")
+
 #: the user's fixes (labels/corrections.csv): a position, or lost = true
 CORRECTIONS = {
     "camera": "str", "frame": "int64", "strand": "str", "stripe": "int64",

@@ -21,6 +21,7 @@ Example
 
 from __future__ import annotations
 
+import inspect
 import warnings
 
 import numpy as np
@@ -50,24 +51,41 @@ def tracks_to_array(tracks2d: pd.DataFrame, cameras: list[str], points: pd.Multi
     Returns
     -------
     (C, F * M, 2) array
+        With the :data:`~hairlab.tables.TRACKS2D_QUALITY` columns, ``x + dx, y + dy``, NaN where
+        ``weight`` is 0.
     """
+    return _observations(tracks2d, cameras, points, n_frames)[0]
+
+
+def _observations(tracks2d: pd.DataFrame, cameras: list[str], points: pd.MultiIndex, n_frames: int):
+    """:func:`tracks_to_array` and the (C, F * M) weights (1 without a ``weight`` column, 0 where missing)."""
     C, M = len(cameras), len(points)
     out = np.full((C, n_frames * M, 2), np.nan)
+    weights = np.zeros((C, n_frames * M))
     if "status" in tracks2d.columns:  # a predicted point is a reprojection, not a measurement
         tracks2d = tracks2d[tracks2d.status != "predicted"]
+    if "weight" in tracks2d.columns:
+        tracks2d = tracks2d[tracks2d.weight > 0]
     if not len(tracks2d):
-        return out
+        return out, weights
     cam_idx = pd.Index(cameras).get_indexer(tracks2d.camera)
     pt_idx = points.get_indexer(pd.MultiIndex.from_arrays([tracks2d.strand, tracks2d.stripe]))
     f = tracks2d.frame.to_numpy()
     ok = (cam_idx >= 0) & (pt_idx >= 0) & (f >= 0) & (f < n_frames)
-    out[cam_idx[ok], f[ok] * M + pt_idx[ok]] = tracks2d[["x", "y"]].to_numpy(dtype=np.float64)[ok]
-    return out
+    xy = tracks2d[["x", "y"]].to_numpy(dtype=np.float64)
+    if "dx" in tracks2d.columns and "dy" in tracks2d.columns:
+        xy = xy + np.nan_to_num(tracks2d[["dx", "dy"]].to_numpy(dtype=np.float64))
+    w = tracks2d.weight.to_numpy(dtype=np.float64) if "weight" in tracks2d.columns else np.ones(len(tracks2d))
+    out[cam_idx[ok], f[ok] * M + pt_idx[ok]] = xy[ok]
+    weights[cam_idx[ok], f[ok] * M + pt_idx[ok]] = w[ok]
+    weights[~np.isfinite(out).all(axis=-1)] = 0.0
+    return out, weights
 
 
 def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bool = True,
                        threshold: float = TriangulateConfig.outlier_threshold,
-                       refine: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                       refine: bool = True, weights: np.ndarray | None = None,
+                       min_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """N-view triangulation, robust to wrong views, vectorised over all points.
 
     Per point: undistortion, DLT over every view; then, while the worst view
@@ -88,6 +106,11 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
         Pixels.
     refine : bool
         Non-linear refinement after the linear solution.
+    weights : (C, N) array, optional
+        Each view's weight in the DLT and the refinement (default 1; 0 counts as missing). The
+        outlier test stays in pixels, whatever a view's weight.
+    min_weight : float
+        A point whose views kept add up to less weight than this is not measured (NaN).
 
     Returns
     -------
@@ -115,6 +138,10 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
     if threshold <= 0:
         raise ValueError(f"threshold: expected a positive number of pixels, got {threshold}")
     C, N, _ = p.shape
+    w = np.ones((C, N)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != (C, N):
+        raise ValueError(f"weights: expected shape ({C}, {N}), got {w.shape}")
+    p = np.where((w > 0)[..., None], p, np.nan)
     cams = cameras.cameras
     # fisheye views: undistorted here, so the kernel (pinhole model) sees ideal normalised coordinates
     if cams:
@@ -127,7 +154,8 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
     f = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cams], dtype=np.float64)
     X = np.empty((N, 3))
     used = np.empty((C, N), dtype=bool)
-    triangulate_kernel(np.ascontiguousarray(p), K, dist, P, f, robust, float(threshold), refine, 20, X, used)
+    triangulate_kernel(np.ascontiguousarray(p), np.ascontiguousarray(np.where(w > 0, w, 0.0)), K, dist, P, f, robust,
+                       float(threshold), refine, 20, float(min_weight), X, used)
     return X, used
 
 
@@ -166,8 +194,11 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: Ha
     M = len(points)
     if n_frames <= 0 or M == 0:
         return empty(POINTS3D)
-    obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
-    X, used = triangulator(obs, cameras, options)
+    obs, weights = _observations(tracks2d, cameras.names, points, n_frames)
+    if "weights" in inspect.signature(triangulator).parameters:
+        X, used = triangulator(obs, cameras, options, weights=weights)
+    else:
+        X, used = triangulator(obs, cameras, options)
     err = cameras.reprojection_errors(X, obs)  # (C, N), NaN where not observed
     n_cam = used.sum(axis=0)
     seen = np.isfinite(err) & used
@@ -189,9 +220,13 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: Ha
 
 
 # -- the triangulators (registered in hairlab.registry): (C, N, 2) observations -> X (N, 3), used (C, N)
-def triangulate_robust(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):
-    """``"robust"``: :func:`triangulate_points` with outlier views rejected beyond ``outlier_threshold``."""
-    return triangulate_points(cameras, obs, robust=True, threshold=options.outlier_threshold)
+def triangulate_robust(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig, *,
+                       weights: np.ndarray | None = None):
+    """``"robust"``: :func:`triangulate_points` with outlier views rejected beyond ``outlier_threshold``,
+    each view weighted by `weights` (C, N) (the tracks' ``weight``); a point whose kept views weigh less
+    than ``min_weight`` in all is left to the filling."""
+    return triangulate_points(cameras, obs, robust=True, threshold=options.outlier_threshold, weights=weights,
+                              min_weight=options.min_weight if weights is not None else 0.0)
 
 
 def triangulate_dlt(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):

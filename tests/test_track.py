@@ -233,7 +233,7 @@ def test_a_correction_holds_and_is_retracked_like_a_full_run(tracked_small, smal
                                   after[after.frame < bad.frame].reset_index(drop=True))
     # and the result is the one a full run with the correction gives
     full = track(det, labels, options=TrackConfig(method="multiview"), corrections=corr, **kw)
-    pd.testing.assert_frame_equal(full.reset_index(drop=True), after.reset_index(drop=True))
+    pd.testing.assert_frame_equal(full[list(TRACKS2D)].reset_index(drop=True), after.reset_index(drop=True))
 
 
 def test_set_corrections_takes_a_correction_back_as_if_it_never_was(tracked_small):

@@ -5,8 +5,11 @@
 (default, :mod:`.multiview`) predicts each point in 3D and matches detections by dye
 in every camera, so that cameras without labels are named too; ``"nearest"``
 (:mod:`.nearest`) is the paper's tracker (§4.2.3), the nearest detection in the next
-frame. :mod:`.first_frame` names, in the first frame, points labelled in one camera or
-none; :mod:`.proposals` turns one click into a whole strand for the napari plugin.
+frame. Then :mod:`.occlusion` predicts, from the reconstructed strands, what other
+strands hide of each band in each camera, and shifts, down-weights or drops those
+observations (columns ``dx``, ``dy``, ``weight``, ``flag``). :mod:`.first_frame` names, in
+the first frame, points labelled in one camera or none; :mod:`.proposals` turns one click
+into a whole strand for the napari plugin.
 
 Example
 -------
@@ -26,19 +29,21 @@ from __future__ import annotations
 
 import pandas as pd
 
-from ..config import HairConfig, LabelsConfig, TrackConfig, TriangulateConfig
+from ..config import AgreementConfig, HairConfig, LabelsConfig, TrackConfig, TriangulateConfig
 from .multiview import MultiviewTracker, make_tracker, track_multiview
 from .nearest import track_nearest
+from .occlusion import observation_quality
 from .seeds import seeds_from_labels, snap_labels
 
 __all__ = ["snap_labels", "seeds_from_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker",
-           "make_tracker"]
+           "make_tracker", "observation_quality"]
 
 
 def track(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n_frames: int, cameras=None,
           options: TrackConfig = TrackConfig(), snap_tolerance: float = LabelsConfig.snap_tolerance,
           outlier_threshold: float = TriangulateConfig.outlier_threshold,
-          corrections: pd.DataFrame | None = None, progress: bool = False) -> pd.DataFrame:
+          corrections: pd.DataFrame | None = None, progress: bool = False,
+          band_width: float = AgreementConfig.width, band_length: float = AgreementConfig.band_length) -> pd.DataFrame:
     """Name and track stripe points in every camera: the ``track`` stage.
 
     Parameters
@@ -67,11 +72,16 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n
         ``"corrected"``) and tracking continues from it.
     progress : bool
         Show a tqdm bar.
+    band_width, band_length : float
+        The dyed bands' width and length (metres; ``[agreement] width``, ``band_length``), for what
+        other strands hide of each (:func:`~hairlab.track.occlusion.observation_quality`, with the
+        cameras and ``options.occlusion_passes`` > 0).
 
     Returns
     -------
     pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D`.
+        :data:`~hairlab.tables.TRACKS2D` with the columns of :data:`~hairlab.tables.TRACKS2D_QUALITY`
+        (each observation's shift to its stripe's centre, weight and flag).
     """
     from .. import registry
 
@@ -79,5 +89,7 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n
     if tracker.flag("needs_cameras") and cameras is None:
         raise ValueError(f"cameras: method {options.method!r} needs the calibrated cameras")
     seeds = seeds_from_labels(labels, detections, hair.stripe_colors, snap_tolerance)
-    return tracker.load()(detections, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
-                          outlier_threshold=outlier_threshold, corrections=corrections, progress=progress)
+    out = tracker.load()(detections, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
+                         outlier_threshold=outlier_threshold, corrections=corrections, progress=progress)
+    return observation_quality(out, cameras, hair=hair, n_frames=n_frames, options=options, band_width=band_width,
+                               band_length=band_length, outlier_threshold=outlier_threshold)

@@ -144,6 +144,10 @@ class TriangulateConfig:
     #: "robust": a point whose views kept weigh less than this in all (tracks2d ``weight``: partly hidden or
     #: merged views count for less) is not measured but filled; 0: any two views measure
     min_weight: float = 0.5
+    #: a measured point whose segments to its strand neighbours are off their measured length (median over
+    #: the take) by more than this share is rejected and filled (:func:`hairlab.triangulate.reject_chain_outliers`;
+    #: 0: off)
+    chain_tolerance: float = 0.2
     #: the two cameras of method = "parallel" (default: the first two of [capture.videos])
     stereo_pair: list[str] = field(default_factory=list)
     #: "spline" (short gaps cubic, long gaps follow the neighbours) or "paper" (linear, then hold)

@@ -31,7 +31,8 @@ from .camera import CameraGroup
 from .config import HairConfig, TriangulateConfig
 from .tables import POINTS3D, conform, empty
 
-__all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "triangulate", "fill_gaps", "fill_spline",
+__all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "triangulate", "reject_chain_outliers",
+           "fill_gaps", "fill_spline",
            "fill_paper", "triangulate_robust", "triangulate_dlt", "triangulate_stereo"]
 
 
@@ -250,7 +251,7 @@ def triangulate_stereo(obs: np.ndarray, cameras: CameraGroup, options: Triangula
 
 def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfig, n_frames: int,
                 options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
-    """The ``triangulate`` stage: :func:`triangulate_tracks`, then :func:`fill_gaps`.
+    """The ``triangulate`` stage: :func:`triangulate_tracks`, :func:`reject_chain_outliers`, then :func:`fill_gaps`.
 
     Parameters are those of :func:`triangulate_tracks`; ``options.fill`` and
     ``options.max_interpolated_gap`` choose the filling.
@@ -261,7 +262,82 @@ def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfi
         :data:`~hairlab.tables.POINTS3D`, filled.
     """
     pts = triangulate_tracks(tracks2d, cameras, hair=hair, n_frames=n_frames, options=options)
+    pts = reject_chain_outliers(pts, tolerance=options.chain_tolerance)
     return fill_gaps(pts, hair=hair, options=options)
+
+
+def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = TriangulateConfig.chain_tolerance,
+                          passes: int = 2) -> pd.DataFrame:
+    """Measured points that break their strand's chain become ``"missing"`` (for the filling to bridge).
+
+    Each segment between neighbouring stripes of a strand has the length the measurements
+    give it (its median over the frames, not the nominal spacing). A point is wrong when
+    the segments to both its neighbours are off that length by more than `tolerance` of
+    it; a chain's end, or a point next to a gap, when its one segment is off and the
+    neighbour's other segment is not (the neighbour is right, so the end is wrong). Two
+    views that match the wrong detections can still agree with each other; they seldom
+    agree with the strand.
+
+    Parameters
+    ----------
+    points3d : pandas.DataFrame
+        :data:`~hairlab.tables.POINTS3D`, one row per frame x strand x stripe (before filling).
+    tolerance : float
+        Share of the segment's length (0: keep everything).
+    passes : int
+        Rounds (a rejection can make a neighbour an end).
+
+    Returns
+    -------
+    pandas.DataFrame
+        The same rows; the rejected ones with NaN coordinates, status ``"missing"``.
+    """
+    if tolerance <= 0 or not len(points3d):
+        return points3d
+    df = points3d.sort_values(["frame", "strand", "stripe"]).reset_index(drop=True)
+    F = df.frame.nunique()
+    S = df.strand.nunique()
+    if F * S == 0 or len(df) % (F * S):
+        return points3d
+    J = len(df) // (F * S)
+    X = df[["x", "y", "z"]].to_numpy(dtype=np.float64).reshape(F, S, J, 3).copy()
+    X[(df.status != "measured").to_numpy().reshape(F, S, J)] = np.nan
+    if J < 2:
+        return points3d
+    drop = np.zeros((F, S, J), bool)
+    two = (df.n_cameras <= 2).to_numpy().reshape(F, S, J)
+    for _ in range(passes):
+        seg = np.linalg.norm(np.diff(X, axis=2), axis=-1)  # (F, S, J - 1), NaN where an end is unknown
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a segment never measured
+            length = np.nanmedian(seg, axis=0)
+        off = np.abs(seg - length) > tolerance * length  # False where unknown
+        fit = np.abs(seg - length) <= tolerance * length  # False where unknown
+        no = np.zeros((F, S, 1), bool)
+        off_prev, off_next = np.concatenate([no, off], 2), np.concatenate([off, no], 2)
+        # the neighbour's other segment fits: the neighbour is right
+        nb_prev_ok = np.concatenate([no, no, fit[:, :, :-1]], 2)[:, :, :J]
+        nb_next_ok = np.concatenate([fit[:, :, 1:], no, no], 2)[:, :, :J]
+        known = np.isfinite(X).all(-1)
+        has_prev = np.concatenate([no, known[:, :, :-1]], 2)
+        has_next = np.concatenate([known[:, :, 1:], no], 2)
+        both = off_prev & off_next
+        end_prev = off_prev & ~has_next & nb_prev_ok
+        end_next = off_next & ~has_prev & nb_next_ok
+        # two views have no view to spare: they must fit the chain on one side at least
+        fits = np.concatenate([no, fit], 2) | np.concatenate([fit, no], 2)
+        weak = two & (has_prev | has_next) & ~fits
+        new = known & (both | end_prev | end_next | weak)
+        if not new.any():
+            break
+        drop |= new
+        X[new] = np.nan
+    if not drop.any():
+        return points3d
+    flat = drop.ravel()
+    df.loc[flat, ["x", "y", "z", "reprojection_error"]] = np.nan
+    df.loc[flat, "status"] = "missing"
+    return conform(df, POINTS3D)
 
 
 def _camera_lists(used: np.ndarray, names: list[str]) -> np.ndarray:

@@ -6,7 +6,7 @@ passes in front of part of the band, or the band leaves the frame, that centroid
 the band's centre: one in five tracked points at 1920x1080 lies more than 3 px from
 it. With every strand reconstructed, each camera's view can be predicted: each strand
 becomes a ribbon of the band's width through its stripe centres (a Catmull-Rom curve,
-one spacing before the first stripe, half a spacing past the last), each band a
+half a spacing beyond the first and the last stripe), each band a
 rectangle sampled on a grid, and a sample is hidden when a nearer piece of another
 strand's ribbon covers it or it falls outside the image. The predicted centroid of
 the visible samples minus that of all of them is the shift the occlusion causes; the
@@ -62,7 +62,7 @@ def strand_ribbons(X: np.ndarray, *, n_strands: int, spacing: float, sub: int = 
         d0, d1 = P[:, :, 0] - P[:, :, 1], P[:, :, -1] - P[:, :, -2]
     else:
         d0 = d1 = np.broadcast_to([0.0, 0.0, spacing], P[:, :, 0].shape)
-    root = P[:, :, 0] + d0
+    root = P[:, :, 0] + 0.5 * d0
     tip = P[:, :, -1] + 0.5 * d1
     knots = np.concatenate([root[:, :, None], P, tip[:, :, None]], axis=2)  # (F, S, J + 2, 3)
     n = knots.shape[2]
@@ -85,7 +85,7 @@ def _side(tangent, points, center):
 
 
 def band_visibility(X: np.ndarray, cam, *, n_strands: int, spacing: float, band_width: float, band_length: float,
-                    dyes: np.ndarray, merge_px: float = 1.5):
+                    dyes: np.ndarray, merge_px: float = 1.5, depth_margin: float = 0.004):
     """What camera `cam` sees of each stripe's band, predicted from the stripe centres `X`.
 
     Parameters
@@ -100,6 +100,8 @@ def band_visibility(X: np.ndarray, cam, *, n_strands: int, spacing: float, band_
         Dye of each point (same-dye bands touching in the image are one region to a detector).
     merge_px : float
         Bands of one dye closer than this (pixels) touch.
+    depth_margin : float
+        Metres: a piece less than this nearer than the band may as well be behind it.
 
     Returns
     -------
@@ -111,6 +113,9 @@ def band_visibility(X: np.ndarray, cam, *, n_strands: int, spacing: float, band_
         The seen part is in pieces along the band (a strand crosses its middle).
     touching : (F, M) bool
         The seen part touches a seen part of another strand's band of the same dye.
+    ambiguous : (F, M) bool
+        More than a tenth of the band is hidden by pieces less than `depth_margin` nearer (which is
+        in front is uncertain).
     """
     from ._occlusion_engine import touching_same_dye, visible_samples
 
@@ -154,10 +159,17 @@ def band_visibility(X: np.ndarray, cam, *, n_strands: int, spacing: float, band_
     sdepth = np.where(known, np.linalg.norm(X - c, axis=-1), 0.0)
     spx = np.ascontiguousarray(np.where(known[..., None, None], spx, 0.0))
     vis = np.zeros((F, M, K), bool)
-    visible_samples(spx, sdepth, known, qpx, np.ascontiguousarray(qlo), np.ascontiguousarray(qhi),
-                    np.ascontiguousarray(qdepth.reshape(F, Q)), qstrand, pstrand, float(W), float(H), vis)
+    args = (np.ascontiguousarray(qlo), np.ascontiguousarray(qhi))
+    visible_samples(spx, sdepth, known, qpx, *args, np.ascontiguousarray(qdepth.reshape(F, Q)), qstrand, pstrand,
+                    float(W), float(H), vis)
+    # the same with only what is clearly nearer (by `depth_margin`): where the two differ, which strand
+    # is in front is not known well enough to predict a shift
+    clear = np.zeros((F, M, K), bool)
+    visible_samples(spx, sdepth, known, qpx, *args, np.ascontiguousarray(qdepth.reshape(F, Q) + depth_margin),
+                    qstrand, pstrand, float(W), float(H), clear)
     n = vis.sum(axis=-1)
     visible = np.where(known, n / K, np.nan)
+    ambiguous = known & (np.abs(clear.sum(axis=-1) - n) > 0.1 * K)
     with np.errstate(invalid="ignore", divide="ignore"):
         seen_c = (spx * vis[..., None]).sum(axis=2) / n[..., None]
     shift = np.where((n > 0)[..., None], seen_c - spx.mean(axis=2), 0.0)
@@ -175,7 +187,7 @@ def band_visibility(X: np.ndarray, cam, *, n_strands: int, spacing: float, band_
     touching = np.zeros((F, M), bool)
     touching_same_dye(spx, vis, np.ascontiguousarray(lo), np.ascontiguousarray(hi), known & (n > 0), codes, pstrand,
                       float(merge_px), touching)
-    return visible, shift, split, touching
+    return visible, shift, split, touching, ambiguous
 
 
 def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_frames: int,
@@ -242,7 +254,7 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
             rows = np.flatnonzero(judged & (cam_idx == ci))
             if not len(rows):
                 continue
-            vis, shift, split, touching = band_visibility(
+            vis, shift, split, touching, ambiguous = band_visibility(
                 X, cam, n_strands=S, spacing=hair.stripe_spacing, band_width=band_width, band_length=length,
                 dyes=dyes)
             fr, m = f[rows], pt_idx[rows]
@@ -261,8 +273,13 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
             hid = v < options.min_visible
             fl[hid] = "hidden"
             w[hid] = _W["hidden"]
-            dx[rows[hid]] = 0.0
-            dy[rows[hid]] = 0.0
+            # only a partial view is shifted: what a detector makes of a merged or split region is not the
+            # visible part's centroid
+            amb = part & ambiguous[fr, m]
+            w[amb] *= 0.5
+            keep = (fl != "partial") | amb
+            dx[rows[keep]] = 0.0
+            dy[rows[keep]] = 0.0
             weight[rows], flag[rows] = w, fl
     t["dx"], t["dy"], t["weight"], t["flag"] = dx, dy, weight, flag
     t.loc[ok & t.status.isin(_USER).to_numpy(), "flag"] = "user"

@@ -6,7 +6,7 @@ from hairlab.config import HairConfig, TrackConfig, TriangulateConfig
 from hairlab.session import Session
 from hairlab.tables import TRACKS2D
 from hairlab.track import snap_labels, track, track_nearest
-from hairlab.triangulate import triangulate
+from hairlab.triangulate import triangulate, triangulate_tracks
 
 
 def _det(rows):
@@ -340,3 +340,39 @@ def test_discover_strands_follows_the_dye_sequence_and_the_order_round_the_head(
     # the same stripes cannot be strand 1's (known) nor a strand with another dye sequence
     other = discover_strands(known, free, free, cams, np.roll(dye, 6), chains, [2], 0.04)
     assert len(other) == 0 or all(np.linalg.norm(other[m] - X[m]) > 0.01 for m in other)
+
+
+def test_partly_hidden_observations_are_shifted_back_or_down_weighted(tracked_small, small_capture):
+    """Issue 21: what other strands hide of each band, predicted from the reconstruction, fixes the
+    tracked points whose centroid is not their stripe's centre, and the 3D error falls."""
+    from hairlab.evaluate import oracle_tracks, point_errors
+    from hairlab.tables import OBSERVATION_FLAGS, TRACKS2D_QUALITY
+    from hairlab.track import observation_quality
+
+    s, det, kw = tracked_small
+    cfg = s.config
+    truth2d = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth3d = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    tracks = oracle_tracks(det, truth2d, stripe_colors=cfg.hair.stripe_colors)  # identities right
+    q = observation_quality(tracks, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=cfg.track)
+    assert list(q.columns) == list(TRACKS2D) + list(TRACKS2D_QUALITY) and len(q) == len(tracks)
+    assert set(q.flag) <= set(OBSERVATION_FLAGS) and q.weight.between(0, 1).all()
+    key = ["camera", "frame", "strand", "stripe"]
+    m = q.merge(truth2d, on=key, suffixes=("", "_t"))
+    before = np.hypot(m.x - m.x_t, m.y - m.y_t)
+    after = np.hypot(m.x + m.dx - m.x_t, m.y + m.dy - m.y_t)
+    off = before > 1.0  # about a third of a stripe's width off at this size
+    # most points off their stripe's centre are flagged; the clean ones are right; shifts put points back
+    assert (m.flag[off] != "clean").mean() > 0.8
+    assert (before[m.flag == "clean"] > 1.0).mean() < 0.25 * off.mean()
+    part = (m.flag == "partial").to_numpy()
+    assert part.sum() > 100 and np.median(after[part]) < 0.8 * np.median(before[part])
+    counted = (m.weight >= 0.5).to_numpy()
+    assert (after[counted] > 1.0).mean() < 0.35 * off.mean()
+    # and in 3D: the median error of the measured points falls by a quarter or more
+    errs = []
+    for t in (tracks, q):
+        pts = triangulate_tracks(t, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=cfg.triangulate)
+        e = point_errors(pts, truth3d)
+        errs.append(e.error_mm[e.status == "measured"].median())
+    assert errs[1] < 0.75 * errs[0], errs

@@ -231,3 +231,49 @@ def test_identities_right_accuracy_small_capture(small_capture, tmp_path):
     # 1080p: 0.11 / 0.36 mm measured against targets of 0.5 / 1 mm (benchmarks/accuracy3d.py);
     # pixels are 3x larger here (measured 0.66 / 1.7 mm)
     assert np.median(e) < 1.0 and np.sqrt(np.mean(e ** 2)) < 3.0, (np.median(e), np.sqrt(np.mean(e ** 2)))
+
+
+def test_a_view_counts_by_its_weight_and_light_views_alone_measure_nothing():
+    from hairlab.triangulate import triangulate_points
+
+    group = make_cameras(4, (640, 360), np.random.default_rng(0))
+    truth = np.array([[0.0, 0.0, 1.5], [0.02, 0.01, 1.52]])
+    obs = group.project(truth)
+    obs[0, :] += [2.0, 0.0]  # off by 2 px: under the outlier threshold, so only its weight limits it
+    full, _ = triangulate_points(group, obs)
+    w = np.ones((4, 2))
+    w[0] = 0.05
+    light, _ = triangulate_points(group, obs, weights=w)
+    e_full, e_light = (1000 * np.linalg.norm(X - truth, axis=1).max() for X in (full, light))
+    assert e_light < 0.2 * e_full and e_full > 0.1  # mm
+    # two views weighing 0.2 each: below min_weight, not a measurement
+    two = np.full_like(obs, np.nan)
+    two[:2] = obs[:2]
+    X, used = triangulate_points(group, two, weights=np.full((4, 2), 0.2), min_weight=0.5)
+    assert np.isnan(X).all() and not used.any()
+    X, _ = triangulate_points(group, two, weights=np.full((4, 2), 0.3), min_weight=0.5)
+    assert np.isfinite(X).all()
+
+
+def test_a_point_off_its_strand_is_rejected_and_filled():
+    from hairlab.triangulate import reject_chain_outliers
+
+    F, J = 10, 6
+    rows = []
+    for f in range(F):
+        for j in range(J):  # a strand hanging down, its segments 3.7 cm (not the 4 cm nominal spacing)
+            rows.append((f, "s", j, 0.001 * f, 0.0, 1.6 - 0.037 * j, 0.2, 3, "measured", "cam0,cam1,cam2"))
+    pts = pd.DataFrame(rows, columns=list(POINTS3D))
+    pts.loc[(pts.frame == 4) & (pts.stripe == 2), "x"] += 0.03   # two wrong views that agreed: 3 cm off
+    pts.loc[(pts.frame == 6) & (pts.stripe == 5), "x"] += 0.03   # the tip: its one segment is off
+    pts.loc[(pts.frame == 8) & (pts.stripe == 3), "x"] += 0.004  # 4 mm: bends like that happen
+    out = reject_chain_outliers(pts, tolerance=0.2)
+    gone = out[out.status == "missing"][["frame", "stripe"]].values.tolist()
+    assert gone == [[4, 2], [6, 5]]
+    filled = fill_gaps(out, hair=_hair(J, spacing=0.037))
+    bad = filled.set_index(["frame", "stripe"]).loc[[(4, 2), (6, 5)]]
+    truth = np.array([[0.004, 0.0, 1.6 - 0.037 * 2], [0.006, 0.0, 1.6 - 0.037 * 5]])
+    assert (bad.status == "interpolated").all()
+    assert np.abs(bad[["x", "y", "z"]].to_numpy() - truth).max() < 1e-3
+    # off: nothing rejected
+    assert (reject_chain_outliers(pts, tolerance=0.0).status == "measured").all()

@@ -9,7 +9,8 @@ detector, then:
   its detection, weight 1: before) and once with the configured passes (partly hidden bands shifted back to
   their centre, merged/split/hidden ones down-weighted, points off their strand's chain
   rejected: after). Prints the 3D error against
-  the truth over every point (median, RMSE, p95, as ``hairlab evaluate``), and the share of
+  the truth over every point (median, RMSE, p95, identity = share within 20 mm, mean error of
+  the last tenth of the take over the first's, as ``hairlab evaluate``), and the share of
   tracked 2D points more than 3 px from their stripe's true centre: as detected, after the
   shifts, and among the observations that count (weight >= 0.5);
 * **oracle**: names each detection after the true stripe it belongs to
@@ -33,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from hairlab.evaluate import oracle_tracks, point_errors
+from hairlab.evaluate import compare_points3d, oracle_tracks, point_errors
 from hairlab.io import read_parquet
 from hairlab.pipeline import run_detect
 from hairlab.session import Session
@@ -77,8 +78,8 @@ def bench(capture: Path) -> None:
     size = s.calibration.cameras[0].size
     print(f"\n== {capture.name}: {len(cfg.cameras)} cameras, {s.n_frames} frames, {size[0]}x{size[1]}; "
           f"detection ({cfg.detect.method}) {time.perf_counter() - t:.1f} s")
-    print(f"{'hairlab':<22}{'seconds':>8}{'median mm':>11}{'RMSE mm':>9}{'p95 mm':>8}"
-          f"{'>3 px detected':>16}{'at x+dx':>9}{'weight>=.5':>12}")
+    print(f"{'hairlab':<22}{'seconds':>8}{'median mm':>11}{'RMSE mm':>9}{'p95 mm':>8}{'identity':>10}"
+          f"{'last/first':>11}{'>3 px detected':>16}{'at x+dx':>9}{'weight>=.5':>12}")
     for name, passes in (("before (no occlusion)", 0), ("after", cfg.track.occlusion_passes)):
         t = time.perf_counter()
         options = dataclasses.replace(cfg.track, occlusion_passes=passes)
@@ -89,10 +90,10 @@ def bench(capture: Path) -> None:
         tri = cfg.triangulate if passes else dataclasses.replace(cfg.triangulate, chain_tolerance=0.0, min_weight=0.0)
         pts = triangulate(tracks, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=tri)
         dt = time.perf_counter() - t
-        med, rmse, p95 = errors(pts, truth3d)
+        r = compare_points3d(pts, truth3d)
         a, b, c = off_centre(tracks, truth2d)
-        print(f"{name:<22}{dt:>8.1f}{med:>11.3f}{rmse:>9.3f}{p95:>8.2f}{100 * a:>15.1f}%{100 * b:>8.1f}%"
-              f"{100 * c:>11.1f}%")
+        print(f"{name:<22}{dt:>8.1f}{r['median_mm']:>11.3f}{r['rmse_mm']:>9.3f}{r['p95_mm']:>8.2f}"
+              f"{100 * r['within']:>9.2f}%{r['last_first']:>11.2f}{100 * a:>15.1f}%{100 * b:>8.1f}%{100 * c:>11.1f}%")
 
     tracks = oracle_tracks(det, truth2d, stripe_colors=cfg.hair.stripe_colors)
     print(f"{'oracle':<22}{'seconds':>8}{'median mm':>11}{'RMSE mm':>9}{'p95 mm':>8}   (measured points; "

@@ -262,16 +262,18 @@ def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfi
         :data:`~hairlab.tables.POINTS3D`, filled.
     """
     pts = triangulate_tracks(tracks2d, cameras, hair=hair, n_frames=n_frames, options=options)
-    pts = reject_chain_outliers(pts, tolerance=options.chain_tolerance)
+    pts = reject_chain_outliers(pts, tolerance=options.chain_tolerance, spacing=hair.stripe_spacing)
     return fill_gaps(pts, hair=hair, options=options)
 
 
 def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = TriangulateConfig.chain_tolerance,
-                          passes: int = 2) -> pd.DataFrame:
+                          spacing: float | None = None, passes: int = 2) -> pd.DataFrame:
     """Measured points that break their strand's chain become ``"missing"`` (for the filling to bridge).
 
     Each segment between neighbouring stripes of a strand has the length the measurements
-    give it (its median over the frames, not the nominal spacing). A point is wrong when
+    give it (its median over the frames, not the nominal spacing; but never longer than the
+    hair between two stripes, `spacing` plus `tolerance` of it, whatever a stripe tracked on the
+    wrong strand for most of the take makes of the median). A point is wrong when
     the segments to both its neighbours are off that length by more than `tolerance` of
     it; a chain's end, or a point next to a gap, when its one segment is off and the
     neighbour's other segment is not (the neighbour is right, so the end is wrong). Two
@@ -284,6 +286,8 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
         :data:`~hairlab.tables.POINTS3D`, one row per frame x strand x stripe (before filling).
     tolerance : float
         Share of the segment's length (0: keep everything).
+    spacing : float, optional
+        The stripe spacing (metres, ``[hair] stripe_spacing``).
     passes : int
         Rounds (a rejection can make a neighbour an end).
 
@@ -311,6 +315,8 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # a segment never measured
             length = np.nanmedian(seg, axis=0)
+        if spacing is not None:
+            length = np.minimum(length, (1 + tolerance) * spacing)
         off = np.abs(seg - length) > tolerance * length  # False where unknown
         fit = np.abs(seg - length) <= tolerance * length  # False where unknown
         no = np.zeros((F, S, 1), bool)

@@ -277,3 +277,16 @@ def test_a_point_off_its_strand_is_rejected_and_filled():
     assert np.abs(bad[["x", "y", "z"]].to_numpy() - truth).max() < 1e-3
     # off: nothing rejected
     assert (reject_chain_outliers(pts, tolerance=0.0).status == "measured").all()
+
+
+def test_a_stripe_on_the_wrong_strand_for_most_of_the_take_is_rejected_by_the_spacing():
+    from hairlab.triangulate import reject_chain_outliers
+
+    rows = [(f, "s", j, 0.0, 0.0, 1.6 - 0.04 * j, 0.2, 3, "measured", "") for f in range(10) for j in range(4)]
+    pts = pd.DataFrame(rows, columns=list(POINTS3D))
+    wrong = (pts.frame < 7) & (pts.stripe == 3)
+    pts.loc[wrong, "x"] += 0.05  # the tip tracked on a neighbour 5 cm away in 7 frames of 10
+    # the median segment is the wrong one: only the spacing says that 6.4 cm between stripes is no hair
+    assert (reject_chain_outliers(pts, tolerance=0.2).status == "measured").sum() >= 37
+    out = reject_chain_outliers(pts, tolerance=0.2, spacing=0.04)
+    assert ((out.status == "missing") == wrong).all()

@@ -148,6 +148,9 @@ class TriangulateConfig:
     #: the take) by more than this share is rejected and filled (:func:`hairlab.triangulate.reject_chain_outliers`;
     #: 0: off)
     chain_tolerance: float = 0.2
+    #: a point measured in two views only is kept if within this (metres) of where the filling puts it
+    #: without any two-view point (:func:`hairlab.triangulate.gate_two_view`; 0: off)
+    two_view_gate: float = 0.005
     #: the two cameras of method = "parallel" (default: the first two of [capture.videos])
     stereo_pair: list[str] = field(default_factory=list)
     #: "spline" (short gaps cubic, long gaps follow the neighbours) or "paper" (linear, then hold)

@@ -32,7 +32,7 @@ from .config import HairConfig, TriangulateConfig
 from .tables import POINTS3D, conform, empty
 
 __all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "triangulate", "reject_chain_outliers",
-           "fill_gaps", "fill_spline",
+           "gate_two_view", "fill_gaps", "fill_spline",
            "fill_paper", "triangulate_robust", "triangulate_dlt", "triangulate_stereo"]
 
 
@@ -251,7 +251,8 @@ def triangulate_stereo(obs: np.ndarray, cameras: CameraGroup, options: Triangula
 
 def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfig, n_frames: int,
                 options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
-    """The ``triangulate`` stage: :func:`triangulate_tracks`, :func:`reject_chain_outliers`, then :func:`fill_gaps`.
+    """The ``triangulate`` stage: :func:`triangulate_tracks`, :func:`reject_chain_outliers`, :func:`gate_two_view`,
+    then :func:`fill_gaps`.
 
     Parameters are those of :func:`triangulate_tracks`; ``options.fill`` and
     ``options.max_interpolated_gap`` choose the filling.
@@ -263,7 +264,48 @@ def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfi
     """
     pts = triangulate_tracks(tracks2d, cameras, hair=hair, n_frames=n_frames, options=options)
     pts = reject_chain_outliers(pts, tolerance=options.chain_tolerance, spacing=hair.stripe_spacing)
+    pts = gate_two_view(pts, hair=hair, options=options)
     return fill_gaps(pts, hair=hair, options=options)
+
+
+def gate_two_view(points3d: pd.DataFrame, *, hair: HairConfig | None = None,
+                  options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
+    """Points measured in two views only become ``"missing"`` unless the others put them there too.
+
+    Two views have no view to spare: two wrong detections can agree. Each such point is
+    compared with what :func:`fill_gaps` makes of the frame without any two-view point (its
+    own track in time, its strand's neighbours); farther than ``options.two_view_gate``
+    (metres) it is dropped, to be filled.
+
+    Parameters
+    ----------
+    points3d : pandas.DataFrame
+        :data:`~hairlab.tables.POINTS3D` before filling.
+    hair : HairConfig, optional
+    options : TriangulateConfig
+        ``two_view_gate`` (0: off), and the filling's options.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The same rows, the dropped ones with NaN coordinates and status ``"missing"``.
+    """
+    if options.two_view_gate <= 0 or not len(points3d):
+        return points3d
+    df = points3d.sort_values(["frame", "strand", "stripe"]).reset_index(drop=True)
+    two = ((df.status == "measured") & (df.n_cameras == 2)).to_numpy()
+    if not two.any():
+        return points3d
+    without = df.copy()
+    without.loc[two, ["x", "y", "z"]] = np.nan
+    without.loc[two, "status"] = "missing"
+    ref = fill_gaps(without, hair=hair, options=options)
+    d = np.linalg.norm(df[["x", "y", "z"]].to_numpy(dtype=np.float64) - ref[["x", "y", "z"]].to_numpy(dtype=np.float64),
+                       axis=1)
+    drop = two & ~(d <= options.two_view_gate)  # nothing to compare with (NaN): dropped too
+    df.loc[drop, ["x", "y", "z", "reprojection_error"]] = np.nan
+    df.loc[drop, "status"] = "missing"
+    return conform(df, POINTS3D)
 
 
 def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = TriangulateConfig.chain_tolerance,

@@ -290,3 +290,20 @@ def test_a_stripe_on_the_wrong_strand_for_most_of_the_take_is_rejected_by_the_sp
     assert (reject_chain_outliers(pts, tolerance=0.2).status == "measured").sum() >= 37
     out = reject_chain_outliers(pts, tolerance=0.2, spacing=0.04)
     assert ((out.status == "missing") == wrong).all()
+
+
+def test_a_two_view_point_is_kept_only_where_the_others_put_it():
+    from hairlab.triangulate import gate_two_view
+
+    rows = [(f, "s", j, 0.002 * f, 0.0, 1.6 - 0.04 * j, 0.2, 4, "measured", "") for f in range(8) for j in range(3)]
+    pts = pd.DataFrame(rows, columns=list(POINTS3D))
+    right = (pts.frame == 3) & (pts.stripe == 1)
+    wrong = (pts.frame == 5) & (pts.stripe == 2)
+    pts.loc[right | wrong, "n_cameras"] = 2
+    pts.loc[right, "x"] += 0.001   # 1 mm: a two-view measurement as good as they get
+    pts.loc[wrong, "x"] += 0.02    # two wrong views that agree: 2 cm off
+    out = gate_two_view(pts, hair=_hair(3), options=TriangulateConfig(two_view_gate=0.005))
+    assert out[out.status == "missing"][["frame", "stripe"]].values.tolist() == [[5, 2]]
+    filled = fill_gaps(out, hair=_hair(3))
+    assert abs(filled.set_index(["frame", "stripe"]).loc[(5, 2), "x"] - 0.01) < 1e-3
+    assert (gate_two_view(pts, options=TriangulateConfig(two_view_gate=0.0)).status == "measured").all()

@@ -376,3 +376,31 @@ def test_partly_hidden_observations_are_shifted_back_or_down_weighted(tracked_sm
         e = point_errors(pts, truth3d)
         errs.append(e.error_mm[e.status == "measured"].median())
     assert errs[1] < 0.75 * errs[0], errs
+
+
+@pytest.mark.parametrize("occluder_y, split", [(0.0075, False), (0.0, True)])
+def test_band_visibility_of_a_band_behind_another_strand(occluder_y, split):
+    """A strand 10 cm nearer the camera crosses a band: the hidden share, the shift of what is seen, and
+    a band cut in two (in camera coordinates: x right, y down, z ahead)."""
+    from hairlab.camera import Camera
+    from hairlab.track.occlusion import band_visibility
+
+    f = 800.0
+    cam = Camera("c", (640, 480), np.array([[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]]), np.zeros(5), np.zeros(3),
+                 np.zeros(3))
+    s = np.array([-0.04, 0.0, 0.04])
+    behind = np.stack([np.zeros(3), s, np.full(3, 1.0)], axis=1)              # hanging down, stripe 1 at the centre
+    front = np.stack([s, np.full(3, occluder_y), np.full(3, 0.9)], axis=1)   # across, in front
+    X = np.concatenate([behind, front])[None]                                 # (1 frame, 2 strands x 3 stripes, 3)
+    vis, shift, cut, touching, _ = band_visibility(X, cam, n_strands=2, spacing=0.04, band_width=0.012,
+                                                   band_length=0.02, dyes=np.array(["red", "green", "blue", "blue", "red", "green"]))
+    assert not touching.any() and np.allclose(vis[0, 3:], 1.0)               # nothing hides the front strand
+    assert bool(cut[0, 1]) is split
+    if not split:
+        # the ribbon hides the band from y = 0.0015 * (1.0 / 0.9) to its end at 0.01: 42 % of it; what is
+        # seen is centred 4.2 mm above the band's centre
+        hidden_from = 0.0015 / 0.9
+        assert abs(vis[0, 1] - (hidden_from + 0.01) / 0.02) < 0.06
+        assert abs(shift[0, 1, 1] - f * (hidden_from - 0.01) / 2) < 0.3 * f * 0.0042 and abs(shift[0, 1, 0]) < 0.1
+    else:
+        assert vis[0, 1] < 0.6

@@ -5,10 +5,10 @@ and a windy one are synthesised at ``--size``), detects the stripes with the con
 detector, then:
 
 * **hairlab**: tracks them (``[track]``, the multi-view tracker), triangulates (robust) and
-  fills the gaps, once with ``occlusion_passes = 0`` and no chain check (every observation at
-  its detection, weight 1: before) and once with the configured passes (partly hidden bands shifted back to
+  fills the gaps, once with ``occlusion_passes = 0`` and neither chain check nor two-view gate
+  (every observation at its detection, weight 1: before) and once with the configured passes (partly hidden bands shifted back to
   their centre, merged/split/hidden ones down-weighted, points off their strand's chain
-  rejected: after). Prints the 3D error against
+  rejected, two-view points checked against the filling: after). Prints the 3D error against
   the truth over every point (median, RMSE, p95, identity = share within 20 mm, mean error of
   the last tenth of the take over the first's, as ``hairlab evaluate``), and the share of
   tracked 2D points more than 3 px from their stripe's true centre: as detected, after the
@@ -86,8 +86,9 @@ def bench(capture: Path) -> None:
         tracks = track(det, s.labels(), hair=cfg.hair, n_frames=s.n_frames, cameras=s.calibration, options=options,
                        snap_tolerance=cfg.labels.snap_tolerance, outlier_threshold=cfg.triangulate.outlier_threshold,
                        band_width=cfg.agreement.width, band_length=cfg.agreement.band_length)
-        # before: as hairlab was, no chain check either
-        tri = cfg.triangulate if passes else dataclasses.replace(cfg.triangulate, chain_tolerance=0.0, min_weight=0.0)
+        # before: as hairlab was, no chain check or two-view gate either
+        tri = cfg.triangulate if passes else dataclasses.replace(cfg.triangulate, chain_tolerance=0.0, min_weight=0.0,
+                                                                 two_view_gate=0.0)
         pts = triangulate(tracks, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=tri)
         dt = time.perf_counter() - t
         r = compare_points3d(pts, truth3d)

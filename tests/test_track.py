@@ -392,8 +392,9 @@ def test_band_visibility_of_a_band_behind_another_strand(occluder_y, split):
     behind = np.stack([np.zeros(3), s, np.full(3, 1.0)], axis=1)  # hanging down, stripe 1 at the centre
     front = np.stack([s, np.full(3, occluder_y), np.full(3, 0.9)], axis=1)  # across, in front
     X = np.concatenate([behind, front])[None]  # (1 frame, 2 strands x 3 stripes, 3)
+    dyes = np.array(["red", "green", "blue", "blue", "red", "green"])
     vis, shift, cut, touching, _ = band_visibility(X, cam, n_strands=2, spacing=0.04, band_width=0.012,
-                                                   band_length=0.02, dyes=np.array(["red", "green", "blue", "blue", "red", "green"]))
+                                                   band_length=0.02, dyes=dyes)
     assert not touching.any() and np.allclose(vis[0, 3:], 1.0)               # nothing hides the front strand
     assert bool(cut[0, 1]) is split
     if not split:

@@ -8,7 +8,8 @@ detector, then:
   fills the gaps, once with ``occlusion_passes = 0`` and neither chain check nor two-view gate
   (every observation at its detection, weight 1: before) and once with the configured passes
   (partly hidden bands shifted back to their centre, merged/split/hidden ones down-weighted,
-  points off their strand's chain rejected, two-view points checked against the filling: after). Prints the 3D error against
+  points off their strand's chain rejected, two-view points checked against the filling:
+  after). Prints the 3D error against
   the truth over every point (median, RMSE, p95, identity = share within 20 mm, mean error of
   the last tenth of the take over the first's, as ``hairlab evaluate``), and the share of
   tracked 2D points more than 3 px from their stripe's true centre: as detected, after the

@@ -431,7 +431,7 @@ class SessionState:
             The frames that changed (None: all).
         """
         from hairlab import registry
-        from hairlab.track import make_tracker, track
+        from hairlab.track import make_tracker, observation_quality, track
 
         corrections = self.corrections if corrections is None else corrections
         trk = self.tracker  # the UI thread may drop it meanwhile (new names): keep the one this call uses
@@ -455,6 +455,12 @@ class SessionState:
             frames = range(int(rows.frame.min()), int(rows.frame.max()) + 1) if len(rows) else range(0)
         tracks = _merge_tracks(self.tracks, rows, frames)
         if frames is None or len(frames):
+            # what other strands hide of each band (tracks2d dx, dy, weight, flag), over the whole take as the
+            # pipeline's track stage does it (hairlab.track.track)
+            tracks = observation_quality(tracks[list(TRACKS2D)], self.session.calibration, hair=cfg.hair,
+                                         n_frames=self.session.n_frames, options=cfg.track,
+                                         band_width=cfg.agreement.width, band_length=cfg.agreement.band_length,
+                                         outlier_threshold=cfg.triangulate.outlier_threshold)
             write_parquet(tracks, self.session.output("tracks2d"))
         return tracks, frames
 

@@ -275,7 +275,8 @@ def gate_two_view(points3d: pd.DataFrame, *, hair: HairConfig | None = None,
     Two views have no view to spare: two wrong detections can agree. Each such point is
     compared with what :func:`fill_gaps` makes of the frame without any two-view point (its
     own track in time, its strand's neighbours); farther than ``options.two_view_gate``
-    (metres) it is dropped, to be filled.
+    (metres) it is dropped, to be filled. Where nothing else puts it anywhere (a track seen
+    by two cameras only all along), it is kept.
 
     Parameters
     ----------
@@ -302,7 +303,7 @@ def gate_two_view(points3d: pd.DataFrame, *, hair: HairConfig | None = None,
     ref = fill_gaps(without, hair=hair, options=options)
     d = np.linalg.norm(df[["x", "y", "z"]].to_numpy(dtype=np.float64) - ref[["x", "y", "z"]].to_numpy(dtype=np.float64),
                        axis=1)
-    drop = two & ~(d <= options.two_view_gate)  # nothing to compare with (NaN): dropped too
+    drop = two & (d > options.two_view_gate)  # nothing to compare with (NaN): kept
     df.loc[drop, ["x", "y", "z", "reprojection_error"]] = np.nan
     df.loc[drop, "status"] = "missing"
     return conform(df, POINTS3D)

@@ -21,6 +21,7 @@ Example
 
 from __future__ import annotations
 
+import inspect
 import warnings
 
 import numpy as np
@@ -30,7 +31,8 @@ from .camera import CameraGroup
 from .config import HairConfig, TriangulateConfig
 from .tables import POINTS3D, conform, empty
 
-__all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "triangulate", "fill_gaps", "fill_spline",
+__all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "triangulate", "reject_chain_outliers",
+           "gate_two_view", "fill_gaps", "fill_spline",
            "fill_paper", "triangulate_robust", "triangulate_dlt", "triangulate_stereo"]
 
 
@@ -50,24 +52,41 @@ def tracks_to_array(tracks2d: pd.DataFrame, cameras: list[str], points: pd.Multi
     Returns
     -------
     (C, F * M, 2) array
+        With the :data:`~hairlab.tables.TRACKS2D_QUALITY` columns, ``x + dx, y + dy``, NaN where
+        ``weight`` is 0.
     """
+    return _observations(tracks2d, cameras, points, n_frames)[0]
+
+
+def _observations(tracks2d: pd.DataFrame, cameras: list[str], points: pd.MultiIndex, n_frames: int):
+    """:func:`tracks_to_array` and the (C, F * M) weights (1 without a ``weight`` column, 0 where missing)."""
     C, M = len(cameras), len(points)
     out = np.full((C, n_frames * M, 2), np.nan)
+    weights = np.zeros((C, n_frames * M))
     if "status" in tracks2d.columns:  # a predicted point is a reprojection, not a measurement
         tracks2d = tracks2d[tracks2d.status != "predicted"]
+    if "weight" in tracks2d.columns:
+        tracks2d = tracks2d[tracks2d.weight > 0]
     if not len(tracks2d):
-        return out
+        return out, weights
     cam_idx = pd.Index(cameras).get_indexer(tracks2d.camera)
     pt_idx = points.get_indexer(pd.MultiIndex.from_arrays([tracks2d.strand, tracks2d.stripe]))
     f = tracks2d.frame.to_numpy()
     ok = (cam_idx >= 0) & (pt_idx >= 0) & (f >= 0) & (f < n_frames)
-    out[cam_idx[ok], f[ok] * M + pt_idx[ok]] = tracks2d[["x", "y"]].to_numpy(dtype=np.float64)[ok]
-    return out
+    xy = tracks2d[["x", "y"]].to_numpy(dtype=np.float64)
+    if "dx" in tracks2d.columns and "dy" in tracks2d.columns:
+        xy = xy + np.nan_to_num(tracks2d[["dx", "dy"]].to_numpy(dtype=np.float64))
+    w = tracks2d.weight.to_numpy(dtype=np.float64) if "weight" in tracks2d.columns else np.ones(len(tracks2d))
+    out[cam_idx[ok], f[ok] * M + pt_idx[ok]] = xy[ok]
+    weights[cam_idx[ok], f[ok] * M + pt_idx[ok]] = w[ok]
+    weights[~np.isfinite(out).all(axis=-1)] = 0.0
+    return out, weights
 
 
 def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bool = True,
                        threshold: float = TriangulateConfig.outlier_threshold,
-                       refine: bool = True) -> tuple[np.ndarray, np.ndarray]:
+                       refine: bool = True, weights: np.ndarray | None = None,
+                       min_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """N-view triangulation, robust to wrong views, vectorised over all points.
 
     Per point: undistortion, DLT over every view; then, while the worst view
@@ -88,6 +107,11 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
         Pixels.
     refine : bool
         Non-linear refinement after the linear solution.
+    weights : (C, N) array, optional
+        Each view's weight in the DLT and the refinement (default 1; 0 counts as missing). The
+        outlier test stays in pixels, whatever a view's weight.
+    min_weight : float
+        A point whose views kept add up to less weight than this is not measured (NaN).
 
     Returns
     -------
@@ -115,6 +139,10 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
     if threshold <= 0:
         raise ValueError(f"threshold: expected a positive number of pixels, got {threshold}")
     C, N, _ = p.shape
+    w = np.ones((C, N)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if w.shape != (C, N):
+        raise ValueError(f"weights: expected shape ({C}, {N}), got {w.shape}")
+    p = np.where((w > 0)[..., None], p, np.nan)
     cams = cameras.cameras
     # fisheye views: undistorted here, so the kernel (pinhole model) sees ideal normalised coordinates
     if cams:
@@ -127,7 +155,8 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
     f = np.array([0.5 * (c.matrix[0, 0] + c.matrix[1, 1]) for c in cams], dtype=np.float64)
     X = np.empty((N, 3))
     used = np.empty((C, N), dtype=bool)
-    triangulate_kernel(np.ascontiguousarray(p), K, dist, P, f, robust, float(threshold), refine, 20, X, used)
+    triangulate_kernel(np.ascontiguousarray(p), np.ascontiguousarray(np.where(w > 0, w, 0.0)), K, dist, P, f, robust,
+                       float(threshold), refine, 20, float(min_weight), X, used)
     return X, used
 
 
@@ -166,8 +195,11 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: Ha
     M = len(points)
     if n_frames <= 0 or M == 0:
         return empty(POINTS3D)
-    obs = tracks_to_array(tracks2d, cameras.names, points, n_frames)
-    X, used = triangulator(obs, cameras, options)
+    obs, weights = _observations(tracks2d, cameras.names, points, n_frames)
+    if "weights" in inspect.signature(triangulator).parameters:
+        X, used = triangulator(obs, cameras, options, weights=weights)
+    else:
+        X, used = triangulator(obs, cameras, options)
     err = cameras.reprojection_errors(X, obs)  # (C, N), NaN where not observed
     n_cam = used.sum(axis=0)
     seen = np.isfinite(err) & used
@@ -189,9 +221,13 @@ def triangulate_tracks(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: Ha
 
 
 # -- the triangulators (registered in hairlab.registry): (C, N, 2) observations -> X (N, 3), used (C, N)
-def triangulate_robust(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):
-    """``"robust"``: :func:`triangulate_points` with outlier views rejected beyond ``outlier_threshold``."""
-    return triangulate_points(cameras, obs, robust=True, threshold=options.outlier_threshold)
+def triangulate_robust(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig, *,
+                       weights: np.ndarray | None = None):
+    """``"robust"``: :func:`triangulate_points` with outlier views rejected beyond ``outlier_threshold``,
+    each view weighted by `weights` (C, N) (the tracks' ``weight``); a point whose kept views weigh less
+    than ``min_weight`` in all is left to the filling."""
+    return triangulate_points(cameras, obs, robust=True, threshold=options.outlier_threshold, weights=weights,
+                              min_weight=options.min_weight if weights is not None else 0.0)
 
 
 def triangulate_dlt(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):
@@ -215,7 +251,8 @@ def triangulate_stereo(obs: np.ndarray, cameras: CameraGroup, options: Triangula
 
 def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfig, n_frames: int,
                 options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
-    """The ``triangulate`` stage: :func:`triangulate_tracks`, then :func:`fill_gaps`.
+    """The ``triangulate`` stage: :func:`triangulate_tracks`, :func:`reject_chain_outliers`, :func:`gate_two_view`,
+    then :func:`fill_gaps`.
 
     Parameters are those of :func:`triangulate_tracks`; ``options.fill`` and
     ``options.max_interpolated_gap`` choose the filling.
@@ -226,7 +263,130 @@ def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfi
         :data:`~hairlab.tables.POINTS3D`, filled.
     """
     pts = triangulate_tracks(tracks2d, cameras, hair=hair, n_frames=n_frames, options=options)
+    pts = reject_chain_outliers(pts, tolerance=options.chain_tolerance, spacing=hair.stripe_spacing)
+    pts = gate_two_view(pts, hair=hair, options=options)
     return fill_gaps(pts, hair=hair, options=options)
+
+
+def gate_two_view(points3d: pd.DataFrame, *, hair: HairConfig | None = None,
+                  options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
+    """Points measured in two views only become ``"missing"`` unless the others put them there too.
+
+    Two views have no view to spare: two wrong detections can agree. Each such point is
+    compared with what :func:`fill_gaps` makes of the frame without any two-view point (its
+    own track in time, its strand's neighbours); farther than ``options.two_view_gate``
+    (metres) it is dropped, to be filled. Where nothing else puts it anywhere (a track seen
+    by two cameras only all along), it is kept.
+
+    Parameters
+    ----------
+    points3d : pandas.DataFrame
+        :data:`~hairlab.tables.POINTS3D` before filling.
+    hair : HairConfig, optional
+    options : TriangulateConfig
+        ``two_view_gate`` (0: off), and the filling's options.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The same rows, the dropped ones with NaN coordinates and status ``"missing"``.
+    """
+    if options.two_view_gate <= 0 or not len(points3d):
+        return points3d
+    df = points3d.sort_values(["frame", "strand", "stripe"]).reset_index(drop=True)
+    two = ((df.status == "measured") & (df.n_cameras == 2)).to_numpy()
+    if not two.any():
+        return points3d
+    without = df.copy()
+    without.loc[two, ["x", "y", "z"]] = np.nan
+    without.loc[two, "status"] = "missing"
+    ref = fill_gaps(without, hair=hair, options=options)
+    d = np.linalg.norm(df[["x", "y", "z"]].to_numpy(dtype=np.float64) - ref[["x", "y", "z"]].to_numpy(dtype=np.float64),
+                       axis=1)
+    drop = two & (d > options.two_view_gate)  # nothing to compare with (NaN): kept
+    df.loc[drop, ["x", "y", "z", "reprojection_error"]] = np.nan
+    df.loc[drop, "status"] = "missing"
+    return conform(df, POINTS3D)
+
+
+def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = TriangulateConfig.chain_tolerance,
+                          spacing: float | None = None, passes: int = 2) -> pd.DataFrame:
+    """Measured points that break their strand's chain become ``"missing"`` (for the filling to bridge).
+
+    Each segment between neighbouring stripes of a strand has the length the measurements
+    give it (its median over the frames, not the nominal spacing; but never longer than the
+    hair between two stripes, `spacing` plus `tolerance` of it, whatever a stripe tracked on the
+    wrong strand for most of the take makes of the median). A point is wrong when
+    the segments to both its neighbours are off that length by more than `tolerance` of
+    it; a chain's end, or a point next to a gap, when its one segment is off and the
+    neighbour's other segment is not (the neighbour is right, so the end is wrong). Two
+    views that match the wrong detections can still agree with each other; they seldom
+    agree with the strand.
+
+    Parameters
+    ----------
+    points3d : pandas.DataFrame
+        :data:`~hairlab.tables.POINTS3D`, one row per frame x strand x stripe (before filling).
+    tolerance : float
+        Share of the segment's length (0: keep everything).
+    spacing : float, optional
+        The stripe spacing (metres, ``[hair] stripe_spacing``).
+    passes : int
+        Rounds (a rejection can make a neighbour an end).
+
+    Returns
+    -------
+    pandas.DataFrame
+        The same rows; the rejected ones with NaN coordinates, status ``"missing"``.
+    """
+    if tolerance <= 0 or not len(points3d):
+        return points3d
+    df = points3d.sort_values(["frame", "strand", "stripe"]).reset_index(drop=True)
+    F = df.frame.nunique()
+    S = df.strand.nunique()
+    if F * S == 0 or len(df) % (F * S):
+        return points3d
+    J = len(df) // (F * S)
+    X = df[["x", "y", "z"]].to_numpy(dtype=np.float64).reshape(F, S, J, 3).copy()
+    X[(df.status != "measured").to_numpy().reshape(F, S, J)] = np.nan
+    if J < 2:
+        return points3d
+    drop = np.zeros((F, S, J), bool)
+    two = (df.n_cameras <= 2).to_numpy().reshape(F, S, J)
+    for _ in range(passes):
+        seg = np.linalg.norm(np.diff(X, axis=2), axis=-1)  # (F, S, J - 1), NaN where an end is unknown
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # a segment never measured
+            length = np.nanmedian(seg, axis=0)
+        if spacing is not None:
+            length = np.minimum(length, (1 + tolerance) * spacing)
+        off = np.abs(seg - length) > tolerance * length  # False where unknown
+        fit = np.abs(seg - length) <= tolerance * length  # False where unknown
+        no = np.zeros((F, S, 1), bool)
+        off_prev, off_next = np.concatenate([no, off], 2), np.concatenate([off, no], 2)
+        # the neighbour's other segment fits: the neighbour is right
+        nb_prev_ok = np.concatenate([no, no, fit[:, :, :-1]], 2)[:, :, :J]
+        nb_next_ok = np.concatenate([fit[:, :, 1:], no, no], 2)[:, :, :J]
+        known = np.isfinite(X).all(-1)
+        has_prev = np.concatenate([no, known[:, :, :-1]], 2)
+        has_next = np.concatenate([known[:, :, 1:], no], 2)
+        both = off_prev & off_next
+        end_prev = off_prev & ~has_next & nb_prev_ok
+        end_next = off_next & ~has_prev & nb_next_ok
+        # two views have no view to spare: they must fit the chain on one side at least
+        fits = np.concatenate([no, fit], 2) | np.concatenate([fit, no], 2)
+        weak = two & (has_prev | has_next) & ~fits
+        new = known & (both | end_prev | end_next | weak)
+        if not new.any():
+            break
+        drop |= new
+        X[new] = np.nan
+    if not drop.any():
+        return points3d
+    flat = drop.ravel()
+    df.loc[flat, ["x", "y", "z", "reprojection_error"]] = np.nan
+    df.loc[flat, "status"] = "missing"
+    return conform(df, POINTS3D)
 
 
 def _camera_lists(used: np.ndarray, names: list[str]) -> np.ndarray:

@@ -231,3 +231,79 @@ def test_identities_right_accuracy_small_capture(small_capture, tmp_path):
     # 1080p: 0.11 / 0.36 mm measured against targets of 0.5 / 1 mm (benchmarks/accuracy3d.py);
     # pixels are 3x larger here (measured 0.66 / 1.7 mm)
     assert np.median(e) < 1.0 and np.sqrt(np.mean(e ** 2)) < 3.0, (np.median(e), np.sqrt(np.mean(e ** 2)))
+
+
+def test_a_view_counts_by_its_weight_and_light_views_alone_measure_nothing():
+    from hairlab.triangulate import triangulate_points
+
+    group = make_cameras(4, (640, 360), np.random.default_rng(0))
+    truth = np.array([[0.0, 0.0, 1.5], [0.02, 0.01, 1.52]])
+    obs = group.project(truth)
+    obs[0, :] += [2.0, 0.0]  # off by 2 px: under the outlier threshold, so only its weight limits it
+    full, _ = triangulate_points(group, obs)
+    w = np.ones((4, 2))
+    w[0] = 0.05
+    light, _ = triangulate_points(group, obs, weights=w)
+    e_full, e_light = (1000 * np.linalg.norm(X - truth, axis=1).max() for X in (full, light))
+    assert e_light < 0.2 * e_full and e_full > 0.1  # mm
+    # two views weighing 0.2 each: below min_weight, not a measurement
+    two = np.full_like(obs, np.nan)
+    two[:2] = obs[:2]
+    X, used = triangulate_points(group, two, weights=np.full((4, 2), 0.2), min_weight=0.5)
+    assert np.isnan(X).all() and not used.any()
+    X, _ = triangulate_points(group, two, weights=np.full((4, 2), 0.3), min_weight=0.5)
+    assert np.isfinite(X).all()
+
+
+def test_a_point_off_its_strand_is_rejected_and_filled():
+    from hairlab.triangulate import reject_chain_outliers
+
+    F, J = 10, 6
+    rows = []
+    for f in range(F):
+        for j in range(J):  # a strand hanging down, its segments 3.7 cm (not the 4 cm nominal spacing)
+            rows.append((f, "s", j, 0.001 * f, 0.0, 1.6 - 0.037 * j, 0.2, 3, "measured", "cam0,cam1,cam2"))
+    pts = pd.DataFrame(rows, columns=list(POINTS3D))
+    pts.loc[(pts.frame == 4) & (pts.stripe == 2), "x"] += 0.03   # two wrong views that agreed: 3 cm off
+    pts.loc[(pts.frame == 6) & (pts.stripe == 5), "x"] += 0.03   # the tip: its one segment is off
+    pts.loc[(pts.frame == 8) & (pts.stripe == 3), "x"] += 0.004  # 4 mm: bends like that happen
+    out = reject_chain_outliers(pts, tolerance=0.2)
+    gone = out[out.status == "missing"][["frame", "stripe"]].values.tolist()
+    assert gone == [[4, 2], [6, 5]]
+    filled = fill_gaps(out, hair=_hair(J, spacing=0.037))
+    bad = filled.set_index(["frame", "stripe"]).loc[[(4, 2), (6, 5)]]
+    truth = np.array([[0.004, 0.0, 1.6 - 0.037 * 2], [0.006, 0.0, 1.6 - 0.037 * 5]])
+    assert (bad.status == "interpolated").all()
+    assert np.abs(bad[["x", "y", "z"]].to_numpy() - truth).max() < 1e-3
+    # off: nothing rejected
+    assert (reject_chain_outliers(pts, tolerance=0.0).status == "measured").all()
+
+
+def test_a_stripe_on_the_wrong_strand_for_most_of_the_take_is_rejected_by_the_spacing():
+    from hairlab.triangulate import reject_chain_outliers
+
+    rows = [(f, "s", j, 0.0, 0.0, 1.6 - 0.04 * j, 0.2, 3, "measured", "") for f in range(10) for j in range(4)]
+    pts = pd.DataFrame(rows, columns=list(POINTS3D))
+    wrong = (pts.frame < 7) & (pts.stripe == 3)
+    pts.loc[wrong, "x"] += 0.05  # the tip tracked on a neighbour 5 cm away in 7 frames of 10
+    # the median segment is the wrong one: only the spacing says that 6.4 cm between stripes is no hair
+    assert (reject_chain_outliers(pts, tolerance=0.2).status == "measured").sum() >= 37
+    out = reject_chain_outliers(pts, tolerance=0.2, spacing=0.04)
+    assert ((out.status == "missing") == wrong).all()
+
+
+def test_a_two_view_point_is_kept_only_where_the_others_put_it():
+    from hairlab.triangulate import gate_two_view
+
+    rows = [(f, "s", j, 0.002 * f, 0.0, 1.6 - 0.04 * j, 0.2, 4, "measured", "") for f in range(8) for j in range(3)]
+    pts = pd.DataFrame(rows, columns=list(POINTS3D))
+    right = (pts.frame == 3) & (pts.stripe == 1)
+    wrong = (pts.frame == 5) & (pts.stripe == 2)
+    pts.loc[right | wrong, "n_cameras"] = 2
+    pts.loc[right, "x"] += 0.001   # 1 mm: a two-view measurement as good as they get
+    pts.loc[wrong, "x"] += 0.02    # two wrong views that agree: 2 cm off
+    out = gate_two_view(pts, hair=_hair(3), options=TriangulateConfig(two_view_gate=0.005))
+    assert out[out.status == "missing"][["frame", "stripe"]].values.tolist() == [[5, 2]]
+    filled = fill_gaps(out, hair=_hair(3))
+    assert abs(filled.set_index(["frame", "stripe"]).loc[(5, 2), "x"] - 0.01) < 1e-3
+    assert (gate_two_view(pts, options=TriangulateConfig(two_view_gate=0.0)).status == "measured").all()

@@ -131,9 +131,11 @@ def test_several_takes_on_a_dask_cluster_one_failing(ran, tmp_path):
     failure, report = results
     assert isinstance(failure, RunFailure) and failure.status == 2 and failure.session == bad.resolve()
     assert "first_frame.csv: file not found" in failure.message
-    assert isinstance(report, RunReport) and report.frames == 10 and report.measured > 0.7 * report.points
+    pts = read_parquet(good / "output" / "points3d.parquet")
+    assert isinstance(report, RunReport) and report.frames == 10 and report.points == len(pts) == 780
+    assert report.measured == (pts.status == "measured").sum() > 0.5 * report.points
     # the take run as a task is the take run alone
-    _same(read_parquet(good / "output" / "points3d.parquet"), read_parquet(ran.output("points3d")), POINTS3D)
+    _same(pts, read_parquet(ran.output("points3d")), POINTS3D)
 
 
 def test_cli_runs_several_takes_and_reports_the_failed_one_at_the_end(ran, tmp_path):

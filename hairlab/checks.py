@@ -242,7 +242,8 @@ def video_problems(video, *, deep: bool = False, reads: int | None = None) -> li
     n = video.frame_count
     if n == 0:
         return ["video has no frames"]
-    last = n - 1 if reads is None else min(n, reads) - 1
+    # the last index by timestamps: a video with dropped frames holds fewer frames than it spans
+    last = video.frame_span - 1 if reads is None else min(n, reads) - 1
     decoded = video.count_decodable() if deep else (n if video.can_read(last) else None)
     if decoded is None:
         readable = video.count_packets()

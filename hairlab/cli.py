@@ -127,15 +127,21 @@ def _size(value: str) -> tuple[int, int]:
 @click.option("--fisheye", is_flag=True, help="Fisheye lenses (OpenCV's cv2.fisheye model) instead of pinhole ones.")
 @click.option("--format", "footage", type=click.Choice(["mp4", "png", "png16"]), default="mp4", show_default=True,
               help="Footage: H.264 videos, or numbered 8- or 16-bit PNG sequences (videos/CAM/CAM_%05d.png).")
+@click.option("--offsets", default=None, metavar="CAM=FRAMES,...",
+              help="Cameras not in sync: each one's offset in frames against cam0 (cam3=2.4,cam5=-1.3).")
+@click.option("--drop", multiple=True, metavar="CAM:F,F,...",
+              help="Frames a camera dropped, in its own numbering (cam6:40,41); repeat for more cameras.")
 @_command
-def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, force, fisheye, footage, progress):
+def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, force, fisheye, footage, offsets, drop,
+          progress):
     """Write a synthetic capture: OUT/session (videos, calibration, labels) and OUT/truth."""
     from .synth import SynthOptions, synthesize
 
     try:
         opts = SynthOptions(frames=frames, size=_size(size), seed=seed, cameras=cameras, wind=wind,
                             head_motion=head_motion, fisheye=fisheye, format=footage,
-                            label_cameras=tuple(label_cameras.split(",")) if label_cameras else None)
+                            label_cameras=tuple(label_cameras.split(",")) if label_cameras else None,
+                            offsets=_offsets_option(offsets), drop=_drop_option(drop))
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None
     try:
@@ -143,6 +149,34 @@ def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, fo
     except (FileExistsError, ValueError) as exc:
         raise HairlabError(out, str(exc)) from None
     click.echo(f"session  {paths['session']}\ntruth    {paths['truth']}")
+
+
+def _offsets_option(text: str | None) -> dict[str, float]:
+    """``cam3=2.4,cam5=-1.3`` -> {"cam3": 2.4, "cam5": -1.3} (ValueError naming --offsets)."""
+    out = {}
+    for item in filter(None, (t.strip() for t in (text or "").split(","))):
+        cam, eq, value = item.partition("=")
+        try:
+            out[cam.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"offsets: expected CAM=FRAMES, got {item!r}") from None
+        if not eq:
+            raise ValueError(f"offsets: expected CAM=FRAMES, got {item!r}")
+    return out
+
+
+def _drop_option(items) -> tuple[tuple[str, int], ...]:
+    """``("cam6:40,41", "cam2:9")`` -> (("cam6", 40), ("cam6", 41), ("cam2", 9)) (ValueError naming --drop)."""
+    out = []
+    for item in items:
+        cam, colon, frames = item.partition(":")
+        try:
+            out += [(cam.strip(), int(f)) for f in frames.split(",") if f.strip()]
+        except ValueError:
+            raise ValueError(f"drop: expected CAM:FRAME,FRAME, got {item!r}") from None
+        if not colon or not frames.strip():
+            raise ValueError(f"drop: expected CAM:FRAME,FRAME, got {item!r}")
+    return tuple(out)
 
 
 SESSION = click.argument("session", type=click.Path(exists=False, path_type=Path))

@@ -2,7 +2,10 @@
 
 Frames stream through: a :class:`VideoReader` never holds more than the frame
 being decoded. Frame indices are 0-based and derived from presentation
-timestamps, so seeking is frame-accurate.
+timestamps (``round(pts * fps)`` at the stream's nominal rate), so seeking is frame-accurate
+and a frame the camera dropped is a gap in the indices (:meth:`VideoReader.frame_indices`,
+:meth:`VideoReader.frame_times`, :attr:`VideoReader.frame_span`), never a shift of the frames
+after it; :func:`write_video` writes such gaps (`indices`).
 
 A camera's footage may also be a numbered image sequence (machine-vision cameras,
 VFX pipelines): a printf pattern (``videos/cam0/cam0_%05d.png``) or a glob
@@ -80,6 +83,7 @@ class VideoReader:
         self._stream = self._container.streams.video[0]
         self._stream.thread_type = "AUTO"
         self._frame_count: int | None = None
+        self._indices: np.ndarray | None = None
 
     # -- properties -------------------------------------------------------
     @property
@@ -88,10 +92,40 @@ class VideoReader:
         return self._stream.codec_context.width, self._stream.codec_context.height
 
     @property
+    def _rate(self):
+        # the nominal rate: a video with dropped frames has a lower average rate (frames / duration)
+        return self._stream.guessed_rate or self._stream.average_rate
+
+    @property
     def fps(self) -> float:
-        """Frames per second the container states (NaN if it states none)."""
-        rate = self._stream.average_rate or self._stream.guessed_rate
+        """Frames per second the container states (its nominal rate; NaN if it states none)."""
+        rate = self._rate
         return float(rate) if rate else float("nan")
+
+    def frame_indices(self) -> np.ndarray:
+        """(N,) int: the index of every frame the file holds, from its presentation timestamp, in order.
+
+        Read from the packets without decoding. A dropped frame is a missing index:
+        ``[0, 1, 2, 4, 5]`` is a video whose frame 3 was dropped.
+        """
+        if self._indices is None:
+            start = self._stream.start_time or 0
+            rate, tb = float(self._rate), self._stream.time_base
+            with av.open(str(self.path)) as c:
+                pts = [p.pts for p in _packets(c) if p.size and p.pts is not None]
+            t = (np.asarray(pts, dtype=np.int64) - start) * float(tb)
+            self._indices = np.unique(np.rint(t * rate).astype(np.int64))
+        return self._indices
+
+    def frame_times(self) -> np.ndarray:
+        """(N,) float: the presentation time (seconds from the first frame) of every frame, in order."""
+        return self.frame_indices() / float(self._rate)
+
+    @property
+    def frame_span(self) -> int:
+        """Frame indices the video spans: its last frame's index + 1 (its frame count when none was dropped)."""
+        idx = self.frame_indices()
+        return int(idx[-1]) + 1 if len(idx) else 0
 
     @property
     def frame_count(self) -> int:
@@ -111,7 +145,7 @@ class VideoReader:
     def _index_of(self, frame: av.VideoFrame) -> int:
         start = self._stream.start_time or 0
         t = (frame.pts - start) * self._stream.time_base
-        return int(round(float(t) * float(self._stream.average_rate or self._stream.guessed_rate)))
+        return int(round(float(t) * float(self._rate)))
 
     def frames(self, start: int = 0, stop: int | None = None, *, format: str = "rgb24"
                ) -> Iterator[tuple[int, np.ndarray]]:
@@ -149,18 +183,20 @@ class VideoReader:
             raise HairlabError(self.path, f"decoding failed{where} ({_reason(exc)})") from None
 
     def _seek(self, index: int) -> None:
-        rate = self._stream.average_rate or self._stream.guessed_rate
+        rate = self._rate
         start = self._stream.start_time or 0
         pts = start + int(round(index / float(rate) / float(self._stream.time_base)))
         # seek lands on the keyframe at or before pts; frames() decodes forward from there
         self._container.seek(pts, stream=self._stream, backward=True, any_frame=False)
 
     def read(self, index: int, *, format: str = "rgb24") -> np.ndarray:
-        """The frame at `index` (frame-accurate)."""
+        """The frame at `index` (frame-accurate; IndexError for a dropped frame)."""
         for i, img in self.frames(index, index + 1, format=format):
             if i == index:
                 return img
-        raise IndexError(f"{self.path}: frame {index} out of range (0..{self.frame_count - 1})")
+        if 0 <= index < self.frame_span:
+            raise IndexError(f"{self.path}: frame {index} was dropped (no frame has its timestamp)")
+        raise IndexError(f"{self.path}: frame {index} out of range (0..{self.frame_span - 1})")
 
     def can_read(self, index: int) -> bool:
         """True if frame `index` decodes (the cheap check that a video is not cut short)."""
@@ -333,6 +369,19 @@ class ImageSequence(VideoReader):
     def frame_count(self) -> int:
         """Number of frames: the image files."""
         return len(self._files)
+
+    def frame_indices(self) -> np.ndarray:
+        """(N,) int: ``0 .. N-1`` (frame i is the i-th file; missing numbers are problems, not gaps)."""
+        return np.arange(self.frame_count)
+
+    def frame_times(self) -> np.ndarray:
+        """An image sequence has no timestamps: NaN for every frame (the capture's ``fps`` gives its timing)."""
+        return np.full(self.frame_count, np.nan)
+
+    @property
+    def frame_span(self) -> int:
+        """The number of frames."""
+        return self.frame_count
 
     def _imread(self, index: int) -> np.ndarray:
         import cv2
@@ -513,7 +562,7 @@ def _reason(exc: Exception) -> str:
 
 
 def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: float, *, crf: int = 16,
-                preset: str = "medium") -> int:
+                preset: str = "medium", indices: Iterable[int] | None = None) -> int:
     """Encode RGB frames to an H.264 (yuv420p) MP4, atomically.
 
     Parameters
@@ -526,6 +575,9 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: floa
         Frame rate (29.97 is stored exactly as 30000/1001).
     crf : int
         x264 constant rate factor (lower is better quality).
+    indices : iterable of int, optional
+        Each frame's index (increasing), which sets its presentation timestamp: a missing
+        index is a dropped frame, as a camera that dropped it would write (default 0, 1, 2, ...).
 
     Returns
     -------
@@ -534,16 +586,24 @@ def write_video(path: str | os.PathLike, frames: Iterable[np.ndarray], fps: floa
     """
     from .io import atomic_path
 
+    rate = fps_fraction(fps)
+    index = iter(indices) if indices is not None else None
+    last = -1
     n = 0
     with atomic_path(path) as tmp:
         with av.open(str(tmp), mode="w", format="mp4") as out:
-            stream = out.add_stream("libx264", rate=fps_fraction(fps))
+            stream = out.add_stream("libx264", rate=rate)
             stream.pix_fmt = "yuv420p"
             stream.options = {"crf": str(crf), "preset": preset}
             for img in frames:
                 if n == 0:
                     stream.height, stream.width = img.shape[:2]
                 frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="rgb24")
+                if index is not None:
+                    i = int(next(index))
+                    if i <= last:
+                        raise ValueError(f"indices: must increase, got {i} after {last}")
+                    frame.pts, frame.time_base, last = i, 1 / rate, i
                 for packet in stream.encode(frame):
                     out.mux(packet)
                 n += 1

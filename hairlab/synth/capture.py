@@ -68,9 +68,17 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
     session, truth = out / "session", out / "truth"
     if (session / "hairlab.toml").exists() and not overwrite:
         raise FileExistsError(f"{session} already holds a session (use overwrite=True / --force)")
-    capture = simulate(options)
-    cams = capture.cameras
     o = options
+    # cameras out of sync see instants before frame 0 and after the last: simulate those too
+    # (with a margin for the cubic between frames); the motion of frames 0..F-1 is unchanged
+    offsets = np.array([o.offsets.get(f"cam{i}", 0.0) for i in range(o.cameras)])
+    pad = (int(np.ceil(max(0.0, -offsets.min()))) + 2, int(np.ceil(max(0.0, offsets.max()))) + 2) \
+        if np.any(offsets) else (0, 0)
+    full = simulate(options, pad=pad)
+    F0 = o.frames
+    capture = dataclasses.replace(full, nodes=full.nodes[pad[0]:pad[0] + F0], head=full.head[pad[0]:pad[0] + F0])
+    cams = capture.cameras
+    dropped = {c: {f for cam, f in o.drop if cam == c} for c in cams.names}
     (session / "videos").mkdir(parents=True, exist_ok=True)
     (session / "labels").mkdir(parents=True, exist_ok=True)
     (session / "output").mkdir(parents=True, exist_ok=True)
@@ -79,22 +87,27 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
     P3 = capture.stripe_points
     F, S, J, _ = P3.shape
     rows2d = []
-    bar = tqdm(total=F * len(cams), desc="synth: rendering", unit="frame", disable=not progress)
+    bar = tqdm(total=F * len(cams) - len(o.drop), desc="synth: rendering", unit="frame", disable=not progress)
     bits = 16 if o.format == "png16" else 8
     for ci, cam in enumerate(cams.cameras):
-        proj = cam.project(P3.reshape(-1, 3)).reshape(F, S, J, 2)
-        depth = cam.world_to_camera(P3.reshape(-1, 3))[:, 2].reshape(F, S, J)
+        # this camera's frame f shows the instant f + offset (frames of the padded simulation: + pad[0])
+        times = pad[0] + np.arange(F) + offsets[ci]
+        P3c = P3 if not offsets[ci] else np.stack([full.nodes_at(t)[:, capture.stripe_nodes] for t in times])
+        proj = cam.project(P3c.reshape(-1, 3)).reshape(F, S, J, 2)
+        depth = cam.world_to_camera(P3c.reshape(-1, 3))[:, 2].reshape(F, S, J)
         vis = np.zeros((F, S, J))
+        kept = np.array([f for f in range(F) if f not in dropped[cam.name]])
 
-        def frames(ci=ci, vis=vis):  # consumed by write_video before the loop moves on
-            for f in range(F):
-                img, vis[f] = render_frame(capture, ci, f, depth=bits)
+        def frames(ci=ci, vis=vis, times=times, kept=kept):  # consumed by write_video before the loop moves on
+            for f in kept:
+                img, vis[f] = render_frame(full, ci, int(f), time=float(times[f]), depth=bits)
                 bar.update(1)
                 yield img
 
         plates = (render_background(capture, ci, f, depth=bits) for f in range(3))
         if o.format == "mp4":
-            write_video(session / "videos" / f"{cam.name}.mp4", frames(), o.fps, crf=o.crf)
+            write_video(session / "videos" / f"{cam.name}.mp4", frames(), o.fps, crf=o.crf,
+                        indices=kept if len(kept) < F else None)
             write_video(session / "videos" / f"{cam.name}_empty.mp4", plates, o.fps, crf=o.crf)
         else:
             write_image_sequence(session / _footage(cam.name, o.format), frames())
@@ -102,11 +115,11 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
         W, H = cam.size
         inside = (depth > 0) & (proj[..., 0] >= -0.5) & (proj[..., 0] <= W - 0.5) \
             & (proj[..., 1] >= -0.5) & (proj[..., 1] <= H - 0.5)
-        f, s, j = np.meshgrid(np.arange(F), np.arange(S), np.arange(J), indexing="ij")
+        f, s, j = np.meshgrid(kept, np.arange(S), np.arange(J), indexing="ij")  # a dropped frame has no truth
         rows2d.append(pd.DataFrame({
             "camera": cam.name, "frame": f.ravel(), "strand": np.asarray(capture.strand_names)[s.ravel()],
-            "stripe": j.ravel(), "x": proj[..., 0].ravel(), "y": proj[..., 1].ravel(),
-            "visible": vis.ravel(), "in_frame": inside.ravel(),
+            "stripe": j.ravel(), "x": proj[kept][..., 0].ravel(), "y": proj[kept][..., 1].ravel(),
+            "visible": vis[kept].ravel(), "in_frame": inside[kept].ravel(),
         }))
     bar.close()
     truth2d = conform(pd.concat(rows2d, ignore_index=True), TRUTH2D)

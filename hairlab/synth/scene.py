@@ -54,6 +54,12 @@ class SynthOptions:
     format : {"mp4", "png", "png16"}
         Footage as H.264 videos, or as numbered image sequences (8- or 16-bit PNG:
         ``videos/<cam>/<cam>_%05d.png``, the 16-bit ones from the exposure before 8-bit rounding).
+    offsets : dict of str to float
+        Cameras not in sync: camera -> offset in frames (whole and sub-frame); that camera's frame i
+        shows the instant i + offset of the first camera's (the reference's) timeline.
+    drop : tuple of (str, int)
+        Frames the cameras dropped, ``(camera, frame)`` in that camera's own numbering: missing from
+        its video, whose timestamps show the gap (mp4 only).
     """
 
     frames: int = 60
@@ -75,8 +81,11 @@ class SynthOptions:
     crf: int = 16
     fisheye: bool = False
     format: str = "mp4"
+    offsets: dict = field(default_factory=dict)
+    drop: tuple = ()
 
     def __post_init__(self):
+        _check_faults(self)
         if self.format not in ("mp4", "png", "png16"):
             raise ValueError(f"format must be mp4, png or png16, got {self.format!r}")
         for name in ("frames", "cameras", "strands", "stripes", "supersample"):
@@ -87,6 +96,29 @@ class SynthOptions:
             raise ValueError(f"size must be even and at least 64x64, got {w}x{h}")
         if self.band_length >= self.spacing:
             raise ValueError("band_length must be shorter than spacing")
+
+
+def _check_faults(o: "SynthOptions") -> None:
+    """ValueError naming `offsets` or `drop` for cameras the rig lacks, the reference's offset, frames out of range."""
+    names = [f"cam{i}" for i in range(max(o.cameras, 0))]
+    offsets = {str(k): float(v) for k, v in dict(o.offsets).items()}
+    for cam, v in offsets.items():
+        if cam not in names:
+            raise ValueError(f"offsets: unknown camera {cam!r} (the rig has {', '.join(names)})")
+        if not np.isfinite(v) or abs(v) > 30:
+            raise ValueError(f"offsets: {cam} = {v} must be a number of frames within +-30")
+    if names and offsets.get(names[0], 0.0) != 0.0:
+        raise ValueError(f"offsets: {names[0]} is the reference camera, its offset is 0")
+    drop = tuple(sorted({(str(c), int(f)) for c, f in o.drop}))
+    for cam, f in drop:
+        if cam not in names:
+            raise ValueError(f"drop: unknown camera {cam!r} (the rig has {', '.join(names)})")
+        if not 0 < f < o.frames:
+            raise ValueError(f"drop: {cam} frame {f} must be within 1..{o.frames - 1} (frame 0 holds the labels)")
+    if drop and o.format != "mp4":
+        raise ValueError("drop: dropped frames need mp4 footage (an image sequence has no timestamps)")
+    object.__setattr__(o, "offsets", offsets)  # frozen: normalised in place, once
+    object.__setattr__(o, "drop", drop)
 
 
 @dataclass

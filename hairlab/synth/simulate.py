@@ -19,14 +19,25 @@ from .scene import (
 )
 
 
-def simulate(options: SynthOptions) -> SynthCapture:
+def simulate(options: SynthOptions, *, pad: tuple[int, int] = (0, 0)) -> SynthCapture:
     """Simulate the hair and place the cameras; no rendering.
+
+    Parameters
+    ----------
+    options : SynthOptions
+    pad : (int, int)
+        Extra frames recorded before frame 0 and after the last (cameras out of sync see those
+        instants); the motion of frames 0 .. frames-1 is the same whatever the padding, and
+        the capture's frame k is frame ``k - pad[0]`` of the unpadded one.
 
     Returns
     -------
     SynthCapture
     """
     o = options
+    before, after = int(pad[0]), int(pad[1])
+    if before < 0 or after < 0:
+        raise ValueError(f"pad: expected two counts >= 0, got {pad}")
     rng = np.random.default_rng(o.seed)
     cameras = make_cameras(o.cameras, o.size, rng, fisheye=o.fisheye)
     S = o.strands
@@ -44,7 +55,9 @@ def simulate(options: SynthOptions) -> SynthCapture:
     substeps, iterations = 8, 10
     dt = 1.0 / (o.fps * substeps)
     warmup = int(round(1.5 * o.fps))
-    total = warmup + o.frames
+    if before > warmup:
+        raise ValueError(f"pad: at most {warmup} frames before frame 0, got {before}")
+    total = warmup + o.frames + after
     radius = HEAD_RADIUS + o.width / 2
 
     def roots(time):
@@ -88,8 +101,8 @@ def simulate(options: SynthOptions) -> SynthCapture:
 
     for _ in range(3):  # a valid drape to start from
         follow_the_leader(x, c0)
-    out = np.empty((o.frames, S, P, 3))
-    head = np.empty((o.frames, 4))
+    out = np.empty((before + o.frames + after, S, P, 3))
+    head = np.empty((before + o.frames + after, 4))
     gravity = np.array([0.0, 0.0, -9.81])
     drag = 2.5
     def stretch(x):
@@ -134,8 +147,8 @@ def simulate(options: SynthOptions) -> SynthCapture:
         x[:, 1] = rt + NODE_SPACING * dr
         v = (x - prev) / dt * 0.998
         frame, sub = divmod(step + 1, substeps)
-        if sub == 0 and frame > warmup:
-            f = frame - warmup - 1
+        if sub == 0 and frame > warmup - before:
+            f = frame - warmup - 1 + before
             # exact lengths and straight bands for the record (geometry only, not fed back)
             rec = x.copy()
             follow_the_leader(rec, hc)

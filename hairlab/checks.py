@@ -169,10 +169,22 @@ def label_problems(rows: pd.DataFrame, cfg, sizes: dict, n_frames: int | None, *
     out = []
     for line, r in zip(rows.index, rows.itertuples(index=False)):
         out += _cell_problems(r, line, cfg, sizes, n_frames)
-    start = first_labelled_frame(rows)
-    out += [f"row {line}: frame {r.frame} is not the labelled frame {start} (all labels name points of one frame)"
-            for line, r in zip(rows.index, rows.itertuples(index=False))
-            if _whole(r.frame) is not None and _whole(r.frame) != start]
+    if cfg.capture.offsets:
+        # cameras out of sync: each camera's labels name points of one of its frames (the tracker
+        # places them on the common timeline)
+        starts = {}
+        for r in rows.itertuples(index=False):
+            if _whole(r.frame) is not None:
+                starts[str(r.camera).strip()] = min(starts.get(str(r.camera).strip(), _whole(r.frame)), _whole(r.frame))
+        out += [f"row {line}: frame {r.frame} is not {r.camera}'s labelled frame {starts.get(str(r.camera).strip())} "
+                f"(a camera's labels name points of one frame)"
+                for line, r in zip(rows.index, rows.itertuples(index=False))
+                if _whole(r.frame) is not None and _whole(r.frame) != starts.get(str(r.camera).strip())]
+    else:
+        start = first_labelled_frame(rows)
+        out += [f"row {line}: frame {r.frame} is not the labelled frame {start} (all labels name points of one frame)"
+                for line, r in zip(rows.index, rows.itertuples(index=False))
+                if _whole(r.frame) is not None and _whole(r.frame) != start]
     out += _conflicts(rows, ["camera", "strand", "stripe"], _position_key)
     return out
 

@@ -190,12 +190,22 @@ def check(session, deep, progress):
     """Validate a session and list every problem found, one line each (file: where: what)."""
     from .session import Session
 
+    s = None
     try:
-        problems = Session(session).problems(deep=deep)
+        s = Session(session)
+        problems = s.problems(deep=deep)
     except HairlabError as exc:  # the configuration itself: nothing else can be checked
         problems = exc.lines
     for p in problems:
         click.echo(p)
+    if s is not None and not any("video" in p for p in problems):
+        try:  # cameras out of sync or frames dropped: what each camera covers, where they overlap
+            lines = s.timeline()
+            if s.config.capture.offsets or any(" dropped (" in line for line in lines):
+                for line in lines:
+                    click.echo(line)
+        except HairlabError:
+            pass
     if problems:
         click.echo(f"hairlab: {len(problems)} problem(s) found", err=True)
         sys.exit(2)

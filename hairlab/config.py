@@ -47,6 +47,10 @@ class CaptureConfig:
     calibration: str = "calibration.toml"
     #: optional background plates (videos of the empty backdrop), camera -> path
     background: dict[str, str] = field(default_factory=dict)
+    #: cameras not in sync, camera -> offset in frames (whole and sub-frame): that camera's frame i is
+    #: the instant i + offset of the reference camera (the first of `videos`, offset 0); outputs are
+    #: indexed by the reference camera's frames; a camera not listed is in sync (``hairlab sync`` finds them)
+    offsets: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -417,6 +421,14 @@ def _semantic_problems(cfg: Config) -> list[str]:
         out.append("capture.videos lists no camera")
     out += [f"capture.background names camera '{cam}' that capture.videos lacks" for cam in cap.background
             if cam not in cap.videos]
+    out += [f"capture.offsets names camera '{cam}' that capture.videos lacks" for cam in cap.offsets
+            if cam not in cap.videos]
+    out += [f"capture.offsets.{cam} = {v} must be a finite number of frames within +-100000"
+            for cam, v in cap.offsets.items() if not abs(v) <= 100_000]
+    ref = next(iter(cap.videos), None)
+    if ref in cap.offsets and cap.offsets[ref] != 0 and abs(cap.offsets[ref]) <= 100_000:
+        out.append(f"capture.offsets.{ref} = {cap.offsets[ref]}: {ref}, the first camera of capture.videos, is the "
+                   f"reference (offset 0)")
     if not hair.strands:
         out.append("hair.strands is empty")
     if len(set(hair.strands)) != len(hair.strands):
@@ -456,8 +468,9 @@ def load_config(path: str | os.PathLike) -> Config:
 def config_to_dict(cfg: Config) -> dict:
     """The TOML document for `cfg` (inverse of :func:`config_from_dict`)."""
     out = dataclasses.asdict(cfg)
-    if not out["capture"]["background"]:
-        del out["capture"]["background"]
+    for key in ("background", "offsets"):
+        if not out["capture"][key]:
+            del out["capture"][key]
     return out
 
 

@@ -153,9 +153,10 @@ def _chunks(s: Session, chunk_frames: int, models: dict) -> list[tuple]:
     for cam in cfg.cameras:
         bg = cfg.capture.background.get(cam)
         model = models[cam].to_dict() if cam in models else None
-        for a in range(0, s.n_frames, chunk_frames):
+        n = s.frame_span(cam)  # each camera's own frames (cameras out of sync may differ in length)
+        for a in range(0, n, chunk_frames):
             out.append((str(s.video_path(cam)), cam, str(s.path(bg)) if bg else None,
-                        dataclasses.asdict(cfg.detect), a, min(a + chunk_frames, s.n_frames), model))
+                        dataclasses.asdict(cfg.detect), a, min(a + chunk_frames, n), model))
     return out
 
 
@@ -298,10 +299,17 @@ def run_track(session, *, progress: bool = False) -> Path:
     with _stage(session, labels=True) as s:
         cfg = s.config
         det = read_parquet(s.output("detections"), list(DETECTIONS))
-        tracks = track(det, s.labels(), hair=cfg.hair, n_frames=s.n_frames, cameras=s.calibration,
-                       options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
-                       outlier_threshold=cfg.triangulate.outlier_threshold, corrections=s.corrections(),
+        options = dict(hair=cfg.hair, cameras=s.calibration, options=cfg.track,
+                       snap_tolerance=cfg.labels.snap_tolerance, outlier_threshold=cfg.triangulate.outlier_threshold,
                        progress=progress)
+        if cfg.capture.offsets:  # cameras out of sync: tracked on the common timeline (hairlab.timeline)
+            from .timeline import track_on_timeline
+
+            s.n_frames  # noqa: B018 - checks the timeline first
+            tracks = track_on_timeline(det, s.labels(), offsets=s.offsets, corrections=s.corrections(),
+                                       spans={c: s.frame_span(c) for c in cfg.cameras}, **options)
+        else:
+            tracks = track(det, s.labels(), n_frames=s.n_frames, corrections=s.corrections(), **options)
         return write_parquet(tracks, s.output("tracks2d"))
 
 
@@ -309,6 +317,10 @@ def run_triangulate(session, *, progress: bool = False) -> Path:
     """Triangulate and fill gaps; writes ``output/points3d.parquet``."""
     with _stage(session, labels=False) as s:
         tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
+        if s.config.capture.offsets:  # each camera's tracks at the reference camera's instants
+            from .timeline import align_tracks
+
+            tracks = align_tracks(tracks, s.offsets, s.n_frames)
         pts = triangulate(tracks, s.calibration, hair=s.config.hair, n_frames=s.n_frames,
                           options=s.config.triangulate)
         return write_parquet(pts, s.output("points3d"))

@@ -20,6 +20,7 @@ import os
 from functools import cached_property
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from . import registry
@@ -64,6 +65,7 @@ class Session:
         self.root = path.parent
         self.config: Config = load_config(path)
         self._videos: tuple[list[str], dict, dict] | None = None  # the videos' problems, sizes, frame counts
+        self._indices: dict = {}  # camera -> its frames' indices, by timestamps
 
     def __repr__(self) -> str:
         return f"Session({str(self.root)!r}, cameras={self.config.cameras})"
@@ -126,18 +128,54 @@ class Session:
             raise HairlabErrors(path, problems)
         return group
 
+    @property
+    def reference(self) -> str:
+        """The reference camera: the first of ``[capture.videos]``; outputs are indexed by its frames."""
+        return self.config.cameras[0]
+
+    @property
+    def offsets(self) -> dict[str, float]:
+        """Every camera's offset in frames against the reference (``[capture.offsets]``; 0 if not listed)."""
+        return {cam: float(self.config.capture.offsets.get(cam, 0.0)) for cam in self.config.cameras}
+
+    def frame_indices(self, camera: str):
+        """(N,) int: the frames `camera`'s video holds, by their timestamps (a dropped frame is missing)."""
+        if camera not in self._indices:
+            with VideoReader(self.video_path(camera)) as v:
+                self._indices[camera] = v.frame_indices()
+        return self._indices[camera]
+
+    def frame_span(self, camera: str) -> int:
+        """Frames `camera`'s video spans, by its timestamps: its last frame's index + 1."""
+        idx = self.frame_indices(camera)
+        return int(idx[-1]) + 1 if len(idx) else 0
+
     @cached_property
     def n_frames(self) -> int:
-        """Frames per video (all videos must agree)."""
-        counts = {}
-        for cam in self.config.cameras:
-            with VideoReader(self.video_path(cam)) as v:
-                counts[cam] = v.frame_count
-        if len(set(counts.values())) > 1:
-            desc = ", ".join(f"{c}={n}" for c, n in counts.items())
-            raise HairlabError(self.video_path(self.config.cameras[0]).parent,
-                               f"videos have different frame counts ({desc})")
-        return next(iter(counts.values()))
+        """Frames of the common timeline: the reference camera's (its video's span, by timestamps).
+
+        Without ``[capture.offsets]`` every video must span as many frames (dropped frames are gaps,
+        not a shorter video); with them, each camera covers the reference frames its offset places it on.
+        """
+        spans = {cam: self.frame_span(cam) for cam in self.config.cameras}
+        if not self.config.capture.offsets and len(set(spans.values())) > 1:
+            raise HairlabError(self.video_path(self.config.cameras[0]).parent, _lengths_problem(spans))
+        return spans[self.reference]
+
+    def timeline(self) -> list[str]:
+        """What each camera covers on the common timeline, and where they all overlap (``hairlab check``)."""
+        from .timeline import coverage
+
+        table = coverage({c: self.frame_indices(c) for c in self.config.cameras}, self.offsets)
+        lines = []
+        for r in table.itertuples(index=False):
+            drops = f", {r.dropped} dropped ({r.dropped_frames})" if r.dropped else ""
+            lines.append(f"{r.camera}: offset {r.offset:+.3f}, frames 0-{r.span - 1} at reference "
+                         f"{r.first:.2f}..{r.last:.2f}{drops}")
+        lo, hi = float(table["first"].max()), float(table["last"].min())
+        lines.append(f"overlap: reference frames {int(np.ceil(lo))}-{int(np.floor(hi))} are seen by every camera"
+                     if hi >= lo else "overlap: no instant is seen by every camera")
+        return lines
 
     def labels(self) -> pd.DataFrame:
         """The first-frame labels, validated (:data:`~hairlab.tables.LABELS`)."""
@@ -216,7 +254,7 @@ class Session:
             path = self.video_path(cam)
             try:
                 with VideoReader(path) as v:
-                    counts[cam], sizes[cam] = v.frame_count, tuple(v.size)
+                    counts[cam], sizes[cam] = v.frame_span, tuple(v.size)
                     out += _prefixed(path, video_problems(v, deep=deep))
             except HairlabError as exc:
                 out.append(str(exc))
@@ -226,9 +264,17 @@ class Session:
                            f"{_wxh(group[cam].size)}")
         for cam, rel in cfg.capture.background.items():
             out += self._background_problems(self.path(rel), sizes.get(cam), cam, deep)
-        if len(set(counts.values())) > 1:
-            desc = ", ".join(f"{c}={n}" for c, n in counts.items())
-            out.append(f"{self.video_path(cfg.cameras[0]).parent}: videos have different frame counts ({desc})")
+        if len(set(counts.values())) > 1 and not cfg.capture.offsets:
+            out.append(f"{self.video_path(cfg.cameras[0]).parent}: {_lengths_problem(counts)}")
+        elif cfg.capture.offsets and counts:
+            from .timeline import coverage
+
+            ref = cfg.cameras[0]
+            if ref in counts:
+                cov = coverage({c: range(n) for c, n in counts.items()}, self.offsets)
+                out += [f"{self.config_path}: capture.offsets.{r.camera} = {r.offset:g} places all its frames "
+                        f"outside the reference's 0-{counts[ref] - 1}" for r in cov.itertuples(index=False)
+                        if r.last < 0 or r.first > counts[ref] - 1]
         if group is not None:
             sizes = {c.name: tuple(c.size) for c in group.cameras} | sizes
         return out, sizes, counts
@@ -275,6 +321,12 @@ class Session:
         labels, _ = self._label_rows()
         sizes, n = self._known()
         return problems + correction_problems(rows, self.config, sizes, n, first_labelled_frame(labels))
+
+
+def _lengths_problem(spans: dict) -> str:
+    desc = ", ".join(f"{c}={n}" for c, n in spans.items())
+    return (f"videos have different frame counts ({desc}); if the cameras were not in sync, give their "
+            f"[capture.offsets] (hairlab sync finds them)")
 
 
 def _stripped(df: pd.DataFrame) -> pd.DataFrame:

@@ -156,6 +156,9 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
     parts = []
     with VideoReader(path) as video:
         n = (stop if stop is not None else video.frame_count) - start
+        if n > 0 and video.frame_count < video.frame_span:  # dropped frames (gaps in the timestamps)
+            idx = video.frame_indices()
+            n = int(np.count_nonzero((idx >= start) & (idx < (stop if stop is not None else idx[-1] + 1))))
         for i, img in tqdm(video.frames(start, stop, format="rgb"), total=n, desc=f"detect {camera}",
                            unit="frame", disable=not progress, leave=False):
             if background is not None and background.dtype != img.dtype:  # 16-bit or float footage: 8-bit levels
@@ -165,7 +168,7 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
     if len(parts) < n:
         from ..errors import HairlabError
 
-        raise HairlabError(path, f"decoded {len(parts)} of frames {start}..{start + n - 1}: the video ends early "
+        raise HairlabError(path, f"decoded {len(parts)} of {n} frames from {start} on: the video ends early "
                                  f"(hairlab check --deep tells more)")
     if not parts:
         return empty({**DETECTIONS, **DETECTION_SHAPE})

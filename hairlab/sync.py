@@ -1,0 +1,393 @@
+"""Cameras' time offsets found from the hair itself (``hairlab sync``).
+
+The hair is tracked and triangulated on the timeline the current offsets give (none at
+first): robust triangulation keeps the views that agree, the cameras in sync with the
+reference. Then each camera c is placed in time against those 3D points X(t) (reference
+frames, interpolated between them by :func:`hairlab.timeline.sample_in_time`):
+
+1. a coarse search over whole frames: the median distance from the projection of X(k + d) to
+   the nearest detection of its dye in c's frame k, least where c's frames are of the
+   instants k + d (``max_offset`` either way);
+2. a sub-frame refinement: each projected point takes the nearest detection of its dye there
+   (c's 2D trajectories, named by the 3D points), and the offset is moved by Gauss-Newton
+   until the trajectories and the projections of X at the instants k + offset agree (outliers,
+   a swap or a miss, left out by their median absolute deviation). The residuals are vectors
+   in the image, so the smoothing that interpolation does cannot pull the estimate toward
+   half frames as a smallest mean distance would.
+
+The standard error of each offset comes from that fit. The offsets are measured against the
+reference camera (the first, offset 0). With the new offsets the hair is tracked and
+triangulated again (more cameras agree), and so on until the offsets change by less than
+0.01 frame (:func:`sync_session`, at most ``rounds`` times). This needs the reference and at
+least one other camera within about half a frame of each other at the start, so that there
+are 3D points to begin from.
+
+Qt-free: the CLI (``hairlab sync``) and the napari dock call :func:`sync_session`.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.spatial import cKDTree
+
+from .timeline import align_tracks, sample_in_time
+
+__all__ = ["SyncResult", "estimate_offsets", "sync_session", "write_offsets", "plot_sync", "points_on_timeline",
+           "SYNC_ROUNDS"]
+
+#: rounds of track, triangulate, estimate in :func:`sync_session` (it stops sooner when the offsets settle)
+SYNC_ROUNDS = 4
+
+
+@dataclass
+class SyncResult:
+    """Estimated offsets: camera -> frames against the reference, their uncertainty, and the evidence."""
+
+    reference: str
+    offsets: dict[str, float]
+    uncertainty: dict[str, float]
+    #: camera, coarse (whole frames), offset, uncertainty, samples (matched points used), error (px, median)
+    cameras: pd.DataFrame
+    #: camera, offset, error (px): each camera's median reprojection error against its offset (the plot)
+    curves: pd.DataFrame = field(default_factory=pd.DataFrame)
+    rounds: int = 1
+
+    def table(self) -> pd.DataFrame:
+        """camera, offset, uncertainty (frames), as ``hairlab sync`` prints them."""
+        return pd.DataFrame({"camera": list(self.offsets), "offset": list(self.offsets.values()),
+                             "uncertainty": [self.uncertainty[c] for c in self.offsets]})
+
+    def lines(self) -> list[str]:
+        """One line per camera: ``cam3     +2.401 +- 0.012 frames``."""
+        out = []
+        for c, v in self.offsets.items():
+            if not np.isfinite(v):
+                out.append(f"{c:<8}      nan  (not estimated: too few points matched)")
+                continue
+            note = "  (reference)" if c == self.reference else ""
+            out.append(f"{c:<8} {v:+8.3f} +- {self.uncertainty[c]:.3f} frames{note}")
+        return out
+
+
+def _points_array(points3d: pd.DataFrame, points: pd.MultiIndex, n_frames: int) -> np.ndarray:
+    """(F, M, 3) measured 3D points (NaN where not measured)."""
+    X = np.full((n_frames, len(points), 3), np.nan)
+    p = points3d[(points3d.status == "measured") & (points3d.frame >= 0) & (points3d.frame < n_frames)]
+    m = points.get_indexer(pd.MultiIndex.from_frame(p[["strand", "stripe"]]))
+    ok = m >= 0
+    X[p.frame.to_numpy()[ok], m[ok]] = p[["x", "y", "z"]].to_numpy(dtype=np.float64)[ok]
+    return X
+
+
+def _project(cam, X: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 2) pixels (NaN stays NaN)."""
+    shape = X.shape[:-1]
+    flat = X.reshape(-1, 3)
+    out = np.full((len(flat), 2), np.nan)
+    ok = np.isfinite(flat).all(axis=1)
+    if ok.any():
+        out[ok] = cam.project(flat[ok])
+    return out.reshape(shape + (2,))
+
+
+def _nearest(trees: dict, frames: np.ndarray, P: np.ndarray, dye: np.ndarray, radius: float = np.inf):
+    """For P (T, M, 2) at c's frames `frames` (T,): (T, M) distance to and (T, M, 2) position of the nearest
+    detection of each point's dye in that frame (inf / NaN if none within `radius`)."""
+    T, M = P.shape[:2]
+    dist = np.full((T, M), np.inf)
+    pos = np.full((T, M, 2), np.nan)
+    for t, k in enumerate(frames):
+        for color in np.unique(dye):
+            tree = trees.get((int(k), color))
+            sel = np.flatnonzero((dye == color) & np.isfinite(P[t, :, 0]))
+            if tree is None or not len(sel):
+                continue
+            d, j = tree[0].query(P[t, sel], distance_upper_bound=radius)
+            hit = np.isfinite(d)
+            dist[t, sel[hit]] = d[hit]
+            pos[t, sel[hit]] = tree[1][j[hit]]
+    return dist, pos
+
+
+def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_offset: float, min_samples: int):
+    """One camera's offset against the timeline of X: (coarse, offset, sigma, samples, error px, curve rows)."""
+    F = len(X)
+    trees = {}
+    for (k, color), g in det.groupby(["frame", "color"]):
+        xy = g[["x", "y"]].to_numpy(dtype=np.float64)
+        trees[(int(k), str(color))] = (cKDTree(xy), xy)
+    frames = np.array(sorted({k for k, _ in trees}), dtype=np.int64)
+    if not len(frames):
+        return None
+    P_all = _project(cam, X)  # (F, M, 2) at the reference frames
+    curve = []
+    best = None
+    for d in range(-int(np.ceil(max_offset)), int(np.ceil(max_offset)) + 1):
+        ref = frames + d
+        ok = (ref >= 0) & (ref < F)
+        if not ok.any():
+            continue
+        dist, _ = _nearest(trees, frames[ok], P_all[ref[ok]], dye)
+        dist = dist[np.isfinite(dist)]
+        if len(dist) < min_samples:
+            continue
+        e = float(np.median(dist))
+        curve.append((float(d), e))
+        if best is None or e < best[1]:
+            best = (d, e)
+    if best is None:
+        return None
+    coarse, e0 = best
+    delta = float(coarse)
+    # c's frames whose instants stay inside the timeline within 1.5 frames of the coarse offset
+    k = frames[(frames + coarse >= 1.5) & (frames + coarse <= F - 2.5)]
+    radius = max(3.0 * e0, 4.0)
+    sigma, n, err, xy = np.inf, 0, e0, None
+    h = 0.05
+    for it in range(12):
+        P = _project(cam, sample_in_time(X, k + delta))
+        if it % 3 == 0:  # c's trajectories: each projected point's nearest detection of its dye
+            _, xy = _nearest(trees, k, P, dye, radius)
+        dP = (_project(cam, sample_in_time(X, k + delta + h)) - _project(cam, sample_in_time(X, k + delta - h))) / (2 * h)
+        r = xy - P
+        good = np.isfinite(r).all(axis=-1) & np.isfinite(dP).all(axis=-1)
+        r, g = r[good], dP[good]
+        if len(r) < min_samples:
+            return None
+        norm = np.hypot(r[:, 0], r[:, 1])
+        mad = 1.4826 * np.median(np.abs(norm - np.median(norm)))
+        keep = norm <= np.median(norm) + max(3 * mad, 0.5)
+        r, g = r[keep], g[keep]
+        gg = float(np.sum(g * g))
+        n = len(r)
+        if n < min_samples or gg <= 0:
+            return None
+        step = float(np.clip(np.sum(g * r) / gg, -0.5, 0.5))
+        delta += step
+        res = r - g * step
+        sigma = float(np.sqrt(np.sum(res ** 2) / max(2 * n - 1, 1) / gg))
+        err = float(np.median(np.hypot(res[:, 0], res[:, 1])))
+        if it % 3 == 2:
+            radius = max(4.0 * err, 3.0)
+            if abs(step) < 1e-4:
+                break
+    if abs(delta - coarse) > 1.5:  # wandered off the coarse minimum: not trusted
+        return None
+    # the fine curve: the matched trajectories against the projections at offsets near the estimate
+    for d in np.arange(delta - 1, delta + 1 + 1e-9, 0.02):
+        tt = k + d
+        inside = (tt >= 0) & (tt <= F - 1)
+        P = _project(cam, sample_in_time(X, tt[inside]))
+        e = np.hypot(*(xy[inside] - P).transpose(2, 0, 1))
+        e = e[np.isfinite(e)]
+        if len(e) >= min_samples:
+            curve.append((float(d), float(np.median(e))))
+    return coarse, delta, sigma, n, err, curve
+
+
+def estimate_offsets(points3d: pd.DataFrame, detections: pd.DataFrame, cameras, *, hair, n_frames: int,
+                     max_offset: float = 8.0, min_samples: int = 100, progress=None) -> SyncResult:
+    """Each camera's time offset against the timeline of `points3d` (whose frame 0 is the reference's).
+
+    Parameters
+    ----------
+    points3d : pandas.DataFrame
+        :data:`~hairlab.tables.POINTS3D` (its ``"measured"`` points are used).
+    detections : pandas.DataFrame
+        :data:`~hairlab.tables.DETECTIONS` in each camera's own frames.
+    cameras : CameraGroup
+        The calibration; its first camera is the reference (offset 0).
+    hair : HairConfig
+        The strands and their dyes.
+    n_frames : int
+        Frames of `points3d`'s timeline.
+    max_offset : float
+        Largest offset searched (frames, either way).
+    min_samples : int
+        A camera's offset is estimated from at least this many matched points.
+    progress : callable, optional
+        ``progress(done, total)`` after each camera.
+
+    Returns
+    -------
+    SyncResult
+        Offsets in frames (a camera's frame i is the reference's instant i + offset; the
+        reference's own estimate is subtracted from all), with standard errors; NaN for a
+        camera too few points matched.
+    """
+    if max_offset <= 0:
+        raise ValueError(f"max_offset: expected > 0 frames, got {max_offset}")
+    points = hair.points
+    dye = np.array([hair.stripe_colors[s][j] for s, j in points])
+    X = _points_array(points3d, points, n_frames)
+    names = cameras.names
+    rows, curves = [], []
+    for i, c in enumerate(names):
+        got = _one_camera(cameras[c], X, detections[detections.camera == c], dye, max_offset=max_offset,
+                          min_samples=min_samples)
+        if got is None:
+            rows.append({"camera": c, "coarse": np.nan, "offset": np.nan, "uncertainty": np.nan, "samples": 0,
+                         "error": np.nan})
+        else:
+            coarse, delta, sigma, n, err, curve = got
+            rows.append({"camera": c, "coarse": coarse, "offset": delta, "uncertainty": sigma, "samples": n,
+                         "error": err})
+            curves += [{"camera": c, "offset": d, "error": e} for d, e in curve]
+        if progress is not None:
+            progress(i + 1, len(names))
+    table = pd.DataFrame(rows)
+    curves = pd.DataFrame(curves, columns=["camera", "offset", "error"])
+    ref = table.offset.iloc[0]
+    if np.isfinite(ref):  # against the reference camera
+        table["offset"] -= ref
+        curves["offset"] -= ref
+        u0 = table.uncertainty.iloc[0]
+        table["uncertainty"] = np.hypot(table.uncertainty, u0)
+        table.loc[0, ["offset", "uncertainty"]] = 0.0
+    offsets = dict(zip(table.camera, table.offset.astype(float)))
+    unc = dict(zip(table.camera, table.uncertainty.astype(float)))
+    return SyncResult(names[0], offsets, unc, table, curves.sort_values(["camera", "offset"]).reset_index(drop=True))
+
+
+def plot_sync(result: SyncResult):
+    """A figure: each camera's reprojection error against its offset, its estimate marked."""
+    from matplotlib.figure import Figure
+
+    cams = [c for c in result.offsets if c != result.reference] or [result.reference]
+    n = max(len(cams), 1)
+    cols = min(n, 4)
+    rows = int(np.ceil(n / cols))
+    fig = Figure(figsize=(3.2 * cols, 2.6 * rows), constrained_layout=True)
+    for k, c in enumerate(cams):
+        ax = fig.add_subplot(rows, cols, k + 1)
+        g = result.curves[result.curves.camera == c].sort_values("offset")
+        ax.plot(g.offset, g.error, lw=1)
+        v = result.offsets[c]
+        if np.isfinite(v):
+            ax.axvline(v, color="C3", lw=0.8)
+            ax.set_title(f"{c}: {v:+.3f} \u00b1 {result.uncertainty[c]:.3f}", fontsize=9)
+        else:
+            ax.set_title(f"{c}: not estimated", fontsize=9)
+        ax.set_xlabel("offset (frames)", fontsize=8)
+        ax.set_ylabel("median error (px)", fontsize=8)
+        ax.set_yscale("log")
+        ax.tick_params(labelsize=7)
+    fig.suptitle(f"hairlab sync: error against offset (reference {result.reference})", fontsize=10)
+    return fig
+
+
+def points_on_timeline(session, offsets: dict[str, float], detections: pd.DataFrame, *, progress: bool = False
+                       ) -> pd.DataFrame:
+    """The session's hair tracked and triangulated, in memory, with `offsets` (nothing is written):
+    :func:`hairlab.timeline.track_on_timeline`, :func:`hairlab.timeline.align_tracks`, then
+    :func:`hairlab.triangulate.triangulate`. Returns :data:`~hairlab.tables.POINTS3D`."""
+    from .timeline import track_on_timeline
+    from .triangulate import triangulate
+
+    s = session
+    cfg = s.config
+    spans = {c: s.frame_span(c) for c in cfg.cameras}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # labels of an earlier instant, unsnapped clicks: said by run
+        tracks = track_on_timeline(detections, s.labels(), offsets=offsets, spans=spans, corrections=s.corrections(),
+                                   hair=cfg.hair, cameras=s.calibration, options=cfg.track,
+                                   snap_tolerance=cfg.labels.snap_tolerance,
+                                   outlier_threshold=cfg.triangulate.outlier_threshold, progress=progress)
+    n = spans[cfg.cameras[0]]
+    return triangulate(align_tracks(tracks, offsets, n), s.calibration, hair=cfg.hair, n_frames=n,
+                       options=cfg.triangulate)
+
+
+def sync_session(session, *, max_offset: float = 8.0, rounds: int = SYNC_ROUNDS, start: dict | None = None,
+                 progress=None) -> SyncResult:
+    """Estimate a session's offsets from its hair; writes nothing (:func:`write_offsets` does).
+
+    Rounds of: track and triangulate with the offsets so far (`start`, else none: all cameras in
+    sync), then :func:`estimate_offsets`; until no offset changes by more than 0.01 frame, or
+    `rounds`. Runs the detect stage first if ``output/detections.parquet`` is missing.
+
+    Parameters
+    ----------
+    session : path-like or Session
+    max_offset : float
+        Largest offset searched (frames, either way).
+    rounds : int
+        At most this many rounds.
+    start : dict, optional
+        Offsets to start from (camera -> frames).
+    progress : callable, optional
+        ``progress(done, total)`` (steps: each round's tracking and each camera), for a GUI's bar.
+
+    Returns
+    -------
+    SyncResult
+    """
+    from .io import read_parquet
+    from .pipeline import run_detect
+    from .session import Session
+    from .tables import DETECTIONS
+
+    if rounds < 1:
+        raise ValueError(f"rounds: expected >= 1, got {rounds}")
+    s = session if isinstance(session, Session) else Session(session)
+    s.validate(labels=True) if s.config.capture.offsets else None
+    if not s.output("detections").exists():
+        run_detect(s)
+    det = read_parquet(s.output("detections"), list(DETECTIONS))
+    names = s.config.cameras
+    offsets = {c: float((start or {}).get(c, 0.0)) for c in names}
+    steps = rounds * (len(names) + 1)
+    done = [0]
+
+    def tick(*_):
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], steps)
+
+    result = None
+    for r in range(rounds):
+        pts = points_on_timeline(s, offsets, det)
+        tick()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            result = estimate_offsets(pts, det, s.calibration, hair=s.config.hair, n_frames=s.frame_span(names[0]),
+                                      max_offset=max_offset, progress=tick)
+        result.rounds = r + 1
+        new = {c: (v if np.isfinite(v) else offsets[c]) for c, v in result.offsets.items()}
+        change = max(abs(new[c] - offsets[c]) for c in names)
+        offsets = new
+        if change < 0.01:
+            break
+    if progress is not None:
+        progress(steps, steps)
+    return result
+
+
+def write_offsets(session, offsets: dict[str, float], *, decimals: int = 4) -> Path:
+    """Write `offsets` as ``[capture.offsets]`` of the session's ``hairlab.toml`` (atomically: a temporary
+    file, then a rename), validated first. Cameras with offset 0 (the reference) or NaN are left out.
+
+    Returns the path written.
+    """
+    import tomllib
+
+    import tomli_w
+
+    from .config import config_from_dict
+    from .io import write_text
+    from .session import Session
+
+    s = session if isinstance(session, Session) else Session(session)
+    path = s.config_path
+    data = tomllib.loads(path.read_text())
+    clean = {c: round(float(v), decimals) for c, v in offsets.items() if np.isfinite(v) and round(float(v), decimals)}
+    data.setdefault("capture", {})["offsets"] = clean
+    if not clean:
+        del data["capture"]["offsets"]
+    config_from_dict(data, path)  # never write a file that would not load
+    return write_text(tomli_w.dumps(data), path)

@@ -296,6 +296,59 @@ def run(session, progress):
     click.echo("\n".join(report.lines()))
 
 
+@main.command(context_settings=CONTEXT)
+@SESSION
+@click.option("--max-offset", default=8.0, show_default=True, type=click.FloatRange(min=0.5),
+              help="Largest offset searched, in frames either way.")
+@click.option("--yes", is_flag=True, help="Replace offsets already in hairlab.toml without asking.")
+@click.option("--dry-run", is_flag=True, help="Print the offsets, write nothing to hairlab.toml.")
+@click.option("--plot", "plot_path", default=None, type=click.Path(path_type=Path),
+              help="Where to save the plot of error against offset [default: SESSION/output/sync.png].")
+@_command
+def sync(session, max_offset, yes, dry_run, plot_path, progress):
+    """Estimate the cameras' time offsets from the hair and write them as [capture.offsets].
+
+    Prints each camera's offset (frames against the first camera) with its standard error,
+    saves a plot of the error against the offset per camera, and writes the offsets to
+    SESSION/hairlab.toml (asking first if it holds offsets already). Then run the pipeline again.
+    """
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from .session import Session
+    from .sync import plot_sync, sync_session, write_offsets
+
+    s = Session(session)
+    existing = dict(s.config.capture.offsets)
+    with tqdm(total=1, desc="sync", unit="step", disable=not progress) as bar:
+        def on_progress(done, total):
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+        result = sync_session(s, max_offset=max_offset, start=existing or None, progress=on_progress)
+    for line in result.lines():
+        click.echo(line)
+    plot_path = plot_path or s.output_dir / "sync.png"
+    from .io import atomic_path
+
+    with atomic_path(plot_path, suffix=".tmp.png") as tmp:
+        plot_sync(result).savefig(tmp, dpi=110)
+    click.echo(f"plot     {plot_path}")
+    missing = [c for c, v in result.offsets.items() if not np.isfinite(v)]
+    if missing:
+        raise HairlabError(s.config_path, f"offsets not written: {', '.join(missing)} could not be placed in time "
+                                          f"(too few points matched)")
+    if dry_run:
+        return
+    if existing and not yes:
+        old = ", ".join(f"{c}={v:g}" for c, v in existing.items())
+        if not click.confirm(f"{s.config_path} has offsets ({old}); replace them?", default=False):
+            click.echo("offsets not written")
+            return
+    click.echo(f"written  {write_offsets(s, result.offsets)}")
+
+
 def _frame_range(value: str | None) -> range | None:
     if value is None:
         return None

@@ -53,7 +53,9 @@ class SyncResult:
     uncertainty: dict[str, float]
     #: camera, coarse (whole frames), offset, uncertainty, samples (matched points used), error (px, median)
     cameras: pd.DataFrame
-    #: camera, offset, error (px): each camera's median reprojection error against its offset (the plot)
+    #: camera, offset, error (px), kind: each camera's median reprojection error against its offset (the
+    #: plot): "coarse" (whole frames: to the nearest detection of the dye) and "fine" (near the estimate:
+    #: to the camera's matched trajectories)
     curves: pd.DataFrame = field(default_factory=pd.DataFrame)
     rounds: int = 1
 
@@ -137,7 +139,7 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         if len(dist) < min_samples:
             continue
         e = float(np.median(dist))
-        curve.append((float(d), e))
+        curve.append((float(d), e, "coarse"))
         if best is None or e < best[1]:
             best = (d, e)
     if best is None:
@@ -186,7 +188,7 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         e = np.hypot(*(xy[inside] - P).transpose(2, 0, 1))
         e = e[np.isfinite(e)]
         if len(e) >= min_samples:
-            curve.append((float(d), float(np.median(e))))
+            curve.append((float(d), float(np.median(e)), "fine"))
     return coarse, delta, sigma, n, err, curve
 
 
@@ -237,11 +239,11 @@ def estimate_offsets(points3d: pd.DataFrame, detections: pd.DataFrame, cameras, 
             coarse, delta, sigma, n, err, curve = got
             rows.append({"camera": c, "coarse": coarse, "offset": delta, "uncertainty": sigma, "samples": n,
                          "error": err})
-            curves += [{"camera": c, "offset": d, "error": e} for d, e in curve]
+            curves += [{"camera": c, "offset": d, "error": e, "kind": kind} for d, e, kind in curve]
         if progress is not None:
             progress(i + 1, len(names))
     table = pd.DataFrame(rows)
-    curves = pd.DataFrame(curves, columns=["camera", "offset", "error"])
+    curves = pd.DataFrame(curves, columns=["camera", "offset", "error", "kind"])
     ref = table.offset.iloc[0]
     if np.isfinite(ref):  # against the reference camera
         table["offset"] -= ref
@@ -266,7 +268,11 @@ def plot_sync(result: SyncResult):
     for k, c in enumerate(cams):
         ax = fig.add_subplot(rows, cols, k + 1)
         g = result.curves[result.curves.camera == c].sort_values("offset")
-        ax.plot(g.offset, g.error, lw=1)
+        coarse, fine = g[g.kind == "coarse"], g[g.kind == "fine"]
+        ax.plot(coarse.offset, coarse.error, "o-", ms=3, lw=0.8, label="whole frames")
+        ax.plot(fine.offset, fine.error, lw=1.2, label="sub-frame")
+        if k == 0:
+            ax.legend(fontsize=7)
         v = result.offsets[c]
         if np.isfinite(v):
             ax.axvline(v, color="C3", lw=0.8)
@@ -335,7 +341,6 @@ def sync_session(session, *, max_offset: float = 8.0, rounds: int = SYNC_ROUNDS,
     if rounds < 1:
         raise ValueError(f"rounds: expected >= 1, got {rounds}")
     s = session if isinstance(session, Session) else Session(session)
-    s.validate(labels=True) if s.config.capture.offsets else None
     if not s.output("detections").exists():
         run_detect(s)
     det = read_parquet(s.output("detections"), list(DETECTIONS))

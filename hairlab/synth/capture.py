@@ -141,10 +141,8 @@ def synthesize(out: str | os.PathLike, options: SynthOptions = SynthOptions(), *
     unknown = [c for c in label_cams if c not in cams.names]
     if unknown:
         raise ValueError(f"label_cameras: unknown camera(s) {unknown}")
-    # (a camera out of sync: its frame nearest the reference's frame 0, or its first)
-    first = {c: max(0, int(np.round(-offsets[i]))) for i, c in enumerate(cams.names)}
-    first = {c: f if f not in dropped[c] else f + 1 + max(dropped[c]) for c, f in first.items()}
-    t0 = truth2d[(truth2d.frame == truth2d.camera.map(first)) & truth2d.in_frame & (truth2d.visible >= 0.5)
+    # (in every camera's first frame, as a user who does not know the offsets would name them)
+    t0 = truth2d[(truth2d.frame == 0) & truth2d.in_frame & (truth2d.visible >= 0.5)
                  & truth2d.camera.isin(label_cams)]
     rng = np.random.default_rng(capture.appearance["click_seed"])
     labels = t0[["camera", "frame", "strand", "stripe", "x", "y"]].copy()

@@ -130,8 +130,8 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
     """Each camera's 2D tracks interpolated in time to the reference camera's frames 0 .. `n_frames`-1.
 
     Camera c's position at reference frame f is its track at its own instant ``f - offset[c]``
-    (:func:`sample_in_time`: a cubic through the neighbouring frames; beside a lost point or a
-    dropped frame it is missing). Cameras in sync are passed through unchanged.
+    (:func:`sample_in_time`: a cubic through the neighbouring frames; beside a lost or predicted
+    point, or a dropped frame, it is missing). Cameras in sync are passed through unchanged.
 
     Parameters
     ----------
@@ -166,7 +166,9 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
         row = np.full((K, len(keys)), -1)
         fr = g.frame.to_numpy()
         ok = fr >= 0
-        xy[fr[ok], m[ok]] = g[["x", "y"]].to_numpy(dtype=np.float64)[ok]
+        # a predicted point is the tracker's reprojection, not a measurement: not interpolated from
+        measured = ok & (g.status.to_numpy(dtype=object) != "predicted")
+        xy[fr[measured], m[measured]] = g[["x", "y"]].to_numpy(dtype=np.float64)[measured]
         conf[fr[ok], m[ok]] = g.confidence.to_numpy(dtype=np.float64)[ok]
         row[fr[ok], m[ok]] = np.flatnonzero(ok)
         ref = np.arange(n_frames)

@@ -1,0 +1,223 @@
+"""Cameras not in sync: the common timeline, time-aligned triangulation, offsets found from the hair."""
+
+import shutil
+import tomllib
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+from click.testing import CliRunner
+
+from hairlab.cli import main
+from hairlab.config import config_from_dict
+from hairlab.errors import HairlabError
+from hairlab.evaluate import compare_points3d, oracle_tracks
+from hairlab.io import read_parquet
+from hairlab.pipeline import run_detect
+from hairlab.session import Session
+from hairlab.synth import SynthOptions, synthesize
+from hairlab.tables import DETECTIONS, TRACKS2D, TRUTH2D, TRUTH3D, conform
+from hairlab.timeline import align_tracks, coverage, sample_in_time
+from hairlab.triangulate import triangulate
+
+OFFSETS = {"cam2": 1.6, "cam3": -0.7}
+FAULTY = SynthOptions(frames=16, size=(480, 270), cameras=4, seed=1, wind=1.5, offsets=OFFSETS, drop=(("cam1", 7),))
+
+
+@pytest.fixture(scope="module")
+def faulty(tmp_path_factory):
+    """A 4-camera capture with cam2 and cam3 off by +1.6 and -0.7 frames and cam1's frame 7 dropped, detected."""
+    paths = synthesize(tmp_path_factory.mktemp("faulty"), FAULTY, progress=False)
+    run_detect(paths["session"])
+    return paths
+
+
+@pytest.fixture(scope="module")
+def synced(faulty, tmp_path_factory):
+    """``hairlab sync --yes`` on a copy of the faulty session: (session, CLI output)."""
+    dst = tmp_path_factory.mktemp("synced") / "session"
+    shutil.copytree(faulty["session"], dst)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        result = CliRunner().invoke(main, ["-q", "sync", str(dst), "--yes", "--max-offset", "4"])
+    assert result.exit_code == 0, result.output
+    return dst, result.output
+
+
+# -- the synthetic faults ------------------------------------------------------------------------
+def test_synth_options_name_the_bad_parameter():
+    with pytest.raises(ValueError, match="offsets: unknown camera 'cam9'"):
+        SynthOptions(cameras=4, offsets={"cam9": 1.0})
+    with pytest.raises(ValueError, match="offsets: cam0 is the reference"):
+        SynthOptions(cameras=4, offsets={"cam0": 1.0})
+    with pytest.raises(ValueError, match="drop: cam1 frame 0"):
+        SynthOptions(cameras=4, frames=10, drop=(("cam1", 0),))
+    with pytest.raises(ValueError, match="drop: unknown camera"):
+        SynthOptions(cameras=4, drop=(("camX", 3),))
+    with pytest.raises(ValueError, match="drop: dropped frames need mp4"):
+        SynthOptions(cameras=4, drop=(("cam1", 3),), format="png")
+
+
+def test_synth_renders_each_camera_at_its_instants(faulty):
+    s = Session(faulty["session"])
+    # the dropped frame is a gap in the timestamps, the video spans all 16 frames
+    assert list(s.frame_indices("cam1")) == [i for i in range(16) if i != 7]
+    assert s.frame_span("cam1") == 16 and s.n_frames == 16
+    t2 = read_parquet(faulty["truth"] / "points2d.parquet", list(TRUTH2D))
+    t3 = read_parquet(faulty["truth"] / "points3d.parquet", list(TRUTH3D))
+    assert not ((t2.camera == "cam1") & (t2.frame == 7)).any()
+    assert len(t3) == 16 * 13 * 6  # the truth stays on the reference's frames
+    cams = s.calibration
+    for cam, off in {"cam0": 0.0, **OFFSETS}.items():
+        # camera cam's frame 5 is the instant 5 + offset: between truth frames, by the cubic of nodes_at
+        g = t2[(t2.camera == cam) & (t2.frame == 5)].sort_values(["strand", "stripe"])
+        at = t3[t3.frame == int(np.floor(5 + off))].sort_values(["strand", "stripe"])
+        px = cams[cam].project(at[["x", "y", "z"]].to_numpy())
+        d = np.hypot(*(g[["x", "y"]].to_numpy() - px).T)
+        if off == 0:
+            assert d.max() < 1e-6
+        else:  # between frames, so not the frame before's projection: the hair moved
+            assert np.median(d) > 0.05
+
+
+def test_synth_cli_offsets_and_drop_options(tmp_path):
+    r = CliRunner().invoke(main, ["-q", "synth", str(tmp_path / "x"), "--offsets", "cam1=oops"])
+    assert r.exit_code == 2 and "offsets: expected CAM=FRAMES" in r.output
+    r = CliRunner().invoke(main, ["-q", "synth", str(tmp_path / "x"), "--cameras", "2", "--drop", "cam5:3"])
+    assert r.exit_code == 2 and "drop: unknown camera 'cam5'" in r.output
+
+
+# -- the common timeline ---------------------------------------------------------------------------
+def test_sample_in_time_is_exact_on_cubics_and_keeps_gaps():
+    f = np.arange(8.0)
+    series = np.stack([2 * f - 1, 0.5 * f**2], axis=1)  # a line and a parabola
+    t = np.array([0.0, 1.25, 3.5, 6.9, 7.0])
+    got = sample_in_time(series, t)
+    assert np.allclose(got[:, 0], 2 * t - 1)
+    inner = (t >= 1) & (t <= 6)  # both neighbours either side known: exact on a parabola
+    assert np.allclose(got[inner, 1], 0.5 * t[inner] ** 2)
+    gap = series.copy()
+    gap[4] = np.nan
+    g = sample_in_time(gap, np.array([3.5, 4.0, 4.5, 5.5, 2.0, -0.1, 7.1]))
+    assert np.isnan(g[:3]).all()  # beside the missing frame, on it
+    assert np.allclose(g[3], [10.0, 15.1875])  # 5..6 known: the slope at 5 from 5..6 (its other neighbour missing)
+    assert np.isfinite(g[4]).all() and np.isnan(g[5:]).all()  # outside the frames
+
+
+def test_align_tracks_moves_a_camera_to_the_reference_instants():
+    frames = np.arange(10)
+    rows = []
+    for cam, off in (("a", 0.0), ("b", 0.4)):
+        # a point moving 3 px per reference frame: camera b's frame k is the instant k + 0.4
+        x = 100 + 3.0 * (frames + off)
+        rows.append(pd.DataFrame({"camera": cam, "frame": frames, "strand": "s", "stripe": 0, "x": x, "y": 50.0,
+                                  "status": "tracked", "confidence": 1.0}))
+    tracks = conform(pd.concat(rows), TRACKS2D)
+    tracks.loc[(tracks.camera == "b") & (tracks.frame == 5), ["x", "y"]] = np.nan  # b dropped frame 5
+    out = align_tracks(tracks, {"a": 0.0, "b": 0.4}, 10)
+    b = out[out.camera == "b"].set_index("frame")
+    ok = b.x.notna()
+    assert np.allclose(b.x[ok], 100 + 3.0 * b.index[ok])  # every instant where b sees it is the reference's
+    assert not ok[[0, 5, 6]].any() and ok[[1, 2, 3, 4, 7, 8, 9]].all()  # a gap stays a gap (b's 5: refs 5, 6)
+    assert (b.status[~ok] == "lost").all()
+    pd.testing.assert_frame_equal(out[out.camera == "a"].reset_index(drop=True),
+                                  tracks[tracks.camera == "a"].reset_index(drop=True))
+
+
+def test_config_offsets_are_checked():
+    base = {"capture": {"fps": 30.0, "videos": {"cam0": "a.mp4", "cam1": "b.mp4"}},
+            "hair": {"strands": ["s"], "stripe_colors": {"s": ["red"] * 6}}}
+    ok = config_from_dict({**base, "capture": {**base["capture"], "offsets": {"cam1": -2.25}}})
+    assert ok.capture.offsets == {"cam1": -2.25}
+    assert config_from_dict(base).capture.offsets == {}
+    with pytest.raises(HairlabError, match="capture.offsets names camera 'cam7'"):
+        config_from_dict({**base, "capture": {**base["capture"], "offsets": {"cam7": 1.0}}})
+    with pytest.raises(HairlabError, match="cam0, the first camera of capture.videos, is the reference"):
+        config_from_dict({**base, "capture": {**base["capture"], "offsets": {"cam0": 1.0}}})
+
+
+def test_coverage_and_check_tell_what_overlaps(faulty, tmp_path):
+    cov = coverage({"a": np.arange(10), "b": np.r_[0:4, 6:12]}, {"b": -1.5})
+    b = cov.set_index("camera").loc["b"]
+    assert (b.span, b.frames, b.dropped, b.dropped_frames, b["first"], b["last"]) == (12, 10, 2, "4-5", -1.5, 9.5)
+    dst = tmp_path / "session"
+    shutil.copytree(faulty["session"], dst)
+    text = (dst / "hairlab.toml").read_text() + "\n[capture.offsets]\ncam2 = 1.6\ncam3 = -0.7\n"
+    (dst / "hairlab.toml").write_text(text)
+    r = CliRunner().invoke(main, ["-q", "check", str(dst)])
+    assert r.exit_code == 0, r.output
+    assert "cam1: offset +0.000, frames 0-15 at reference 0.00..15.00, 1 dropped (7)" in r.output
+    assert "overlap: reference frames 2-14 are seen by every camera" in r.output
+
+
+def test_time_aligned_triangulation_costs_no_accuracy(faulty):
+    """With every identity right: the offsets ignored, and the tracks interpolated to the reference instants."""
+    s = Session(faulty["session"])
+    det = read_parquet(s.output("detections"), list(DETECTIONS))
+    t2 = read_parquet(faulty["truth"] / "points2d.parquet", list(TRUTH2D))
+    t3 = read_parquet(faulty["truth"] / "points3d.parquet", list(TRUTH3D))
+    tracks = oracle_tracks(det, t2, stripe_colors=s.config.hair.stripe_colors)
+    err = {}
+    for label, off in (("ignored", {}), ("aligned", OFFSETS)):
+        a = align_tracks(tracks, off, 16) if off else tracks
+        pts = triangulate(a, s.calibration, hair=s.config.hair, n_frames=16, options=s.config.triangulate)
+        frames = range(2, 15)  # where every camera sees
+        err[label] = compare_points3d(pts[pts.frame.isin(frames)], t3[t3.frame.isin(frames)])
+    assert err["aligned"]["measured_median_mm"] < 1.0
+    assert err["aligned"]["measured_median_mm"] < 0.75 * err["ignored"]["measured_median_mm"]
+    assert err["aligned"]["measured_rmse_mm"] < 0.6 * err["ignored"]["measured_rmse_mm"]
+
+
+# -- sync -------------------------------------------------------------------------------------------
+def test_sync_finds_the_offsets_and_writes_them(synced):
+    dst, output = synced
+    written = tomllib.loads((dst / "hairlab.toml").read_text())["capture"]["offsets"]
+    assert set(written) <= {"cam1", "cam2", "cam3"}
+    for cam, true in {"cam1": 0.0, **OFFSETS}.items():
+        assert abs(written.get(cam, 0.0) - true) < 0.1, (cam, written)
+        assert f"{cam}  " in output and " +- " in output
+    assert (dst / "output" / "sync.png").stat().st_size > 10_000
+    assert Session(dst).offsets["cam2"] == pytest.approx(1.6, abs=0.1)
+
+
+def test_sync_asks_before_replacing_offsets(synced):
+    dst, _ = synced
+    before = (dst / "hairlab.toml").read_text()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = CliRunner().invoke(main, ["-q", "sync", str(dst), "--max-offset", "4"], input="n\n")
+    assert r.exit_code == 0, r.output
+    assert "replace them?" in r.output and "offsets not written" in r.output
+    assert (dst / "hairlab.toml").read_text() == before
+
+
+def test_pipeline_on_the_synced_session(synced, faulty):
+    """track on the common timeline + triangulate at the reference instants: mm accuracy, dropped frame a gap."""
+    from hairlab.pipeline import run_track, run_triangulate
+
+    dst, _ = synced
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_track(dst)
+        run_triangulate(dst)
+    s = Session(dst)
+    tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
+    gap = tracks[(tracks.camera == "cam1") & (tracks.frame == 7)]
+    assert set(gap.status) <= {"lost", "predicted"}  # no frame, nothing measured there (a prediction at most)
+    assert ((tracks.camera == "cam1") & (tracks.frame == 8) & (tracks.status == "tracked")).sum() > 20
+    pts = read_parquet(s.output("points3d"), [])
+    t3 = read_parquet(faulty["truth"] / "points3d.parquet", list(TRUTH3D))
+    r = compare_points3d(pts[pts.frame.between(2, 14)], t3[t3.frame.between(2, 14)])
+    # the same with the offsets ignored (frame i of every video taken as the same instant)
+    plain = dst.parent / "plain"
+    shutil.copytree(faulty["session"], plain)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_track(plain)
+        run_triangulate(plain)
+    p = read_parquet(Session(plain).output("points3d"), [])
+    q = compare_points3d(p[p.frame.between(2, 14)], t3[t3.frame.between(2, 14)])
+    # 480x270 and 4 cameras: a pixel is 2 mm, and the tracker keeps only part of the points
+    assert r["measured_median_mm"] < 3.0 and r["measured_median_mm"] < 0.3 * q["measured_median_mm"]
+    assert r["within"] >= q["within"]

@@ -133,7 +133,7 @@ def scenario(name: str, kw: dict, work: Path) -> list[str]:
     hi = min(n - 1, int(np.floor(min(sf.frame_span(c) - 1 + true[c] for c in true))))
     overlap = range(lo, hi + 1)
     lines.append(f"  {'':<20}{'all ' + str(n) + ' frames':^27}{'overlap ' + str(lo) + '-' + str(hi):^29}")
-    lines.append(f"  {'3D, whole pipeline':<20}" + f"{'median':>8}{'RMSE':>8}{'<=20 mm':>11}" + f"{'median':>10}{'RMSE':>8}"
+    lines.append(f"  {'3D, whole pipeline':<20}{'median':>8}{'RMSE':>8}{'<=20 mm':>11}{'median':>10}{'RMSE':>8}"
                  f"{'<=20 mm':>11}")
     runs = {"in sync": pipeline(insync, work / "runs", "insync", None, None),
             "offsets ignored": a,

@@ -155,7 +155,8 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         P = _project(cam, sample_in_time(X, k + delta))
         if it % 3 == 0:  # c's trajectories: each projected point's nearest detection of its dye
             _, xy = _nearest(trees, k, P, dye, radius)
-        dP = (_project(cam, sample_in_time(X, k + delta + h)) - _project(cam, sample_in_time(X, k + delta - h))) / (2 * h)
+        ahead, behind = sample_in_time(X, k + delta + h), sample_in_time(X, k + delta - h)
+        dP = (_project(cam, ahead) - _project(cam, behind)) / (2 * h)
         r = xy - P
         good = np.isfinite(r).all(axis=-1) & np.isfinite(dP).all(axis=-1)
         r, g = r[good], dP[good]
@@ -267,7 +268,8 @@ def plot_sync(result: SyncResult):
     fig = Figure(figsize=(3.2 * cols, 2.6 * rows), constrained_layout=True)
     for k, c in enumerate(cams):
         ax = fig.add_subplot(rows, cols, k + 1)
-        g = result.curves[result.curves.camera == c].sort_values("offset")
+        curves = result.curves if len(result.curves) else pd.DataFrame(columns=["camera", "offset", "error", "kind"])
+        g = curves[curves.camera == c].sort_values("offset")
         coarse, fine = g[g.kind == "coarse"], g[g.kind == "fine"]
         ax.plot(coarse.offset, coarse.error, "o-", ms=3, lw=0.8, label="whole frames")
         ax.plot(fine.offset, fine.error, lw=1.2, label="sub-frame")

@@ -181,15 +181,23 @@ def test_sync_finds_the_offsets_and_writes_them(synced):
     assert Session(dst).offsets["cam2"] == pytest.approx(1.6, abs=0.1)
 
 
-def test_sync_asks_before_replacing_offsets(synced):
+def test_sync_asks_before_replacing_offsets(synced, monkeypatch):
+    import hairlab.sync
+
     dst, _ = synced
     before = (dst / "hairlab.toml").read_text()
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        r = CliRunner().invoke(main, ["-q", "sync", str(dst), "--max-offset", "4"], input="n\n")
+    names = Session(dst).config.cameras
+    found = hairlab.sync.SyncResult("cam0", {c: 0.5 for c in names}, {c: 0.01 for c in names}, pd.DataFrame())
+    # what the estimate is does not matter here (the test above runs it): only the asking
+    monkeypatch.setattr(hairlab.sync, "sync_session", lambda *a, **k: found)
+    r = CliRunner().invoke(main, ["-q", "sync", str(dst)], input="n\n")
     assert r.exit_code == 0, r.output
     assert "replace them?" in r.output and "offsets not written" in r.output
     assert (dst / "hairlab.toml").read_text() == before
+    r = CliRunner().invoke(main, ["-q", "sync", str(dst)], input="y\n")
+    assert r.exit_code == 0 and "written" in r.output
+    assert Session(dst).offsets["cam1"] == 0.5
+    (dst / "hairlab.toml").write_text(before)  # as it was, for the next test
 
 
 def test_pipeline_on_the_synced_session(synced, faulty):

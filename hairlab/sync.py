@@ -283,7 +283,8 @@ def plot_sync(result: SyncResult):
             ax.set_title(f"{c}: not estimated", fontsize=9)
         ax.set_xlabel("offset (frames)", fontsize=8)
         ax.set_ylabel("median error (px)", fontsize=8)
-        ax.set_yscale("log")
+        if (g.error > 0).any():
+            ax.set_yscale("log")
         ax.tick_params(labelsize=7)
     fig.suptitle(f"hairlab sync: error against offset (reference {result.reference})", fontsize=10)
     return fig

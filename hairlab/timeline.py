@@ -264,7 +264,13 @@ def track_on_timeline(detections: pd.DataFrame, labels: pd.DataFrame, *, offsets
                                   tolerance=track_options.get("snap_tolerance", 12.0))
             extra = conform(snapped[["camera", "frame", "strand", "stripe", "x", "y"]].assign(lost=False), CORRECTIONS)
     held = pd.concat([extra, corr], ignore_index=True) if len(extra) else corr
-    tracks = track(det, lab, n_frames=n, corrections=held if len(held) else None, **track_options)
+    options = track_options.get("options")
+    residual = np.array([offsets.get(c, 0.0) - sh.get(c, 0) for c in spans])
+    if options is not None and options.method == "multiview" and np.any(residual):
+        tracks = _track_subframe(det, lab, residual, n_frames=n, corrections=held if len(held) else None,
+                                 **track_options)
+    else:
+        tracks = track(det, lab, n_frames=n, corrections=held if len(held) else None, **track_options)
     if len(extra):  # the labels held as corrections are labels
         key = pd.MultiIndex.from_frame(extra[["camera", "frame", "strand", "stripe"]])
         was = pd.MultiIndex.from_frame(tracks[["camera", "frame", "strand", "stripe"]]).isin(key)
@@ -273,3 +279,89 @@ def track_on_timeline(detections: pd.DataFrame, labels: pd.DataFrame, *, offsets
     span = back.camera.map(spans).to_numpy()
     keep = (back.frame.to_numpy() >= 0) & (back.frame.to_numpy() < span)
     return conform(back[keep], TRACKS2D)
+
+
+def _track_subframe(detections, labels, residual, *, hair, n_frames, cameras, options, snap_tolerance=12.0,
+                    outlier_threshold=3.0, corrections=None, progress=False):
+    """The multiview tracker told each camera's sub-frame remainder (its frames' instants are the timeline's
+    frames + `residual`, (C,) in frames): it looks for a point where the camera saw it, and triangulates
+    what the camera saw moved back to the timeline's instant (:class:`_SubframeTracker`)."""
+    from .track import seeds_from_labels
+
+    seeds = seeds_from_labels(labels, detections, hair.stripe_colors, snap_tolerance)
+    trk = _SubframeTracker(detections, seeds, cameras, points=hair.points, stripe_colors=hair.stripe_colors,
+                           n_frames=n_frames, gate=options.gate, refine_gate=options.refine_gate,
+                           threshold=outlier_threshold, spacing=hair.stripe_spacing, corrections=corrections)
+    trk.residual = np.asarray(residual, dtype=np.float64)
+    trk.run(progress=progress)
+    return trk.tracks()
+
+
+def _subframe_tracker_class():
+    from .track.multiview import MultiviewTracker, _assign
+
+    class SubframeTracker(MultiviewTracker):
+        """:class:`~hairlab.track.MultiviewTracker` whose cameras each see their frames `residual` frames
+        after the timeline's (within half a frame): a point's prediction is moved along its motion to the
+        camera's instant before matching, the match moved back before triangulating, and the 2D tracks
+        it gives are where each camera saw the points (at its own instants, as the video has them)."""
+
+        residual: np.ndarray
+        _vel = None
+
+        def _shift(self, ci, X):
+            """(M, 2): the image motion of X over camera ci's remainder (0 without a velocity)."""
+            r = self.residual[ci]
+            if self._vel is None or r == 0:
+                return np.zeros((len(X), 2))
+            cam = self.cameras.cameras[ci]
+            d = cam.project(X + r * self._vel) - cam.project(X)
+            return np.where(np.isfinite(d), d, 0.0)
+
+        def _match(self, Xp, f, g):
+            C, M = self.C, self.M
+            out_xy = np.full((C, M, 2), np.nan)
+            out_status = np.full((C, M), "lost", dtype=object)
+            out_conf = np.zeros((C, M))
+            g = np.broadcast_to(np.asarray(g, dtype=np.float64), (M,))
+            for ci, cam in enumerate(self.cameras.cameras):
+                shift = self._shift(ci, Xp)
+                pred = cam.project(Xp) + shift  # where the camera saw it, at its own instant
+                depth = cam.world_to_camera(Xp)[:, 2]
+                scale = self.f_px[ci] / np.where(depth > 0, depth, np.nan)
+                for d in np.unique(self.dye):
+                    sel = np.flatnonzero(self.dye == d)
+                    dets = self.by_key.get((self.names[ci], f, d))
+                    if dets is None:
+                        continue
+                    ok = np.isfinite(pred[sel]).all(axis=1) & np.isfinite(scale[sel])
+                    r, c, conf = _assign(pred[sel][ok], scale[sel][ok], dets, g[sel][ok], with_confidence=True)
+                    idx = sel[ok][r]
+                    out_xy[ci, idx] = dets[c] - shift[idx]  # at the timeline's instant, for triangulation
+                    out_status[ci, idx] = "tracked"
+                    out_conf[ci, idx] = conf
+            return out_xy, out_status, out_conf
+
+        def _step(self, f, prev, prev2, lost_for):
+            self._vel = None
+            if prev is not None and prev2 is not None:
+                vel = prev - prev2
+                self._vel = np.where(np.isfinite(vel), vel, 0.0)
+            out = super()._step(f, prev, prev2, lost_for)
+            # the tracks as each camera saw them: matched and predicted points moved to its instant
+            X = np.where(np.isfinite(self.X[f]), self.X[f], 0.0)
+            for ci in range(self.C):
+                moved = np.isin(self.status[f, ci], ("tracked", "predicted"))
+                if moved.any():
+                    self.xs[f, ci, moved] += self._shift(ci, X)[moved]
+            return out
+
+    return SubframeTracker
+
+
+class _LazyTracker:
+    def __call__(self, *args, **kwargs):
+        return _subframe_tracker_class()(*args, **kwargs)
+
+
+_SubframeTracker = _LazyTracker()

@@ -32,6 +32,9 @@ contributions:
     - id: napari-hairlab.view3d
       title: Open hairlab's 3D view
       python_name: napari_hairlab._widgets:View3DWidget
+    - id: napari-hairlab.sync
+      title: Cameras' time offsets from the hair
+      python_name: napari_hairlab._sync:SyncWidget
   readers:
     - command: napari-hairlab.read_session
       filename_patterns: ["*", "*.toml"]
@@ -60,3 +63,5 @@ contributions:
       display_name: Save
     - command: napari-hairlab.view3d
       display_name: 3D view
+    - command: napari-hairlab.sync
+      display_name: Sync

@@ -227,3 +227,23 @@ def test_a_sixteen_bit_png_capture_reconstructs_as_the_video_does(ran_capture, t
     assert got["png16"]["measured"] >= got["mp4"]["measured"] - 0.02, got
     assert got["png16"]["measured_median_mm"] <= 1.1 * got["mp4"]["measured_median_mm"] + 0.05, got
     assert got["png16"]["within"] >= got["mp4"]["within"] - 0.01, got
+
+
+def test_dropped_frames_are_gaps_in_the_timestamps(tmp_path):
+    """A frame a camera dropped: missing from the video, its index a gap; the frames after keep theirs."""
+    path = tmp_path / "gap.mp4"
+    kept = [0, 1, 2, 3, 5, 6, 9, 10]
+    frames = (np.full((64, 64, 3), 20 * i, np.uint8) for i in kept)
+    assert write_video(path, frames, 29.97, indices=kept) == 8
+    with VideoReader(path) as v:
+        assert v.fps == pytest.approx(30000 / 1001)  # the nominal rate, not frames / duration
+        assert list(v.frame_indices()) == kept and v.frame_span == 11 and v.frame_count == 8
+        assert np.allclose(v.frame_times(), np.array(kept) * 1001 / 30000)
+        got = [(i, int(img[..., 0].mean())) for i, img in v.frames()]
+        assert [i for i, _ in got] == kept
+        assert all(abs(level - 20 * i) <= 3 for i, level in got)  # each index holds the image written for it
+        assert abs(int(v.read(9)[..., 0].mean()) - 180) <= 3
+        with pytest.raises(IndexError, match="frame 4 was dropped"):
+            v.read(4)
+    with pytest.raises(ValueError, match="indices: must increase"):
+        write_video(tmp_path / "bad.mp4", (np.zeros((64, 64, 3), np.uint8) for _ in range(3)), 30, indices=[0, 2, 2])

@@ -123,9 +123,10 @@ class VideoReader:
 
     @property
     def frame_span(self) -> int:
-        """Frame indices the video spans: its last frame's index + 1 (its frame count when none was dropped)."""
+        """Frame indices the video spans: its last frame's index + 1 (its frame count when none was dropped;
+        never fewer than the frames its container promises, so a file cut short still says how long it was)."""
         idx = self.frame_indices()
-        return int(idx[-1]) + 1 if len(idx) else 0
+        return max(int(idx[-1]) + 1 if len(idx) else 0, self.frame_count)
 
     @property
     def frame_count(self) -> int:

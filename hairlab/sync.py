@@ -41,7 +41,7 @@ __all__ = ["SyncResult", "estimate_offsets", "sync_session", "write_offsets", "p
            "SYNC_ROUNDS"]
 
 #: rounds of track, triangulate, estimate in :func:`sync_session` (it stops sooner when the offsets settle)
-SYNC_ROUNDS = 4
+SYNC_ROUNDS = 10
 
 
 @dataclass

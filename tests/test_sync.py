@@ -187,7 +187,8 @@ def test_sync_asks_before_replacing_offsets(synced, monkeypatch):
     dst, _ = synced
     before = (dst / "hairlab.toml").read_text()
     names = Session(dst).config.cameras
-    found = hairlab.sync.SyncResult("cam0", {c: 0.5 for c in names}, {c: 0.01 for c in names}, pd.DataFrame())
+    found = hairlab.sync.SyncResult("cam0", {c: 0.5 * (c != "cam0") for c in names}, {c: 0.01 for c in names},
+                                    pd.DataFrame())
     # what the estimate is does not matter here (the test above runs it): only the asking
     monkeypatch.setattr(hairlab.sync, "sync_session", lambda *a, **k: found)
     r = CliRunner().invoke(main, ["-q", "sync", str(dst)], input="n\n")

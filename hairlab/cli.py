@@ -166,13 +166,21 @@ def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, fo
             opts = studio_options(seed=seed, strength=studio_strength, **common, **given)
         else:
             opts = SynthOptions(seed=seed, **common, **given)
-    except ValueError as exc:
-        raise click.BadParameter(str(exc)) from None
+    except ValueError as exc:  # one line naming the flag, as every other bad input
+        raise HairlabError(None, _flag_named(str(exc))) from None
     try:
         paths = synthesize(out, opts, progress=progress, overwrite=force)
     except (FileExistsError, ValueError) as exc:
         raise HairlabError(out, str(exc)) from None
     click.echo(f"session  {paths['session']}\ntruth    {paths['truth']}")
+
+
+def _flag_named(message: str) -> str:
+    """``"offsets: ..."`` (a ValueError naming the parameter) -> ``"--offsets: ..."`` (the flag)."""
+    name, colon, rest = message.partition(":")
+    if colon and name.isidentifier():
+        return f"--{name.replace('_', '-')}:{rest}"
+    return message
 
 
 def _offsets_option(text: str | None) -> dict[str, float]:
@@ -181,11 +189,14 @@ def _offsets_option(text: str | None) -> dict[str, float]:
     for item in filter(None, (t.strip() for t in (text or "").split(","))):
         cam, eq, value = item.partition("=")
         try:
-            out[cam.strip()] = float(value)
+            v = float(value)
         except ValueError:
             raise ValueError(f"offsets: expected CAM=FRAMES, got {item!r}") from None
         if not eq:
             raise ValueError(f"offsets: expected CAM=FRAMES, got {item!r}")
+        if cam.strip() in out:
+            raise ValueError(f"offsets: {cam.strip()} given twice")
+        out[cam.strip()] = v
     return out
 
 
@@ -195,11 +206,15 @@ def _drop_option(items) -> tuple[tuple[str, int], ...]:
     for item in items:
         cam, colon, frames = item.partition(":")
         try:
-            out += [(cam.strip(), int(f)) for f in frames.split(",") if f.strip()]
+            got = [(cam.strip(), int(f)) for f in frames.split(",") if f.strip()]
         except ValueError:
             raise ValueError(f"drop: expected CAM:FRAME,FRAME, got {item!r}") from None
         if not colon or not frames.strip():
             raise ValueError(f"drop: expected CAM:FRAME,FRAME, got {item!r}")
+        for pair in got:
+            if pair in out:
+                raise ValueError(f"drop: {pair[0]} frame {pair[1]} given twice")
+            out.append(pair)
     return tuple(out)
 
 
@@ -357,17 +372,29 @@ def sync(session, max_offset, yes, dry_run, plot_path, progress):
 
     Prints each camera's offset (frames against the first camera) with its standard error,
     saves a plot of the error against the offset per camera, and writes the offsets to
-    SESSION/hairlab.toml (asking first if it holds offsets already). Then run the pipeline again.
+    SESSION/hairlab.toml (asking first if it holds offsets already; without a terminal to ask,
+    only with --yes). Only the [capture.offsets] table of the file is rewritten: the rest,
+    comments included, stays as it was. Videos of different lengths without offsets, or a
+    broken offsets value, are synced from offsets 0. Then run the pipeline again.
     """
+    import tomllib
+
     import numpy as np
     from tqdm.auto import tqdm
 
-    from .session import Session
-    from .sync import plot_sync, sync_session, write_offsets
+    from .sync import open_for_sync, plot_sync, sync_session, write_offsets
 
-    s = Session(session)
-    existing = dict(s.config.capture.offsets)
-    with tqdm(total=1, desc="sync", unit="step", disable=not progress) as bar:
+    s, note = open_for_sync(session)
+    if note:
+        click.echo(f"hairlab: {note}", err=True)
+    in_file = "offsets" in tomllib.loads(s.config_path.read_text()).get("capture", {})
+    if in_file and not (yes or dry_run) and not _interactive():
+        # nobody to ask: say so now, not after the whole computation
+        raise HairlabError(None, f"offsets not written: {s.config_path} already has offsets "
+                                 f"(use --yes to replace them)")
+    existing = {} if note else dict(s.config.capture.offsets)
+    steps = _sync_steps(len(s.config.cameras))
+    with tqdm(total=steps, desc="sync", unit="step", disable=not progress) as bar:
         def on_progress(done, total):
             bar.total = total
             bar.n = done
@@ -385,15 +412,28 @@ def sync(session, max_offset, yes, dry_run, plot_path, progress):
     missing = [c for c, v in result.offsets.items() if not np.isfinite(v)]
     if missing:
         raise HairlabError(s.config_path, f"offsets not written: {', '.join(missing)} could not be placed in time "
-                                          f"(too few points matched)")
+                                          f"(see above)")
     if dry_run:
         return
-    if existing and not yes:
-        old = ", ".join(f"{c}={v:g}" for c, v in existing.items())
-        if not click.confirm(f"{s.config_path} has offsets ({old}); replace them?", default=False):
+    if in_file and not yes:
+        old = ", ".join(f"{c}={v:g}" for c, v in existing.items()) or "not valid"
+        if not click.confirm(f"{s.config_path} has offsets ({old}); replace them (comments elsewhere in the "
+                             f"file are kept)?", default=False):
             click.echo("offsets not written")
             return
-    click.echo(f"written  {write_offsets(s, result.offsets)}")
+    click.echo(f"written  {write_offsets(s, result.offsets, uncertainty=result.uncertainty)}")
+
+
+def _sync_steps(n_cameras: int) -> int:
+    """sync_session's steps: its rounds x (the tracking + each camera)."""
+    from .sync import SYNC_ROUNDS
+
+    return SYNC_ROUNDS * (n_cameras + 1)
+
+
+def _interactive() -> bool:
+    """Whether a question can be asked (stdin is a terminal)."""
+    return sys.stdin is not None and sys.stdin.isatty()
 
 
 def _frame_range(value: str | None) -> range | None:

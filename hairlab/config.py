@@ -292,34 +292,41 @@ def _choices(section: str, key: str) -> tuple[str, ...] | None:
     return registry.choices(section, key) or _CHOICES.get((section, key))
 
 
+def _toml(value) -> str:
+    """`value` as TOML writes it (``true``, not Python's ``True``), for messages."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return repr(value)
+
+
 def _check_type(value, tp, where: str, path) -> object:
     """Return `value` converted to `tp`, or raise naming `where`."""
     origin = typing.get_origin(tp)
     if tp is bool:
         if not isinstance(value, bool):
-            raise HairlabError(path, f"{where} must be true or false, got {value!r}")
+            raise HairlabError(path, f"{where} must be true or false, got {_toml(value)}")
         return value
     if tp is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise HairlabError(path, f"{where} must be a number, got {value!r}")
+            raise HairlabError(path, f"{where} must be a number, got {_toml(value)}")
         return float(value)
     if tp is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise HairlabError(path, f"{where} must be an integer, got {value!r}")
+            raise HairlabError(path, f"{where} must be an integer, got {_toml(value)}")
         return value
     if tp is str:
         if not isinstance(value, str):
-            raise HairlabError(path, f"{where} must be a string, got {value!r}")
+            raise HairlabError(path, f"{where} must be a string, got {_toml(value)}")
         return value
     if origin is list:
         (item,) = typing.get_args(tp)
         if not isinstance(value, list):
-            raise HairlabError(path, f"{where} must be a list, got {value!r}")
+            raise HairlabError(path, f"{where} must be a list, got {_toml(value)}")
         return [_check_type(v, item, f"{where}[{i}]", path) for i, v in enumerate(value)]
     if origin is dict:
         _, item = typing.get_args(tp)
         if not isinstance(value, dict):
-            raise HairlabError(path, f"{where} must be a table, got {value!r}")
+            raise HairlabError(path, f"{where} must be a table, got {_toml(value)}")
         return {str(k): _check_type(v, item, f"{where}.{k}", path) for k, v in value.items()}
     raise TypeError(tp)  # pragma: no cover - schema error
 

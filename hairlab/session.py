@@ -53,9 +53,12 @@ class Session:
     ----------
     path : path-like
         The session folder or its ``hairlab.toml``.
+    config : Config, optional
+        The configuration to use instead of the file's (``hairlab sync`` opens a session whose
+        offsets it is about to replace this way: :func:`hairlab.sync.open_for_sync`).
     """
 
-    def __init__(self, path: str | os.PathLike):
+    def __init__(self, path: str | os.PathLike, *, config: Config | None = None):
         path = Path(path)
         if path.is_dir():
             path = path / "hairlab.toml"
@@ -63,7 +66,7 @@ class Session:
             raise HairlabError(path, "no hairlab.toml here (is this a session folder?)")
         self.config_path = path
         self.root = path.parent
-        self.config: Config = load_config(path)
+        self.config: Config = load_config(path) if config is None else config
         self._videos: tuple[list[str], dict, dict] | None = None  # the videos' problems, sizes, frame counts
         self._decoded = False  # whether that check decoded the last frames
         self._indices: dict = {}  # camera -> its frames' indices, by timestamps
@@ -171,8 +174,8 @@ class Session:
         lines = []
         for r in table.itertuples(index=False):
             drops = f", {r.dropped} dropped ({r.dropped_frames})" if r.dropped else ""
-            lines.append(f"{r.camera}: offset {r.offset:+.3f}, frames 0-{r.span - 1} at reference "
-                         f"{r.first:.2f}..{r.last:.2f}{drops}")
+            lines.append(f"{r.camera}: offset {_fixed(r.offset, 3, '+')}, frames 0-{r.span - 1} at reference "
+                         f"{_fixed(r.first, 2)}..{_fixed(r.last, 2)}{drops}")
         lo, hi = float(table["first"].max()), float(table["last"].min())
         lines.append(f"overlap: reference frames {int(np.ceil(lo))}-{int(np.floor(hi))} are seen by every camera"
                      if hi >= lo else "overlap: no instant is seen by every camera")
@@ -327,6 +330,11 @@ class Session:
         labels, _ = self._label_rows()
         sizes, n = self._known()
         return problems + correction_problems(rows, self.config, sizes, n, first_labelled_frame(labels))
+
+
+def _fixed(value: float, decimals: int, sign: str = "") -> str:
+    """`value` with `decimals` decimals, never ``-0.00`` (a tiny negative rounds to zero, printed as such)."""
+    return f"{round(float(value), decimals) + 0.0:{sign}.{decimals}f}"
 
 
 def _lengths_problem(spans: dict) -> str:

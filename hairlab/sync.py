@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 from .timeline import align_tracks, sample_in_time
 
 __all__ = ["SyncResult", "estimate_offsets", "sync_session", "write_offsets", "plot_sync", "points_on_timeline",
-           "SYNC_ROUNDS"]
+           "open_for_sync", "SYNC_ROUNDS"]
 
 #: rounds of track, triangulate, estimate in :func:`sync_session` (it stops sooner when the offsets settle)
 SYNC_ROUNDS = 10
@@ -67,9 +67,10 @@ class SyncResult:
     def lines(self) -> list[str]:
         """One line per camera: ``cam3     +2.401 +- 0.012 frames``."""
         out = []
+        notes = dict(zip(self.cameras.camera, self.cameras.note)) if "note" in self.cameras else {}
         for c, v in self.offsets.items():
             if not np.isfinite(v):
-                out.append(f"{c:<8}      nan  (not estimated: too few points matched)")
+                out.append(f"{c:<8}      nan  (not estimated: {notes.get(c) or 'too few points matched'})")
                 continue
             note = "  (reference)" if c == self.reference else ""
             out.append(f"{c:<8} {v:+8.3f} +- {self.uncertainty[c]:.3f} frames{note}")
@@ -117,7 +118,8 @@ def _nearest(trees: dict, frames: np.ndarray, P: np.ndarray, dye: np.ndarray, ra
 
 
 def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_offset: float, min_samples: int):
-    """One camera's offset against the timeline of X: (coarse, offset, sigma, samples, error px, curve rows)."""
+    """One camera's offset against the timeline of X: (coarse, offset, sigma, samples, error px, curve rows),
+    or why it was not estimated (a str)."""
     F = len(X)
     trees = {}
     for (k, color), g in det.groupby(["frame", "color"]):
@@ -125,11 +127,11 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         trees[(int(k), str(color))] = (cKDTree(xy), xy)
     frames = np.array(sorted({k for k, _ in trees}), dtype=np.int64)
     if not len(frames):
-        return None
+        return "no detections"
     P_all = _project(cam, X)  # (F, M, 2) at the reference frames
     curve = []
     best = None
-    for d in range(-int(np.ceil(max_offset)), int(np.ceil(max_offset)) + 1):
+    for d in range(-int(np.floor(max_offset)), int(np.floor(max_offset)) + 1):
         ref = frames + d
         ok = (ref >= 0) & (ref < F)
         if not ok.any():
@@ -143,7 +145,7 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         if best is None or e < best[1]:
             best = (d, e)
     if best is None:
-        return None
+        return "too few points matched"
     coarse, e0 = best
     delta = float(coarse)
     # c's frames whose instants stay inside the timeline within 1.5 frames of the coarse offset
@@ -161,7 +163,7 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         good = np.isfinite(r).all(axis=-1) & np.isfinite(dP).all(axis=-1)
         r, g = r[good], dP[good]
         if len(r) < min_samples:
-            return None
+            return "too few points matched"
         norm = np.hypot(r[:, 0], r[:, 1])
         mad = 1.4826 * np.median(np.abs(norm - np.median(norm)))
         keep = norm <= np.median(norm) + max(3 * mad, 0.5)
@@ -169,7 +171,7 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         gg = float(np.sum(g * g))
         n = len(r)
         if n < min_samples or gg <= 0:
-            return None
+            return "too few points matched"
         step = float(np.clip(np.sum(g * r) / gg, -0.5, 0.5))
         delta += step
         res = r - g * step
@@ -180,7 +182,9 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
             if abs(step) < 1e-4:
                 break
     if abs(delta - coarse) > 1.5:  # wandered off the coarse minimum: not trusted
-        return None
+        return "the sub-frame fit did not settle near the whole-frame one"
+    if abs(delta) > max_offset:  # the searched range is a limit: the refinement may not leave it
+        return f"its best offset {delta:+.2f} lies outside the searched +-{max_offset:g} frames"
     # the fine curve: the matched trajectories against the projections at offsets near the estimate
     for d in np.arange(delta - 1, delta + 1 + 1e-9, 0.02):
         tt = k + d
@@ -194,7 +198,7 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
 
 
 def estimate_offsets(points3d: pd.DataFrame, detections: pd.DataFrame, cameras, *, hair, n_frames: int,
-                     max_offset: float = 8.0, min_samples: int = 100, progress=None) -> SyncResult:
+                     max_offset: float = 8.0, min_samples: int = 30, progress=None) -> SyncResult:
     """Each camera's time offset against the timeline of `points3d` (whose frame 0 is the reference's).
 
     Parameters
@@ -210,7 +214,8 @@ def estimate_offsets(points3d: pd.DataFrame, detections: pd.DataFrame, cameras, 
     n_frames : int
         Frames of `points3d`'s timeline.
     max_offset : float
-        Largest offset searched (frames, either way).
+        Largest offset searched (frames, either way): a limit, a camera whose best offset lies
+        outside it is not estimated (NaN).
     min_samples : int
         A camera's offset is estimated from at least this many matched points.
     progress : callable, optional
@@ -233,13 +238,13 @@ def estimate_offsets(points3d: pd.DataFrame, detections: pd.DataFrame, cameras, 
     for i, c in enumerate(names):
         got = _one_camera(cameras[c], X, detections[detections.camera == c], dye, max_offset=max_offset,
                           min_samples=min_samples)
-        if got is None:
+        if isinstance(got, str):
             rows.append({"camera": c, "coarse": np.nan, "offset": np.nan, "uncertainty": np.nan, "samples": 0,
-                         "error": np.nan})
+                         "error": np.nan, "note": got})
         else:
             coarse, delta, sigma, n, err, curve = got
             rows.append({"camera": c, "coarse": coarse, "offset": delta, "uncertainty": sigma, "samples": n,
-                         "error": err})
+                         "error": err, "note": ""})
             curves += [{"camera": c, "offset": d, "error": e, "kind": kind} for d, e, kind in curve]
         if progress is not None:
             progress(i + 1, len(names))
@@ -343,7 +348,7 @@ def sync_session(session, *, max_offset: float = 8.0, rounds: int = SYNC_ROUNDS,
 
     if rounds < 1:
         raise ValueError(f"rounds: expected >= 1, got {rounds}")
-    s = session if isinstance(session, Session) else Session(session)
+    s = session if isinstance(session, Session) else open_for_sync(session)[0]
     if not s.output("detections").exists():
         run_detect(s)
     det = read_parquet(s.output("detections"), list(DETECTIONS))
@@ -376,26 +381,113 @@ def sync_session(session, *, max_offset: float = 8.0, rounds: int = SYNC_ROUNDS,
     return result
 
 
-def write_offsets(session, offsets: dict[str, float], *, decimals: int = 4) -> Path:
+def open_for_sync(path) -> tuple:
+    """The session to sync, and a line saying why it starts from offsets 0 (or None).
+
+    ``hairlab check`` sends a user here when the videos differ in length and there is no
+    ``[capture.offsets]``, and sync is how a broken offsets value is overwritten: in both cases the
+    session is opened with every camera at offset 0 (in memory; nothing is written), not refused.
+    Any other problem of the configuration is raised (:class:`~hairlab.errors.HairlabError`).
+    """
+    import dataclasses
+    import tomllib
+
+    from .config import config_from_dict
+    from .errors import HairlabError
+    from .session import Session
+
+    try:
+        s = Session(path)
+        note = None
+        if not s.config.capture.offsets and len({s.frame_span(c) for c in s.config.cameras}) > 1:
+            note = (f"{s.config_path}: videos differ in length and there is no [capture.offsets]: "
+                    f"starting from offsets 0")
+    except HairlabError as exc:
+        p = Path(path)
+        p = p / "hairlab.toml" if p.is_dir() else p
+        try:
+            data = tomllib.loads(p.read_text())
+        except (OSError, ValueError):
+            raise exc from None
+        capture = data.get("capture")
+        if not isinstance(capture, dict) or "offsets" not in capture:
+            raise
+        del capture["offsets"]
+        try:
+            cfg = config_from_dict(data, p)
+        except HairlabError:
+            raise exc from None  # offsets are not the only problem: say the first, as everywhere
+        s = Session(p, config=cfg)
+        note = f"{p}: [capture.offsets] is not valid ({exc.problem}): starting from offsets 0"
+    if note is not None:
+        cfg = s.config
+        zeros = {c: 0.0 for c in cfg.cameras[1:]}
+        s.config = dataclasses.replace(cfg, capture=dataclasses.replace(cfg.capture, offsets=zeros))
+    return s, note
+
+
+def _decimals(uncertainty: float) -> int:
+    """Decimals worth writing for an offset known within `uncertainty` frames: its first digit and one more."""
+    if not np.isfinite(uncertainty) or uncertainty <= 0:
+        return 4
+    return int(np.clip(np.ceil(-np.log10(uncertainty)) + 1, 1, 4))
+
+
+def _offsets_text(offsets: dict[str, float]) -> str:
+    return "[capture.offsets]\n" + "".join(f"{c} = {v!r}\n" for c, v in offsets.items())
+
+
+def write_offsets(session, offsets: dict[str, float], *, uncertainty: dict[str, float] | None = None) -> Path:
     """Write `offsets` as ``[capture.offsets]`` of the session's ``hairlab.toml`` (atomically: a temporary
-    file, then a rename), validated first. Cameras with offset 0 (the reference) or NaN are left out.
+    file, then a rename), validated first.
+
+    Only the ``[capture.offsets]`` table of the file's text is replaced (or added at its end), so the
+    rest of the file, comments included, stays as it was; where the offsets are written some other way
+    (inline, dotted keys) the whole file is rewritten, without its comments. Each value is rounded to
+    what its `uncertainty` supports (4 decimals without one) and written as 0 when it is within its
+    uncertainty of 0 (a camera in sync); the reference and NaN are left out.
 
     Returns the path written.
     """
+    import re
     import tomllib
 
     import tomli_w
 
     from .config import config_from_dict
     from .io import write_text
-    from .session import Session
 
-    s = session if isinstance(session, Session) else Session(session)
-    path = s.config_path
-    data = tomllib.loads(path.read_text())
-    clean = {c: round(float(v), decimals) for c, v in offsets.items() if np.isfinite(v) and round(float(v), decimals)}
+    path = Path(session) if not hasattr(session, "config_path") else session.config_path
+    path = path / "hairlab.toml" if path.is_dir() else path
+    text = path.read_text()
+    data = tomllib.loads(text)
+    names = list(data.get("capture", {}).get("videos", {})) or list(offsets)
+    ref = names[0] if names else None
+    unc = uncertainty or {}
+    clean = {}
+    for c, v in offsets.items():
+        u = float(unc.get(c, np.nan))
+        if c == ref or not np.isfinite(v):
+            continue
+        v = 0.0 if np.isfinite(u) and abs(v) <= u else round(float(v), _decimals(u))
+        clean[c] = v + 0.0  # no -0.0
     data.setdefault("capture", {})["offsets"] = clean
-    if not clean:
-        del data["capture"]["offsets"]
     config_from_dict(data, path)  # never write a file that would not load
-    return write_text(tomli_w.dumps(data), path)
+    # the table's text: its header up to the next table header (or the end)
+    m = re.search(r"(?m)^[ \t]*\[[ \t]*capture[ \t]*\.[ \t]*offsets[ \t]*\][^\n]*\n?", text)
+    if m:
+        nxt = re.compile(r"(?m)^[ \t]*\[").search(text, m.end())
+        end = nxt.start() if nxt else len(text)
+        body = _offsets_text(clean) + ("\n" if nxt else "")
+        new = text[:m.start()] + body + text[end:]
+    else:
+        new = text.rstrip("\n") + "\n\n" + _offsets_text(clean)
+    try:
+        ok = tomllib.loads(new) == data
+    except tomllib.TOMLDecodeError:
+        ok = False
+    if not ok:  # the offsets were not a plain table of their own: rewrite the whole file
+        warnings.warn(f"{path}: [capture.offsets] is not a table of its own there: the file is rewritten "
+                      f"without its comments", stacklevel=2)
+        new = tomli_w.dumps(data)
+    return write_text(new, path)

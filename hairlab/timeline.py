@@ -255,8 +255,9 @@ def track_on_timeline(detections: pd.DataFrame, labels: pd.DataFrame, *, offsets
     if len(lab):
         early = sorted(pd.unique(lab.camera[lab.frame < 0]))
         if early:
+            which = "those cameras are" if len(early) > 1 else "that camera is"
             warnings.warn(f"labels of {', '.join(early)} name an instant before the tracking start (reference frame "
-                          f"{start}): those cameras are named from the others", stacklevel=2)
+                          f"{start}): {which} named from the others", stacklevel=2)
         later = lab[lab.frame > 0]
         lab = lab[lab.frame == 0]
         if len(later):  # a later instant's labels hold as the user's points, snapped as labels are

@@ -82,10 +82,18 @@ def test_synth_renders_each_camera_at_its_instants(faulty):
 
 
 def test_synth_cli_offsets_and_drop_options(tmp_path):
-    r = CliRunner().invoke(main, ["-q", "synth", str(tmp_path / "x"), "--offsets", "cam1=oops"])
-    assert r.exit_code == 2 and "offsets: expected CAM=FRAMES" in r.output
-    r = CliRunner().invoke(main, ["-q", "synth", str(tmp_path / "x"), "--cameras", "2", "--drop", "cam5:3"])
-    assert r.exit_code == 2 and "drop: unknown camera 'cam5'" in r.output
+    def one_line(*args):
+        r = CliRunner().invoke(main, ["-q", "synth", str(tmp_path / "x"), *args])
+        assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1, r.output
+        return r.output.strip()
+
+    assert one_line("--offsets", "cam1=oops") == "hairlab: error: --offsets: expected CAM=FRAMES, got 'cam1=oops'"
+    assert "--drop: unknown camera 'cam5'" in one_line("--cameras", "2", "--drop", "cam5:3")
+    # duplicates are refused, not silently merged or overwritten
+    assert one_line("--offsets", "cam2=1,cam2=2") == "hairlab: error: --offsets: cam2 given twice"
+    assert one_line("--drop", "cam1:2", "--drop", "cam1:2,3") == "hairlab: error: --drop: cam1 frame 2 given twice"
+    assert one_line("--drop", "cam1:4,4") == "hairlab: error: --drop: cam1 frame 4 given twice"
+    assert not (tmp_path / "x").exists()
 
 
 # -- the common timeline ---------------------------------------------------------------------------
@@ -135,6 +143,8 @@ def test_config_offsets_are_checked():
         config_from_dict({**base, "capture": {**base["capture"], "offsets": {"cam7": 1.0}}})
     with pytest.raises(HairlabError, match="cam0, the first camera of capture.videos, is the reference"):
         config_from_dict({**base, "capture": {**base["capture"], "offsets": {"cam0": 1.0}}})
+    with pytest.raises(HairlabError, match="capture.offsets.cam1 must be a number, got true$"):  # TOML's spelling
+        config_from_dict({**base, "capture": {**base["capture"], "offsets": {"cam1": True}}})
 
 
 def test_coverage_and_check_tell_what_overlaps(faulty, tmp_path):
@@ -191,6 +201,7 @@ def test_sync_asks_before_replacing_offsets(synced, monkeypatch):
                                     pd.DataFrame())
     # what the estimate is does not matter here (the test above runs it): only the asking
     monkeypatch.setattr(hairlab.sync, "sync_session", lambda *a, **k: found)
+    monkeypatch.setattr("hairlab.cli._interactive", lambda: True)  # as at a terminal
     r = CliRunner().invoke(main, ["-q", "sync", str(dst)], input="n\n")
     assert r.exit_code == 0, r.output
     assert "replace them?" in r.output and "offsets not written" in r.output
@@ -230,3 +241,108 @@ def test_pipeline_on_the_synced_session(synced, faulty):
     # 480x270 and 4 cameras: a pixel is 2 mm, and the tracker keeps only part of the points
     assert r["measured_median_mm"] < 3.0 and r["measured_median_mm"] < 0.3 * q["measured_median_mm"]
     assert r["within"] >= q["within"]
+
+
+def test_sync_without_a_terminal_says_so_in_one_line(synced, monkeypatch):
+    import hairlab.sync
+
+    dst, _ = synced
+    before = (dst / "hairlab.toml").read_text()
+
+    def never(*a, **k):
+        raise AssertionError("nobody can answer: the offsets are not computed for nothing")
+
+    monkeypatch.setattr(hairlab.sync, "sync_session", never)
+    r = CliRunner().invoke(main, ["-q", "sync", str(dst)], input="")  # stdin is no terminal here
+    assert r.exit_code == 2, r.output
+    assert r.output.strip() == (f"hairlab: error: offsets not written: {dst / 'hairlab.toml'} already has offsets "
+                                f"(use --yes to replace them)")
+    assert (dst / "hairlab.toml").read_text() == before
+
+
+def test_write_offsets_keeps_comments_and_rounds(synced):
+    from hairlab.sync import write_offsets
+
+    dst, _ = synced
+    before = (dst / "hairlab.toml").read_text()
+    path = dst / "hairlab.toml"
+    text = "# measured by hand\n" + before.replace("[capture]", "[capture]  # the rig", 1)
+    path.write_text(text)
+    write_offsets(dst, {"cam0": 0.0, "cam1": -0.0031, "cam2": 1.61234, "cam3": -0.70049},
+                  uncertainty={"cam0": 0.0, "cam1": 0.005, "cam2": 0.012, "cam3": 0.0004})
+    new = path.read_text()
+    assert new.startswith("# measured by hand\n") and "[capture]  # the rig" in new
+    got = tomllib.loads(new)["capture"]["offsets"]
+    # in sync within its uncertainty: 0; else its uncertainty's first digit and one more
+    assert got == {"cam1": 0.0, "cam2": 1.612, "cam3": -0.7005}
+    assert new.count("[capture.offsets]") == 1
+    # the rest of the file is as it was, line for line
+    strip = [ln for ln in new.splitlines() if not ln.startswith("cam")]
+    assert [ln for ln in text.splitlines() if not ln.startswith("cam")] == strip
+    path.write_text(before)
+
+
+def test_max_offset_is_a_limit(faulty, monkeypatch):
+    """cam2 is +1.6 frames off: searched within 1 frame it is not found (no estimate beyond the range)."""
+    from hairlab.sync import estimate_offsets, points_on_timeline
+
+    s = Session(faulty["session"])
+    det = read_parquet(s.output("detections"), list(DETECTIONS))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        pts = points_on_timeline(s, {**{c: 0.0 for c in s.config.cameras}, **OFFSETS}, det)
+        wide = estimate_offsets(pts, det, s.calibration, hair=s.config.hair, n_frames=16, max_offset=3)
+        narrow = estimate_offsets(pts, det, s.calibration, hair=s.config.hair, n_frames=16, max_offset=1)
+    assert wide.offsets["cam2"] == pytest.approx(1.6, abs=0.1)
+    assert np.isnan(narrow.offsets["cam2"])
+    assert "outside the searched +-1 frames" in "\n".join(narrow.lines())
+    assert abs(narrow.offsets["cam3"] + 0.7) < 0.1  # within the range: found as before
+
+
+def _trim_video(src, dst, n):
+    """The first `n` frames of `src`, re-encoded to `dst` (a camera that stopped recording sooner)."""
+    import av
+
+    with av.open(str(src)) as inp, av.open(str(dst), "w") as out:
+        vin = inp.streams.video[0]
+        vout = out.add_stream("libx264", rate=vin.average_rate)
+        vout.width, vout.height, vout.pix_fmt = vin.width, vin.height, "yuv420p"
+        vout.options = {"crf": "16"}
+        for i, frame in enumerate(inp.decode(vin)):
+            if i == n:
+                break
+            img = frame.to_ndarray(format="rgb24")
+            out.mux(vout.encode(av.VideoFrame.from_ndarray(img, format="rgb24")))
+        out.mux(vout.encode(None))
+
+
+def test_sync_starts_from_zeros_where_check_sends_the_user(faulty, tmp_path):
+    """Unequal lengths and no offsets, or a broken offsets value: sync runs from offsets 0, saying so."""
+    from hairlab.sync import open_for_sync
+
+    short = tmp_path / "short"
+    shutil.copytree(faulty["session"], short)
+    _trim_video(faulty["session"] / "videos" / "cam3.mp4", short / "videos" / "cam3.mp4", 14)
+    with pytest.raises(HairlabError, match="hairlab sync finds them"):
+        assert Session(short).n_frames
+    s, note = open_for_sync(short)
+    assert "videos differ in length and there is no [capture.offsets]: starting from offsets 0" in note
+    assert s.offsets == {"cam0": 0.0, "cam1": 0.0, "cam2": 0.0, "cam3": 0.0} and s.n_frames == 16
+
+    broken = tmp_path / "broken"
+    shutil.copytree(faulty["session"], broken)
+    toml = broken / "hairlab.toml"
+    toml.write_text(toml.read_text() + '\n[capture.offsets]\ncam2 = "two"\n')
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        r = CliRunner().invoke(main, ["-q", "sync", str(broken), "--yes", "--max-offset", "3"])
+    assert r.exit_code == 0, r.output
+    assert (f"hairlab: {toml}: [capture.offsets] is not valid (capture.offsets.cam2 must be a number, got 'two'): "
+            f"starting from offsets 0") in r.output
+    written = Session(broken).offsets
+    assert written["cam2"] == pytest.approx(1.6, abs=0.1) and written["cam3"] == pytest.approx(-0.7, abs=0.1)
+    # anything else wrong is still said first
+    toml.write_text(toml.read_text().replace("[capture.offsets]", "[capture.offsets]\ncam9 = 1.0"))
+    toml.write_text(toml.read_text().replace("fps = ", "fps = -", 1))
+    r = CliRunner().invoke(main, ["-q", "sync", str(broken), "--yes"])
+    assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1, r.output

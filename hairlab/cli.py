@@ -22,8 +22,15 @@ from .errors import HairlabError
 CONTEXT = {"help_option_names": ["-h", "--help"]}
 
 
+_WARNED: set[str] = set()
+
+
 def _one_line_warnings(message, category, filename, lineno, file=None, line=None):
-    click.echo(f"hairlab: warning: {message}", err=True)
+    # once per command: the same warning raised from two places (e.g. labels snapped by two stages) is one line
+    text = f"hairlab: warning: {message}"
+    if text not in _WARNED:
+        _WARNED.add(text)
+        click.echo(text, err=True)
 
 
 def _command(fn):
@@ -35,6 +42,7 @@ def _command(fn):
     def wrapper(ctx, *args, quiet=False, **kwargs):
         quiet = quiet or (ctx.obj or {}).get("quiet", False)
         warnings.showwarning = _one_line_warnings
+        _WARNED.clear()
         previous = _catch_signals()
         try:
             return fn(*args, progress=not quiet, **kwargs)
@@ -417,8 +425,8 @@ def sync(session, max_offset, yes, dry_run, plot_path, progress):
         return
     if in_file and not yes:
         old = ", ".join(f"{c}={v:g}" for c, v in existing.items()) or "not valid"
-        if not click.confirm(f"{s.config_path} has offsets ({old}); replace them (comments elsewhere in the "
-                             f"file are kept)?", default=False):
+        if not click.confirm(f"{s.config_path} has offsets ({old}); replace them? (only that table is "
+                             f"rewritten: comments stay)", default=False):
             click.echo("offsets not written")
             return
     click.echo(f"written  {write_offsets(s, result.offsets, uncertainty=result.uncertainty)}")

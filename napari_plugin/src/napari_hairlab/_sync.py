@@ -138,6 +138,6 @@ class SyncWidget(QWidget):
         session = session_of(self.viewer)
         if session is None or self.result is None:
             return
-        path = write_offsets(session, self.result.offsets)
+        path = write_offsets(session, self.result.offsets, uncertainty=self.result.uncertainty)
         self.status.setText(f"written to {path}; run the pipeline again (track, triangulate)")
         self.apply.setEnabled(False)

@@ -27,6 +27,7 @@ Qt-free: the CLI (``hairlab sync``) and the napari dock call :func:`sync_session
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -308,8 +309,10 @@ def points_on_timeline(session, offsets: dict[str, float], detections: pd.DataFr
                                    snap_tolerance=cfg.labels.snap_tolerance,
                                    outlier_threshold=cfg.triangulate.outlier_threshold, progress=progress)
     n = spans[cfg.cameras[0]]
-    return triangulate(align_tracks(tracks, offsets, n), s.calibration, hair=cfg.hair, n_frames=n,
-                       options=cfg.triangulate)
+    # the checks of measured points against their strand (chain lengths, two-view gate) presume cameras in
+    # sync: with offsets still wrong they would leave too few points to place the cameras in time by
+    options = dataclasses.replace(cfg.triangulate, chain_tolerance=0.0, two_view_gate=0.0)
+    return triangulate(align_tracks(tracks, offsets, n), s.calibration, hair=cfg.hair, n_frames=n, options=options)
 
 
 def sync_session(session, *, max_offset: float = 8.0, rounds: int = SYNC_ROUNDS, start: dict | None = None,

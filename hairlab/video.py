@@ -205,7 +205,7 @@ class VideoReader:
         # of the video when its last keyframe is the first), all from the target frame on are decoded
         cc = self._stream.codec_context
         try:
-            if not 0 <= index < self.frame_count:
+            if not 0 <= index < self.frame_span:  # by timestamps: a dropped frame leaves a gap
                 return False
             self._seek(index) if index > 0 else self._container.seek(0)
             cc.skip_frame = "NONREF"

@@ -27,6 +27,7 @@ Qt-free: the CLI (``hairlab sync``) and the napari dock call :func:`sync_session
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -198,7 +199,7 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
 
 
 def estimate_offsets(points3d: pd.DataFrame, detections: pd.DataFrame, cameras, *, hair, n_frames: int,
-                     max_offset: float = 8.0, min_samples: int = 30, progress=None) -> SyncResult:
+                     max_offset: float = 8.0, min_samples: int = 100, progress=None) -> SyncResult:
     """Each camera's time offset against the timeline of `points3d` (whose frame 0 is the reference's).
 
     Parameters
@@ -313,8 +314,10 @@ def points_on_timeline(session, offsets: dict[str, float], detections: pd.DataFr
                                    snap_tolerance=cfg.labels.snap_tolerance,
                                    outlier_threshold=cfg.triangulate.outlier_threshold, progress=progress)
     n = spans[cfg.cameras[0]]
-    return triangulate(align_tracks(tracks, offsets, n), s.calibration, hair=cfg.hair, n_frames=n,
-                       options=cfg.triangulate)
+    # the checks of measured points against their strand (chain lengths, two-view gate) presume cameras in
+    # sync: with offsets still wrong they would leave too few points to place the cameras in time by
+    options = dataclasses.replace(cfg.triangulate, chain_tolerance=0.0, two_view_gate=0.0)
+    return triangulate(align_tracks(tracks, offsets, n), s.calibration, hair=cfg.hair, n_frames=n, options=options)
 
 
 def sync_session(session, *, max_offset: float = 8.0, rounds: int = SYNC_ROUNDS, start: dict | None = None,

@@ -111,3 +111,14 @@ def test_methods_lists_every_stage_and_registered_method():
     for kind, (section, key) in registry.KINDS.items():
         for name, m in registry.methods(kind).items():
             assert f"{kind} ([{section}] {key}):" in r.stdout and f"  {name:<12} {m.summary}" in r.stdout
+
+
+def test_a_warning_raised_twice_is_one_line(capsys):
+    """The same warning from two places of one command (labels snapped by two stages) is said once."""
+    from hairlab import cli
+
+    cli._WARNED.clear()
+    cli._one_line_warnings("1 label(s) had no detection", UserWarning, "a.py", 1)
+    cli._one_line_warnings("1 label(s) had no detection", UserWarning, "b.py", 2)
+    cli._one_line_warnings("another", UserWarning, "b.py", 3)
+    assert capsys.readouterr().err == "hairlab: warning: 1 label(s) had no detection\nhairlab: warning: another\n"

@@ -159,6 +159,10 @@ def test_coverage_and_check_tell_what_overlaps(faulty, tmp_path):
     assert r.exit_code == 0, r.output
     assert "cam1: offset +0.000, frames 0-15 at reference 0.00..15.00, 1 dropped (7)" in r.output
     assert "overlap: reference frames 2-14 are seen by every camera" in r.output
+    # a camera in sync within a few thousandths: no "-0.00"
+    (dst / "hairlab.toml").write_text(text.replace("cam2 = 1.6", "cam1 = -0.0031\ncam2 = 1.6"))
+    r = CliRunner().invoke(main, ["-q", "check", str(dst)])
+    assert "cam1: offset -0.003, frames 0-15 at reference 0.00..15.00, 1 dropped (7)" in r.output, r.output
 
 
 def test_time_aligned_triangulation_costs_no_accuracy(faulty):
@@ -346,3 +350,18 @@ def test_sync_starts_from_zeros_where_check_sends_the_user(faulty, tmp_path):
     toml.write_text(toml.read_text().replace("fps = ", "fps = -", 1))
     r = CliRunner().invoke(main, ["-q", "sync", str(broken), "--yes"])
     assert r.exit_code == 2 and len(r.output.strip().splitlines()) == 1, r.output
+
+
+def test_labels_before_the_tracking_start_name_one_camera_so(faulty):
+    from hairlab.timeline import track_on_timeline
+
+    s = Session(faulty["session"])
+    cfg = s.config
+    det = read_parquet(s.output("detections"), list(DETECTIONS))
+    # cam3 is -0.7 frame off: its labelled frame 0 is the reference's instant -0.7, before the start
+    with pytest.warns(UserWarning, match=r"labels of cam3 name an instant before the tracking start \(reference "
+                                         r"frame 0\): that camera is named from the others"):
+        track_on_timeline(det, s.labels(), offsets={"cam0": 0.0, "cam1": 0.0, **OFFSETS},
+                          spans={c: s.frame_span(c) for c in cfg.cameras}, hair=cfg.hair, cameras=s.calibration,
+                          options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
+                          outlier_threshold=cfg.triangulate.outlier_threshold)

@@ -17,7 +17,7 @@ Example
 -------
 >>> import numpy as np
 >>> sample_in_time(np.array([[0.0], [1.0], [4.0], [9.0]]), np.array([1.5, 3.0, 3.5]))[:, 0].round(3).tolist()
-[2.375, 9.0, nan]
+[2.25, 9.0, nan]
 """
 
 from __future__ import annotations

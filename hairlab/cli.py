@@ -92,9 +92,9 @@ def _more(exc: HairlabError) -> str:
 def _os_error(exc: OSError) -> str:
     """One line for an error of the environment, naming the file: "<file>: <what> (errno N)"."""
     what = exc.strerror or str(exc) or type(exc).__name__
-    where = exc.filename if exc.filename is not None else "hairlab"
+    where = f"{exc.filename}: " if exc.filename is not None else ""  # none: the line is already "hairlab: ..."
     code = f" (errno {exc.errno})" if exc.errno else ""
-    return " ".join(f"{where}: {what}{code}".split())
+    return " ".join(f"{where}{what}{code}".split())
 
 
 @click.group(context_settings=CONTEXT)
@@ -280,6 +280,8 @@ def run(sessions, scheduler, workers, progress):
     Several sessions are several takes: each runs as a task (one progress line each), a take that
     fails stops no other, and its error is listed at the end (exit status 2, or 1 for a bug).
     """
+    from tqdm.auto import tqdm
+
     from .pipeline import RunReport, run_sessions
     from .pipeline import run as run_all
 
@@ -287,17 +289,39 @@ def run(sessions, scheduler, workers, progress):
         report = run_all(sessions[0], progress=progress)
         click.echo("\n".join(report.lines()))
         return
-    results = run_sessions(sessions, scheduler=scheduler, workers=workers, progress=progress)
-    failed = [r for r in results if not isinstance(r, RunReport)]
-    for r in results:
+    ended = []
+
+    def done(r):
+        # each ok line as its take ends, so that a stop later still leaves it said
+        ended.append(r)
         if isinstance(r, RunReport):
-            click.echo(f"{r.session}: ok, {r.frames} frames, {r.measured} of {r.points} points triangulated, "
-                       f"median reprojection {r.median_reprojection_error:.3f} px, {r.seconds:.1f} s")
-    for r in failed:
-        click.echo(f"hairlab: take {r.session}: {r.message}", err=True)
+            tqdm.write(f"{r.session}: ok, {r.frames} frames, {r.measured} of {r.points} points triangulated, "
+                       f"median reprojection {r.median_reprojection_error:.3f} px, {r.seconds:.1f} s", file=sys.stdout)
+            sys.stdout.flush()
+
+    try:
+        results = run_sessions(sessions, scheduler=scheduler, workers=workers, progress=progress, on_done=done)
+    except KeyboardInterrupt:
+        _failures(ended)
+        n = len(dict.fromkeys(p.resolve() for p in sessions))
+        ok = sum(isinstance(r, RunReport) for r in ended)
+        click.echo(f"hairlab: stopped with {len(ended)} of {n} take(s) finished ({ok} ok, {len(ended) - ok} "
+                   f"failed); the other {n - len(ended)} did not finish", err=True)
+        raise
+    failed = _failures(results)
     if failed:
         click.echo(f"hairlab: {len(failed)} of {len(results)} take(s) failed", err=True)
         sys.exit(1 if any(r.status == 1 for r in failed) else 2)
+
+
+def _failures(results: list) -> list:
+    """Print each failed take's line; the failures."""
+    from .pipeline import RunFailure
+
+    failed = [r for r in results if isinstance(r, RunFailure)]
+    for r in failed:
+        click.echo(f"hairlab: take {r.session}: {r.message}", err=True)
+    return failed
 
 
 def _frame_range(value: str | None) -> range | None:

@@ -503,26 +503,43 @@ class RunFailure:
     status: int = 2
 
 
-def _run_session(path: str, on_stage=None) -> "RunReport | RunFailure":
+def _run_session(path: str, on_stage=None) -> "tuple[RunReport | RunFailure, list]":
     """One task of :func:`run_sessions`: :func:`run` on one session, its failure returned (never raised), so
-    that one take's error stops no other."""
+    that one take's error stops no other; with the warnings it gave, ``(category, message)`` each, for the
+    caller to show under the take's name (a worker's own warnings would reach no one, or name no take)."""
+    import warnings
+
     from .errors import HairlabError
 
-    try:
-        return run(path, on_stage=on_stage)
-    except HairlabError as exc:
-        return RunFailure(Path(path), f"error: {exc}")
-    except (MemoryError, OSError) as exc:
-        return RunFailure(Path(path), f"error: {type(exc).__name__}: {exc}")
-    except Exception as exc:  # a bug: still one take's, reported with the others at the end
-        return RunFailure(Path(path), f"failed: {type(exc).__name__}: {exc}", 1)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")  # each take's warnings, not only the first take's (the registry)
+        try:
+            result = run(path, on_stage=on_stage)
+        except HairlabError as exc:
+            result = RunFailure(Path(path), f"error: {exc}")
+        except (MemoryError, OSError) as exc:
+            result = RunFailure(Path(path), f"error: {type(exc).__name__}: {exc}")
+        except Exception as exc:  # a bug: still one take's, reported with the others at the end
+            result = RunFailure(Path(path), f"failed: {type(exc).__name__}: {exc}", 1)
+    said = list(dict.fromkeys((w.category, str(w.message)) for w in caught))
+    return result, said
 
 
-def _stages_done(path: Path, since: float) -> int:
-    """How many stages of a run that started at `since` (a time.time()) have written their first output."""
+def _stages_done(path: Path, since: float, sessions: dict) -> int:
+    """How many stages of a run that started at `since` (a time.time()) have written their first output.
+
+    `sessions` caches each path's :class:`Session`; a take whose configuration cannot be read has done none
+    (its task reports why: a progress poll must not stop the other takes).
+    """
+    from .errors import HairlabError
     from .registry import STAGES
 
-    s = Session(path)
+    s = sessions.get(path)
+    if s is None:
+        try:
+            s = sessions[path] = Session(path)
+        except (HairlabError, OSError):
+            return 0
     n = 0
     for stage in STAGES:
         try:
@@ -535,6 +552,70 @@ def _stages_done(path: Path, since: float) -> int:
     return n
 
 
+def _take_labels(sessions) -> dict[str, str]:
+    """Short names telling takes apart: each folder's last path parts, as few as make them all differ.
+
+    A folder called ``session`` (the ``TAKE/session`` layout) is named with its parent, ``TAKE/session``.
+
+    Parameters
+    ----------
+    sessions : sequence of path-like
+        Session folders.
+
+    Returns
+    -------
+    dict of str to str
+        Each folder's resolved path -> its label.
+    """
+    paths = list(dict.fromkeys(str(Path(p).resolve()) for p in sessions))
+    parts = {p: Path(p).parts for p in paths}
+    k = 2 if any(Path(p).name == "session" and len(parts[p]) > 2 for p in paths) else 1
+    while True:
+        labels = {p: "/".join(parts[p][-k:]).lstrip("/") or p for p in paths}
+        if len(set(labels.values())) == len(paths) or all(k >= len(q) for q in parts.values()):
+            return labels
+        k += 1
+
+
+class _Line:
+    """A take's progress as plain lines (for a log file or a pipe): one each time it moves, no cursor moves."""
+
+    def __init__(self, desc: str, total: int):
+        self.desc, self.total, self.n = desc, total, 0
+
+    def update(self, n: int = 1) -> None:
+        self.n += n
+        if n:
+            self._say(f"{self.n}/{self.total} stages")
+
+    def set_postfix_str(self, text: str) -> None:
+        self._say(f"{self.n}/{self.total} stages, {text}")
+
+    def _say(self, text: str) -> None:
+        import sys
+
+        sys.stderr.write(f"{self.desc}: {text}\n")
+        sys.stderr.flush()
+
+    def refresh(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _bars(paths: list[str], labels: dict[str, str], total: int, progress: bool) -> dict:
+    """One progress line per take: tqdm bars on a terminal, plain lines elsewhere, none without `progress`."""
+    import sys
+
+    if progress and not (hasattr(sys.stderr, "isatty") and sys.stderr.isatty()):
+        return {p: _Line(labels[p], total) for p in paths}
+    width = max((len(labels[p]) for p in paths), default=0)
+    return {p: tqdm(total=total, desc=labels[p].ljust(width), unit="stage", position=i, leave=True,
+                    disable=not progress, bar_format="{desc} {bar:20} {n_fmt}/{total_fmt} stages{postfix}")
+            for i, p in enumerate(paths)}
+
+
 def run_sessions(sessions, *, scheduler: str | None = None, workers: int = 1, progress: bool = False,
                  on_done=None) -> list:
     """Run several takes (:func:`run` on each session) as tasks; one take's failure stops no other.
@@ -542,7 +623,7 @@ def run_sessions(sessions, *, scheduler: str | None = None, workers: int = 1, pr
     Parameters
     ----------
     sessions : sequence of path-like
-        Session folders (a folder named twice runs once).
+        Session folders (a folder named twice runs once, with a warning).
     scheduler : str, optional
         Address of a running dask.distributed scheduler (``tcp://HOST:PORT``), the one
         ``hairlab detect --scheduler`` uses; each take is one task there (its stages run one
@@ -551,30 +632,40 @@ def run_sessions(sessions, *, scheduler: str | None = None, workers: int = 1, pr
     workers : int
         Without a scheduler: takes run at once in local worker processes (1: one after another here).
     progress : bool
-        One tqdm line per take: the stages it has finished (read from its ``output/`` folder,
-        wherever it runs).
+        One line per take, named by the last parts of its path that tell it from the others
+        (``T1/session``): the stages it has finished (read from its ``output/`` folder, wherever it
+        runs); a tqdm bar on a terminal, else a plain line each time it moves.
     on_done : callable, optional
-        Called as ``on_done(result)`` as each take ends.
+        Called as ``on_done(result)`` as each take ends (before the others have).
 
     Returns
     -------
     list of RunReport or RunFailure
-        In the order of `sessions`.
+        In the order of `sessions`. A take's warnings are shown as it ends, prefixed by its label.
     """
+    import warnings
+
     from .registry import STAGES
 
     if workers < 1:
         raise ValueError(f"workers: expected >= 1, got {workers}")
-    paths = list(dict.fromkeys(str(Path(p).resolve()) for p in sessions))
+    given = [str(Path(p).resolve()) for p in sessions]
+    paths = list(dict.fromkeys(given))
+    labels = _take_labels(paths)
+    for p in paths:
+        if given.count(p) > 1:
+            warnings.warn(f"{labels[p]}: given {given.count(p)} times; runs once, the other(s) skipped",
+                          stacklevel=2)
     since = time.time() - 1  # file times may be a second coarse
-    width = max((len(Path(p).name) for p in paths), default=0)
-    bars = {p: tqdm(total=len(STAGES), desc=Path(p).name.ljust(width), unit="stage", position=i, leave=True,
-                    disable=not progress, bar_format="{desc} {bar:20} {n_fmt}/{total_fmt} stages{postfix}")
-            for i, p in enumerate(paths)}
+    bars = _bars(paths, labels, len(STAGES), progress)
     results: dict[str, object] = {}
+    sessions_read: dict = {}
 
-    def finished(p, result):
+    def finished(p, outcome):
+        result, said = outcome
         results[p] = result
+        for category, message in said:
+            warnings.warn(f"{labels[p]}: {message}", category, stacklevel=2)
         bar = bars[p]
         if isinstance(result, RunReport):
             bar.update(bar.total - bar.n)
@@ -588,7 +679,7 @@ def run_sessions(sessions, *, scheduler: str | None = None, workers: int = 1, pr
     def poll():
         for p, bar in bars.items():
             if p not in results:
-                n = _stages_done(Path(p), since)
+                n = _stages_done(p, since, sessions_read)
                 if n > bar.n:
                     bar.update(n - bar.n)
 
@@ -613,20 +704,20 @@ def run_sessions(sessions, *, scheduler: str | None = None, workers: int = 1, pr
                 def stage_done(name, p=p):
                     bars[p].update()
 
-                result = _run_session(p, stage_done)
-                finished(p, result)
+                finished(p, _run_session(p, stage_done))
     finally:
         for bar in bars.values():
             bar.close()
     return [results[p] for p in paths]
 
 
-def _result(fut, path: str) -> "RunReport | RunFailure":
-    """A take's result, or its failure if the task itself died (a worker lost, the result unreadable)."""
+def _result(fut, path: str) -> "tuple[RunReport | RunFailure, list]":
+    """A take's outcome (:func:`_run_session`), or its failure if the task itself died (a worker lost, the
+    result unreadable)."""
     try:
         return fut.result()
     except Exception as exc:
-        return RunFailure(Path(path), f"failed: its worker: {type(exc).__name__}: {exc}", 1)
+        return RunFailure(Path(path), f"failed: its worker: {type(exc).__name__}: {exc}", 1), []
 
 
 def _sessions_in_processes(paths: list[str], workers: int, finished, poll) -> None:

@@ -59,7 +59,7 @@ class Session:
         if path.is_dir():
             path = path / "hairlab.toml"
         if not path.exists():
-            raise HairlabError(path, "no hairlab.toml here (is this a session folder?)")
+            raise HairlabError(path.parent, "no hairlab.toml (not a hairlab session)")
         self.config_path = path
         self.root = path.parent
         self.config: Config = load_config(path)

@@ -113,7 +113,7 @@ def test_corrupt_parquet_names_the_file(ran_capture, tmp_path):
 
 
 def test_not_a_session(tmp_path):
-    with pytest.raises(HairlabError, match="no hairlab.toml here"):
+    with pytest.raises(HairlabError, match="no hairlab.toml \\(not a hairlab session\\)"):
         Session(tmp_path)
     r = hairlab("run", tmp_path)
-    assert r.returncode == 2 and "no hairlab.toml here" in r.stderr
+    assert r.returncode == 2 and "no hairlab.toml (not a hairlab session)" in r.stderr

@@ -553,7 +553,7 @@ def _stages_done(path: Path, since: float, sessions: dict) -> int:
 
 
 def _take_labels(sessions) -> dict[str, str]:
-    """Short names telling takes apart: each folder's last path parts, as few as make them all differ.
+    """Short names telling takes apart: each folder's last path parts, as few as tell it from the others.
 
     A folder called ``session`` (the ``TAKE/session`` layout) is named with its parent, ``TAKE/session``.
 
@@ -569,12 +569,13 @@ def _take_labels(sessions) -> dict[str, str]:
     """
     paths = list(dict.fromkeys(str(Path(p).resolve()) for p in sessions))
     parts = {p: Path(p).parts for p in paths}
-    k = 2 if any(Path(p).name == "session" and len(parts[p]) > 2 for p in paths) else 1
-    while True:
-        labels = {p: "/".join(parts[p][-k:]).lstrip("/") or p for p in paths}
-        if len(set(labels.values())) == len(paths) or all(k >= len(q) for q in parts.values()):
-            return labels
-        k += 1
+    labels = {}
+    for p in paths:
+        k = 2 if Path(p).name == "session" else 1
+        while k < len(parts[p]) and any(q != p and parts[q][-k:] == parts[p][-k:] for q in paths):
+            k += 1
+        labels[p] = "/".join(parts[p][-k:]).lstrip("/") or p
+    return labels
 
 
 class _Line:

@@ -59,7 +59,10 @@ class Session:
         if path.is_dir():
             path = path / "hairlab.toml"
         if not path.exists():
-            raise HairlabError(path.parent, "no hairlab.toml (not a hairlab session)")
+            folder = path.parent if path.name == "hairlab.toml" else path
+            if not folder.is_dir():
+                raise HairlabError(folder, "folder not found")
+            raise HairlabError(folder, "no hairlab.toml (not a hairlab session)")
         self.config_path = path
         self.root = path.parent
         self.config: Config = load_config(path)

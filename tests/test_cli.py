@@ -111,3 +111,12 @@ def test_methods_lists_every_stage_and_registered_method():
     for kind, (section, key) in registry.KINDS.items():
         for name, m in registry.methods(kind).items():
             assert f"{kind} ([{section}] {key}):" in r.stdout and f"  {name:<12} {m.summary}" in r.stdout
+
+
+def test_an_error_of_the_environment_without_a_file_has_one_prefix():
+    from hairlab.cli import _os_error
+
+    assert _os_error(OSError("Timed out trying to connect to tcp://127.0.0.1:1 after 30 s")) == \
+        "Timed out trying to connect to tcp://127.0.0.1:1 after 30 s"
+    assert _os_error(FileNotFoundError(2, "No such file or directory", "/x/y")) == \
+        "/x/y: No such file or directory (errno 2)"

@@ -147,3 +147,60 @@ def test_cli_runs_several_takes_and_reports_the_failed_one_at_the_end(ran, tmp_p
     assert len(err) == 1 and str(bad.resolve()) in err[0] and "hairlab.toml" in err[0]
     assert result.stderr.rstrip().endswith("1 of 2 take(s) failed")
     _same(read_parquet(good / "output" / "strands.parquet"), read_parquet(ran.output("strands")), STRANDS)
+
+
+def test_workers_run_the_good_take_and_list_every_bad_configuration_naming_each_take(ran, tmp_path):
+    """TAKE/session layout: one good take, one with an invalid hairlab.toml, one with none, with --workers."""
+    good, bad, none = (_take(ran, tmp_path / t, "session") for t in ("A", "B", "C"))
+    (bad / "hairlab.toml").write_text("[capture\n")
+    (none / "hairlab.toml").unlink()
+    labels = read_csv(good / "labels" / "first_frame.csv")
+    labels.loc[0, "x"] += 200  # far from any dye: the tracker warns, and the warning must say which take
+    labels.to_csv(good / "labels" / "first_frame.csv", index=False)
+    result = CliRunner().invoke(main, ["run", "--workers", "2", str(bad), str(good), str(none), str(good)])
+    assert result.exit_code == 2, result.output
+    out = result.stdout.splitlines()
+    assert len(out) == 1 and out[0].startswith(f"{good.resolve()}: ok, 10 frames")
+    err = result.stderr.splitlines()
+    takes = [ln for ln in err if ln.startswith("hairlab: take")]
+    assert takes == [f"hairlab: take {bad.resolve()}: error: {bad.resolve() / 'hairlab.toml'}: not valid TOML "
+                     + takes[0].split("not valid TOML ", 1)[1],
+                     f"hairlab: take {none.resolve()}: error: {none.resolve()}: no hairlab.toml (not a hairlab session)"]
+    assert err[-1] == "hairlab: 2 of 3 take(s) failed"
+    assert "hairlab: warning: A/session: given 2 times; runs once, the other(s) skipped" in err
+    assert any(ln.startswith("hairlab: warning: A/session: ") and "label(s) had no detection" in ln for ln in err)
+    # not a terminal: plain progress lines, each naming its take, no cursor moves
+    assert "\x1b[" not in result.stderr and "\r" not in result.stderr
+    assert "A/session: 7/7 stages, done in" in result.stderr[:result.stderr.index("hairlab: take")]
+    assert "B/session: 0/7 stages, FAILED" in err and "C/session: 0/7 stages, FAILED" in err
+
+
+def test_take_labels_are_the_shortest_distinguishing_paths(tmp_path):
+    from hairlab.pipeline import _take_labels
+
+    a, b, c = tmp_path / "x" / "T1" / "session", tmp_path / "y" / "T1" / "session", tmp_path / "T2"
+    assert list(_take_labels([a, b, c]).values()) == ["x/T1/session", "y/T1/session", "T2"]
+    assert list(_take_labels([tmp_path / "T1", tmp_path / "T2"]).values()) == ["T1", "T2"]
+    assert list(_take_labels([a]).values()) == ["T1/session"]
+
+
+def test_a_stop_after_one_take_keeps_its_ok_line_and_says_what_finished(ran, tmp_path):
+    import signal
+    import subprocess
+    import sys
+
+    first, second = _take(ran, tmp_path / "T1", "session"), _take(ran, tmp_path / "T2", "session")
+    proc = subprocess.Popen([sys.executable, "-m", "hairlab.cli", "-q", "run", str(first), str(second)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        line = proc.stdout.readline()  # printed as the first take ends, while the second runs
+        proc.send_signal(signal.SIGINT)
+        rest, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert line.startswith(f"{first.resolve()}: ok, 10 frames") and rest == ""
+    assert proc.returncode == 128 + signal.SIGINT, err
+    assert err.splitlines()[-2:] == [
+        "hairlab: stopped with 1 of 2 take(s) finished (1 ok, 0 failed); the other 1 did not finish",
+        "hairlab: stopped by SIGINT; finished work is kept (run again to resume)"]
+    assert (first / "output" / "strands.parquet").exists() and not (second / "output" / "strands.parquet").exists()

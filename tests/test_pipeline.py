@@ -164,8 +164,9 @@ def test_workers_run_the_good_take_and_list_every_bad_configuration_naming_each_
     err = result.stderr.splitlines()
     takes = [ln for ln in err if ln.startswith("hairlab: take")]
     assert len(takes) == 2  # both bad takes, in the order given, each naming its file
-    assert takes[0].startswith(f"hairlab: take {bad.resolve()}: error: {bad.resolve() / 'hairlab.toml'}: not valid TOML")
-    assert takes[1] == f"hairlab: take {none.resolve()}: error: {none.resolve()}: no hairlab.toml (not a hairlab session)"
+    bad, none = bad.resolve(), none.resolve()
+    assert takes[0].startswith(f"hairlab: take {bad}: error: {bad / 'hairlab.toml'}: not valid TOML")
+    assert takes[1] == f"hairlab: take {none}: error: {none}: no hairlab.toml (not a hairlab session)"
     assert err[-1] == "hairlab: 2 of 3 take(s) failed"
     assert "hairlab: warning: A/session: given 2 times; runs once, the other(s) skipped" in err
     assert any(ln.startswith("hairlab: warning: A/session: ") and "label(s) had no detection" in ln for ln in err)

@@ -169,10 +169,22 @@ def label_problems(rows: pd.DataFrame, cfg, sizes: dict, n_frames: int | None, *
     out = []
     for line, r in zip(rows.index, rows.itertuples(index=False)):
         out += _cell_problems(r, line, cfg, sizes, n_frames)
-    start = first_labelled_frame(rows)
-    out += [f"row {line}: frame {r.frame} is not the labelled frame {start} (all labels name points of one frame)"
-            for line, r in zip(rows.index, rows.itertuples(index=False))
-            if _whole(r.frame) is not None and _whole(r.frame) != start]
+    if cfg.capture.offsets:
+        # cameras out of sync: each camera's labels name points of one of its frames (the tracker
+        # places them on the common timeline)
+        starts = {}
+        for r in rows.itertuples(index=False):
+            if _whole(r.frame) is not None:
+                starts[str(r.camera).strip()] = min(starts.get(str(r.camera).strip(), _whole(r.frame)), _whole(r.frame))
+        out += [f"row {line}: frame {r.frame} is not {r.camera}'s labelled frame {starts.get(str(r.camera).strip())} "
+                f"(a camera's labels name points of one frame)"
+                for line, r in zip(rows.index, rows.itertuples(index=False))
+                if _whole(r.frame) is not None and _whole(r.frame) != starts.get(str(r.camera).strip())]
+    else:
+        start = first_labelled_frame(rows)
+        out += [f"row {line}: frame {r.frame} is not the labelled frame {start} (all labels name points of one frame)"
+                for line, r in zip(rows.index, rows.itertuples(index=False))
+                if _whole(r.frame) is not None and _whole(r.frame) != start]
     out += _conflicts(rows, ["camera", "strand", "stripe"], _position_key)
     return out
 
@@ -244,11 +256,13 @@ def video_problems(video, *, deep: bool = False, reads: int | None = None, decod
     n = video.frame_count
     if n == 0:
         return ["video has no frames"]
-    last = n - 1 if reads is None else min(n, reads) - 1
+    # the last index by timestamps: a video with dropped frames holds fewer frames than it spans
+    last = video.frame_span - 1 if reads is None else min(n, reads) - 1
     if not decode and not deep:
         readable = video.count_packets()
-        return [] if readable > last else [f"frame {last} cannot be decoded: at most {readable} of the {n} frames "
-                                           f"the container promises are in the file (is it cut short?)"]
+        need = n if reads is None else min(n, reads)  # frames in the file (a dropped frame is not one)
+        return [] if readable >= need else [f"frame {last} cannot be decoded: at most {readable} of the {n} "
+                                             f"frames the container promises are in the file (is it cut short?)"]
     decoded = video.count_decodable() if deep else (n if video.can_read(last) else None)
     if decoded is None:
         readable = video.count_packets()

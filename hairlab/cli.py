@@ -141,9 +141,13 @@ def _size(value: str) -> tuple[int, int]:
 @click.option("--objects", type=int, default=None, help="At most this many dye-coloured objects per view.")
 @click.option("--crf", type=int, default=None, help="H.264 compression (constant rate factor; default 16).")
 @click.option("--noise", type=float, default=None, help="Sensor noise (8-bit levels; default 2).")
+@click.option("--offsets", default=None, metavar="CAM=FRAMES,...",
+              help="Cameras not in sync: each one's offset in frames against cam0 (cam3=2.4,cam5=-1.3).")
+@click.option("--drop", multiple=True, metavar="CAM:F,F,...",
+              help="Frames a camera dropped, in its own numbering (cam6:40,41); repeat for more cameras.")
 @_command
 def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, force, fisheye, footage, studio,
-          studio_strength, progress, **effects):
+          studio_strength, offsets, drop, progress, **effects):
     """Write a synthetic capture: OUT/session (videos, calibration, labels) and OUT/truth.
 
     --studio makes it look like a studio's footage (motion blur, highlights, fibres, hand-dyed
@@ -157,6 +161,7 @@ def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, fo
                   fisheye=fisheye, format=footage,
                   label_cameras=tuple(label_cameras.split(",")) if label_cameras else None)
     try:
+        common["offsets"], common["drop"] = _offsets_option(offsets), _drop_option(drop)
         if studio:
             opts = studio_options(seed=seed, strength=studio_strength, **common, **given)
         else:
@@ -170,6 +175,34 @@ def synth(out, frames, size, seed, cameras, wind, head_motion, label_cameras, fo
     click.echo(f"session  {paths['session']}\ntruth    {paths['truth']}")
 
 
+def _offsets_option(text: str | None) -> dict[str, float]:
+    """``cam3=2.4,cam5=-1.3`` -> {"cam3": 2.4, "cam5": -1.3} (ValueError naming --offsets)."""
+    out = {}
+    for item in filter(None, (t.strip() for t in (text or "").split(","))):
+        cam, eq, value = item.partition("=")
+        try:
+            out[cam.strip()] = float(value)
+        except ValueError:
+            raise ValueError(f"offsets: expected CAM=FRAMES, got {item!r}") from None
+        if not eq:
+            raise ValueError(f"offsets: expected CAM=FRAMES, got {item!r}")
+    return out
+
+
+def _drop_option(items) -> tuple[tuple[str, int], ...]:
+    """``("cam6:40,41", "cam2:9")`` -> (("cam6", 40), ("cam6", 41), ("cam2", 9)) (ValueError naming --drop)."""
+    out = []
+    for item in items:
+        cam, colon, frames = item.partition(":")
+        try:
+            out += [(cam.strip(), int(f)) for f in frames.split(",") if f.strip()]
+        except ValueError:
+            raise ValueError(f"drop: expected CAM:FRAME,FRAME, got {item!r}") from None
+        if not colon or not frames.strip():
+            raise ValueError(f"drop: expected CAM:FRAME,FRAME, got {item!r}")
+    return tuple(out)
+
+
 SESSION = click.argument("session", type=click.Path(exists=False, path_type=Path))
 
 
@@ -181,12 +214,22 @@ def check(session, deep, progress):
     """Validate a session and list every problem found, one line each (file: where: what)."""
     from .session import Session
 
+    s = None
     try:
-        problems = Session(session).problems(deep=deep)
+        s = Session(session)
+        problems = s.problems(deep=deep)
     except HairlabError as exc:  # the configuration itself: nothing else can be checked
         problems = exc.lines
     for p in problems:
         click.echo(p)
+    if s is not None and not any("video" in p for p in problems):
+        try:  # cameras out of sync or frames dropped: what each camera covers, where they overlap
+            lines = s.timeline()
+            if s.config.capture.offsets or any(" dropped (" in line for line in lines):
+                for line in lines:
+                    click.echo(line)
+        except HairlabError:
+            pass
     if problems:
         click.echo(f"hairlab: {len(problems)} problem(s) found", err=True)
         sys.exit(2)
@@ -322,6 +365,59 @@ def _failures(results: list) -> list:
     for r in failed:
         click.echo(f"hairlab: take {r.session}: {r.message}", err=True)
     return failed
+
+
+@main.command(context_settings=CONTEXT)
+@SESSION
+@click.option("--max-offset", default=8.0, show_default=True, type=click.FloatRange(min=0.5),
+              help="Largest offset searched, in frames either way.")
+@click.option("--yes", is_flag=True, help="Replace offsets already in hairlab.toml without asking.")
+@click.option("--dry-run", is_flag=True, help="Print the offsets, write nothing to hairlab.toml.")
+@click.option("--plot", "plot_path", default=None, type=click.Path(path_type=Path),
+              help="Where to save the plot of error against offset [default: SESSION/output/sync.png].")
+@_command
+def sync(session, max_offset, yes, dry_run, plot_path, progress):
+    """Estimate the cameras' time offsets from the hair and write them as [capture.offsets].
+
+    Prints each camera's offset (frames against the first camera) with its standard error,
+    saves a plot of the error against the offset per camera, and writes the offsets to
+    SESSION/hairlab.toml (asking first if it holds offsets already). Then run the pipeline again.
+    """
+    import numpy as np
+    from tqdm.auto import tqdm
+
+    from .session import Session
+    from .sync import plot_sync, sync_session, write_offsets
+
+    s = Session(session)
+    existing = dict(s.config.capture.offsets)
+    with tqdm(total=1, desc="sync", unit="step", disable=not progress) as bar:
+        def on_progress(done, total):
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+        result = sync_session(s, max_offset=max_offset, start=existing or None, progress=on_progress)
+    for line in result.lines():
+        click.echo(line)
+    plot_path = plot_path or s.output_dir / "sync.png"
+    from .io import atomic_path
+
+    with atomic_path(plot_path, suffix=".tmp.png") as tmp:
+        plot_sync(result).savefig(tmp, dpi=110)
+    click.echo(f"plot     {plot_path}")
+    missing = [c for c, v in result.offsets.items() if not np.isfinite(v)]
+    if missing:
+        raise HairlabError(s.config_path, f"offsets not written: {', '.join(missing)} could not be placed in time "
+                                          f"(too few points matched)")
+    if dry_run:
+        return
+    if existing and not yes:
+        old = ", ".join(f"{c}={v:g}" for c, v in existing.items())
+        if not click.confirm(f"{s.config_path} has offsets ({old}); replace them?", default=False):
+            click.echo("offsets not written")
+            return
+    click.echo(f"written  {write_offsets(s, result.offsets)}")
 
 
 def _frame_range(value: str | None) -> range | None:

@@ -48,6 +48,10 @@ class CaptureConfig:
     calibration: str = "calibration.toml"
     #: optional background plates (videos of the empty backdrop), camera -> path
     background: dict[str, str] = field(default_factory=dict)
+    #: cameras not in sync, camera -> offset in frames (whole and sub-frame): that camera's frame i is
+    #: the instant i + offset of the reference camera (the first of `videos`, offset 0); outputs are
+    #: indexed by the reference camera's frames; a camera not listed is in sync (``hairlab sync`` finds them)
+    offsets: dict[str, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -125,6 +129,12 @@ class TrackConfig:
     #: "multiview": matching gate around the 3D prediction, and around the refined point (metres)
     gate: float = 0.02
     refine_gate: float = 0.008
+    #: rounds of triangulate -> predict what other strands hide of each band -> fix the observations
+    #: (:func:`hairlab.track.occlusion.observation_quality`; 0: observations as detected, weight 1)
+    occlusion_passes: int = 2
+    #: a band seen less than this share is dropped (``hidden``); less than `partial_visible`: ``partial``
+    min_visible: float = 0.25
+    partial_visible: float = 0.98
 
 
 @dataclass(frozen=True)
@@ -136,6 +146,16 @@ class TriangulateConfig:
     method: str = "robust"
     #: a view reprojecting farther than this (pixels) is rejected by "robust"
     outlier_threshold: float = 3.0
+    #: "robust": a point whose views kept weigh less than this in all (tracks2d ``weight``: partly hidden or
+    #: merged views count for less) is not measured but filled; 0: any two views measure
+    min_weight: float = 0.5
+    #: a measured point whose segments to its strand neighbours are off their measured length (median over
+    #: the take) by more than this share is rejected and filled (:func:`hairlab.triangulate.reject_chain_outliers`;
+    #: 0: off)
+    chain_tolerance: float = 0.2
+    #: a point measured in two views only is kept if within this (metres) of where the filling puts it
+    #: without any two-view point (:func:`hairlab.triangulate.gate_two_view`; 0: off)
+    two_view_gate: float = 0.005
     #: the two cameras of method = "parallel" (default: the first two of [capture.videos])
     stereo_pair: list[str] = field(default_factory=list)
     #: "spline" (short gaps cubic, long gaps follow the neighbours) or "paper" (linear, then hold)
@@ -444,6 +464,14 @@ def _semantic_problems(cfg: Config) -> list[str]:
         out.append("capture.videos lists no camera")
     out += [f"capture.background names camera '{cam}' that capture.videos lacks" for cam in cap.background
             if cam not in cap.videos]
+    out += [f"capture.offsets names camera '{cam}' that capture.videos lacks" for cam in cap.offsets
+            if cam not in cap.videos]
+    out += [f"capture.offsets.{cam} = {v} must be a finite number of frames within +-100000"
+            for cam, v in cap.offsets.items() if not abs(v) <= 100_000]
+    ref = next(iter(cap.videos), None)
+    if ref in cap.offsets and cap.offsets[ref] != 0 and abs(cap.offsets[ref]) <= 100_000:
+        out.append(f"capture.offsets.{ref} = {cap.offsets[ref]}: {ref}, the first camera of capture.videos, is the "
+                   f"reference (offset 0)")
     if not hair.strands:
         out.append("hair.strands is empty")
     if len(set(hair.strands)) != len(hair.strands):
@@ -483,8 +511,9 @@ def load_config(path: str | os.PathLike) -> Config:
 def config_to_dict(cfg: Config) -> dict:
     """The TOML document for `cfg` (inverse of :func:`config_from_dict`)."""
     out = dataclasses.asdict(cfg)
-    if not out["capture"]["background"]:
-        del out["capture"]["background"]
+    for key in ("background", "offsets"):
+        if not out["capture"][key]:
+            del out["capture"][key]
     return out
 
 

@@ -6,7 +6,7 @@ from hairlab.config import HairConfig, TrackConfig, TriangulateConfig
 from hairlab.session import Session
 from hairlab.tables import TRACKS2D
 from hairlab.track import snap_labels, track, track_nearest
-from hairlab.triangulate import triangulate
+from hairlab.triangulate import triangulate, triangulate_tracks
 
 
 def _det(rows):
@@ -233,7 +233,7 @@ def test_a_correction_holds_and_is_retracked_like_a_full_run(tracked_small, smal
                                   after[after.frame < bad.frame].reset_index(drop=True))
     # and the result is the one a full run with the correction gives
     full = track(det, labels, options=TrackConfig(method="multiview"), corrections=corr, **kw)
-    pd.testing.assert_frame_equal(full.reset_index(drop=True), after.reset_index(drop=True))
+    pd.testing.assert_frame_equal(full[list(TRACKS2D)].reset_index(drop=True), after.reset_index(drop=True))
 
 
 def test_set_corrections_takes_a_correction_back_as_if_it_never_was(tracked_small):
@@ -340,3 +340,68 @@ def test_discover_strands_follows_the_dye_sequence_and_the_order_round_the_head(
     # the same stripes cannot be strand 1's (known) nor a strand with another dye sequence
     other = discover_strands(known, free, free, cams, np.roll(dye, 6), chains, [2], 0.04)
     assert len(other) == 0 or all(np.linalg.norm(other[m] - X[m]) > 0.01 for m in other)
+
+
+def test_partly_hidden_observations_are_shifted_back_or_down_weighted(tracked_small, small_capture):
+    """Issue 21: what other strands hide of each band, predicted from the reconstruction, fixes the
+    tracked points whose centroid is not their stripe's centre, and the 3D error falls."""
+    from hairlab.evaluate import oracle_tracks, point_errors
+    from hairlab.tables import OBSERVATION_FLAGS, TRACKS2D_QUALITY
+    from hairlab.track import observation_quality
+
+    s, det, kw = tracked_small
+    cfg = s.config
+    truth2d = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth3d = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    tracks = oracle_tracks(det, truth2d, stripe_colors=cfg.hair.stripe_colors)  # identities right
+    q = observation_quality(tracks, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=cfg.track)
+    assert list(q.columns) == list(TRACKS2D) + list(TRACKS2D_QUALITY) and len(q) == len(tracks)
+    assert set(q.flag) <= set(OBSERVATION_FLAGS) and q.weight.between(0, 1).all()
+    key = ["camera", "frame", "strand", "stripe"]
+    m = q.merge(truth2d, on=key, suffixes=("", "_t"))
+    before = np.hypot(m.x - m.x_t, m.y - m.y_t)
+    after = np.hypot(m.x + m.dx - m.x_t, m.y + m.dy - m.y_t)
+    off = before > 1.0  # about a third of a stripe's width off at this size
+    # most points off their stripe's centre are flagged; the clean ones are right; shifts put points back
+    assert (m.flag[off] != "clean").mean() > 0.8
+    assert (before[m.flag == "clean"] > 1.0).mean() < 0.25 * off.mean()
+    part = (m.flag == "partial").to_numpy()
+    assert part.sum() > 100 and np.median(after[part]) < 0.8 * np.median(before[part])
+    counted = (m.weight >= 0.5).to_numpy()
+    assert (after[counted] > 1.0).mean() < 0.35 * off.mean()
+    # and in 3D: the median error of the measured points falls by a quarter or more
+    errs = []
+    for t in (tracks, q):
+        pts = triangulate_tracks(t, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=cfg.triangulate)
+        e = point_errors(pts, truth3d)
+        errs.append(e.error_mm[e.status == "measured"].median())
+    assert errs[1] < 0.75 * errs[0], errs
+
+
+@pytest.mark.parametrize("occluder_y, split", [(0.0075, False), (0.0, True)])
+def test_band_visibility_of_a_band_behind_another_strand(occluder_y, split):
+    """A strand 10 cm nearer the camera crosses a band: the hidden share, the shift of what is seen, and
+    a band cut in two (in camera coordinates: x right, y down, z ahead)."""
+    from hairlab.camera import Camera
+    from hairlab.track.occlusion import band_visibility
+
+    f = 800.0
+    cam = Camera("c", (640, 480), np.array([[f, 0, 319.5], [0, f, 239.5], [0, 0, 1]]), np.zeros(5), np.zeros(3),
+                 np.zeros(3))
+    s = np.array([-0.04, 0.0, 0.04])
+    behind = np.stack([np.zeros(3), s, np.full(3, 1.0)], axis=1)  # hanging down, stripe 1 at the centre
+    front = np.stack([s, np.full(3, occluder_y), np.full(3, 0.9)], axis=1)  # across, in front
+    X = np.concatenate([behind, front])[None]  # (1 frame, 2 strands x 3 stripes, 3)
+    dyes = np.array(["red", "green", "blue", "blue", "red", "green"])
+    vis, shift, cut, touching, _ = band_visibility(X, cam, n_strands=2, spacing=0.04, band_width=0.012,
+                                                   band_length=0.02, dyes=dyes)
+    assert not touching.any() and np.allclose(vis[0, 3:], 1.0)               # nothing hides the front strand
+    assert bool(cut[0, 1]) is split
+    if not split:
+        # the ribbon hides the band from y = 0.0015 * (1.0 / 0.9) to its end at 0.01: 42 % of it; what is
+        # seen is centred 4.2 mm above the band's centre
+        hidden_from = 0.0015 / 0.9
+        assert abs(vis[0, 1] - (hidden_from + 0.01) / 0.02) < 0.06
+        assert abs(shift[0, 1, 1] - f * (hidden_from - 0.01) / 2) < 0.3 * f * 0.0042 and abs(shift[0, 1, 0]) < 0.1
+    else:
+        assert vis[0, 1] < 0.6

@@ -56,6 +56,12 @@ class SynthOptions:
         ``videos/<cam>/<cam>_%05d.png``, the 16-bit ones from the exposure before 8-bit rounding).
     crf : int
         H.264 constant rate factor (0-51; higher = stronger compression).
+    offsets : dict of str to float
+        Cameras not in sync: camera -> offset in frames (whole and sub-frame); that camera's frame i
+        shows the instant i + offset of the first camera's (the reference's) timeline.
+    drop : tuple of (str, int)
+        Frames the cameras dropped, ``(camera, frame)`` in that camera's own numbering: missing from
+        its video, whose timestamps show the gap (mp4 only).
 
     Studio-like effects (all off by default; :func:`studio_options` draws a set from the seed):
 
@@ -107,8 +113,11 @@ class SynthOptions:
     backdrop: float = 0.0
     shadow: float = 0.0
     objects: int = 0
+    offsets: dict = field(default_factory=dict)
+    drop: tuple = ()
 
     def __post_init__(self):
+        _check_faults(self)
         if self.format not in ("mp4", "png", "png16"):
             raise ValueError(f"format must be mp4, png or png16, got {self.format!r}")
         for name in ("frames", "cameras", "strands", "stripes", "supersample"):
@@ -186,6 +195,29 @@ def studio_options(*, seed: int = 0, strength: float = 1.0, **fields) -> SynthOp
     if "band_length" in preset:
         preset["band_jitter"] = min(preset["band_jitter"], preset["band_length"] / 2)
     return SynthOptions(seed=seed, **preset)
+
+
+def _check_faults(o: "SynthOptions") -> None:
+    """ValueError naming `offsets` or `drop` for cameras the rig lacks, the reference's offset, frames out of range."""
+    names = [f"cam{i}" for i in range(max(o.cameras, 0))]
+    offsets = {str(k): float(v) for k, v in dict(o.offsets).items()}
+    for cam, v in offsets.items():
+        if cam not in names:
+            raise ValueError(f"offsets: unknown camera {cam!r} (the rig has {', '.join(names)})")
+        if not np.isfinite(v) or abs(v) > 30:
+            raise ValueError(f"offsets: {cam} = {v} must be a number of frames within +-30")
+    if names and offsets.get(names[0], 0.0) != 0.0:
+        raise ValueError(f"offsets: {names[0]} is the reference camera, its offset is 0")
+    drop = tuple(sorted({(str(c), int(f)) for c, f in o.drop}))
+    for cam, f in drop:
+        if cam not in names:
+            raise ValueError(f"drop: unknown camera {cam!r} (the rig has {', '.join(names)})")
+        if not 0 < f < o.frames:
+            raise ValueError(f"drop: {cam} frame {f} must be within 1..{o.frames - 1} (frame 0 holds the labels)")
+    if drop and o.format != "mp4":
+        raise ValueError("drop: dropped frames need mp4 footage (an image sequence has no timestamps)")
+    object.__setattr__(o, "offsets", offsets)  # frozen: normalised in place, once
+    object.__setattr__(o, "drop", drop)
 
 
 @dataclass

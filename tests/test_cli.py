@@ -122,3 +122,12 @@ def test_a_warning_raised_twice_is_one_line(capsys):
     cli._one_line_warnings("1 label(s) had no detection", UserWarning, "b.py", 2)
     cli._one_line_warnings("another", UserWarning, "b.py", 3)
     assert capsys.readouterr().err == "hairlab: warning: 1 label(s) had no detection\nhairlab: warning: another\n"
+
+
+def test_an_error_of_the_environment_without_a_file_has_one_prefix():
+    from hairlab.cli import _os_error
+
+    assert _os_error(OSError("Timed out trying to connect to tcp://127.0.0.1:1 after 30 s")) == \
+        "Timed out trying to connect to tcp://127.0.0.1:1 after 30 s"
+    assert _os_error(FileNotFoundError(2, "No such file or directory", "/x/y")) == \
+        "/x/y: No such file or directory (errno 2)"

@@ -307,7 +307,7 @@ def _track_subframe(detections, labels, residual, *, hair, n_frames, cameras, op
 
 
 def _subframe_tracker_class():
-    from .track.multiview import MultiviewTracker, _assign
+    from .track.multiview import MultiviewTracker
 
     class SubframeTracker(MultiviewTracker):
         """:class:`~hairlab.track.MultiviewTracker` whose cameras each see their frames `residual` frames
@@ -326,30 +326,6 @@ def _subframe_tracker_class():
             cam = self.cameras.cameras[ci]
             d = cam.project(X + r * self._vel) - cam.project(X)
             return np.where(np.isfinite(d), d, 0.0)
-
-        def _match(self, Xp, f, g):
-            C, M = self.C, self.M
-            out_xy = np.full((C, M, 2), np.nan)
-            out_status = np.full((C, M), "lost", dtype=object)
-            out_conf = np.zeros((C, M))
-            g = np.broadcast_to(np.asarray(g, dtype=np.float64), (M,))
-            for ci, cam in enumerate(self.cameras.cameras):
-                shift = self._shift(ci, Xp)
-                pred = cam.project(Xp) + shift  # where the camera saw it, at its own instant
-                depth = cam.world_to_camera(Xp)[:, 2]
-                scale = self.f_px[ci] / np.where(depth > 0, depth, np.nan)
-                for d in np.unique(self.dye):
-                    sel = np.flatnonzero(self.dye == d)
-                    dets = self.by_key.get((self.names[ci], f, d))
-                    if dets is None:
-                        continue
-                    ok = np.isfinite(pred[sel]).all(axis=1) & np.isfinite(scale[sel])
-                    r, c, conf = _assign(pred[sel][ok], scale[sel][ok], dets, g[sel][ok], with_confidence=True)
-                    idx = sel[ok][r]
-                    out_xy[ci, idx] = dets[c] - shift[idx]  # at the timeline's instant, for triangulation
-                    out_status[ci, idx] = "tracked"
-                    out_conf[ci, idx] = conf
-            return out_xy, out_status, out_conf
 
         def _step(self, f, prev, prev2, lost_for):
             self._vel = None

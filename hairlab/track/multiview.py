@@ -201,6 +201,11 @@ class MultiviewTracker:
         return out
 
     # -- one frame ----------------------------------------------------------------------------
+    def _shift(self, ci, X):
+        """(M, 2): how far camera ci sees X from its projection at the frame's instant (0 here; a camera
+        out of sync sees it elsewhere, :mod:`hairlab.timeline`)."""
+        return np.zeros((len(X), 2))
+
     def _match(self, Xp, f, g):
         """Match projections of Xp into every camera: pixels (C, M, 2), status and confidence (C, M)."""
         C, M = self.C, self.M
@@ -209,7 +214,8 @@ class MultiviewTracker:
         out_conf = np.zeros((C, M))
         g = np.broadcast_to(np.asarray(g, dtype=np.float64), (M,))
         for ci, cam in enumerate(self.cameras.cameras):
-            pred = cam.project(Xp)
+            shift = self._shift(ci, Xp)
+            pred = cam.project(Xp) + shift  # where the camera saw it
             depth = cam.world_to_camera(Xp)[:, 2]
             scale = self.f_px[ci] / np.where(depth > 0, depth, np.nan)
             for d in np.unique(self.dye):
@@ -220,7 +226,7 @@ class MultiviewTracker:
                 ok = np.isfinite(pred[sel]).all(axis=1) & np.isfinite(scale[sel])
                 r, c, conf = _assign(pred[sel][ok], scale[sel][ok], dets, g[sel][ok], with_confidence=True)
                 idx = sel[ok][r]
-                out_xy[ci, idx] = dets[c]
+                out_xy[ci, idx] = dets[c] - shift[idx]  # at the frame's instant, for triangulation
                 out_status[ci, idx] = "tracked"
                 out_conf[ci, idx] = conf
         return out_xy, out_status, out_conf

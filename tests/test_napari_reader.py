@@ -12,7 +12,8 @@ def test_session_opens_as_one_mosaic_of_lazy_cameras(make_napari_viewer, ran_cap
     from hairlab.session import Session
     from hairlab.video import VideoReader
     from napari_hairlab._layers import layers_of, layout_of, zoom_to_camera
-    from napari_hairlab._lazy import Mosaic, full_resolution, levels
+    from napari_hairlab._lazy import Mosaic, full_resolution, levels, outline_codes
+    from napari_hairlab._reader import STRIPE_CONTOUR
 
     s = Session(ran_capture["session"])
     viewer = make_napari_viewer()
@@ -38,9 +39,11 @@ def test_session_opens_as_one_mosaic_of_lazy_cameras(make_napari_viewer, ran_cap
     (ty, tx), (h, w) = lay.offsets[i], lay.sizes[i]
     np.testing.assert_array_equal(full[7, ty:ty + h, tx:tx + w], want)
     src = full_resolution(stripes).sources[i]
+    regions = dye_labels(want, background=src.background, options=s.config.detect, color_model=src.color_model)
+    # the regions' outlines, made once per cached tile (napari's own contour is off)
     np.testing.assert_array_equal(full_resolution(stripes)[7, ty:ty + h, tx:tx + w],
-                                  dye_labels(want, background=src.background, options=s.config.detect,
-                                             color_model=src.color_model))
+                                  outline_codes(regions, STRIPE_CONTOUR))
+    assert stripes.contour == 0 and (regions > 0).sum() > (outline_codes(regions, STRIPE_CONTOUR) > 0).sum() > 0
     assert src.color_model is not None  # as detection learnt it
     # zoomed on one camera, only that camera is decoded for a new frame
     zoom_to_camera(viewer, "cam5")
@@ -102,3 +105,20 @@ def test_mosaic_levels_compose_only_what_is_asked(small_capture):
     assert small.shape == levels[1].shape[1:] and abs(float(small[:180, :320].mean()) - float(videos[0][4].mean())) < 1
     with pytest.raises(TypeError):
         np.asarray(full)
+
+
+def test_outlines_are_naparis_contours():
+    # the stripes layer draws outlines made with each cached tile: they must be what napari's
+    # Labels.contour drew, at every thickness, including at the image's edges
+    from napari.layers.labels._labels_utils import get_contours
+
+    from napari_hairlab._lazy import outline_codes
+
+    rng = np.random.default_rng(3)
+    codes = np.zeros((120, 160), np.uint8)
+    for _ in range(30):
+        y, x = rng.integers(-5, 115), rng.integers(-5, 155)
+        codes[max(y, 0):y + rng.integers(2, 16), max(x, 0):x + rng.integers(2, 16)] = rng.integers(1, 4)
+    for thickness in (1, 2, 3):
+        np.testing.assert_array_equal(outline_codes(codes, thickness), get_contours(codes, thickness, 0))
+    assert outline_codes(np.zeros((0, 0), np.uint8), 2).shape == (0, 0)

@@ -224,7 +224,7 @@ def test_a_reopen_after_a_crash_shows_the_retracked_state(make_napari_viewer, tr
 
 def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
     from napari_hairlab import _testing as T
-    from napari_hairlab._layers import TEXT_BOX, layers_of, to_screen, zoom_to_camera, zoom_to_grid
+    from napari_hairlab._layers import PLATE, TEXT_BOX, layers_of, to_screen, zoom_to_camera, zoom_to_grid
 
     viewer, dock = _open(make_napari_viewer, tracked)
     texts = layers_of(viewer)["labels"]
@@ -233,9 +233,14 @@ def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
                        ("4x", lambda: setattr(viewer.scene.camera, "zoom", viewer.scene.camera.zoom * 4))):
         view()
         T.wait_until(lambda: False, 0.2)
-        x, y = to_screen(viewer, texts.data[:, 1], texts.data[:, 2])
+        named = texts.features.label.to_numpy() != ""  # a name's text is on its plate's first square
+        x, y = to_screen(viewer, texts.data[named, 1], texts.data[named, 2])
         overlap = (np.abs(x[:, None] - x[None]) < TEXT_BOX[0]) & (np.abs(y[:, None] - y[None]) < TEXT_BOX[1])
         assert overlap.sum() == len(x)  # no two names on top of each other
+        # each name on a plate as wide as its text (squares TEXT_BOX[1] or so apart, on the name's row)
+        per_name = np.diff(np.r_[np.flatnonzero(named), len(named)])
+        chars = texts.features.label.str.len().to_numpy()[named]
+        assert (per_name >= np.ceil(chars * PLATE["char"] / PLATE["step"]) - 1).all()
         counts[name] = len(x)
         viewer.screenshot(str(tmp_path / f"{name}.png"), canvas_only=False)
     assert counts["camera"] >= 10 and counts["camera"] >= counts["grid"]

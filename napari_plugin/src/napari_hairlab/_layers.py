@@ -16,7 +16,6 @@ import numpy as np
 import pandas as pd
 
 from ._reader import (
-    STRIPE_CONTOUR,
     meta,
     names_kwargs,
     names_layer,
@@ -37,12 +36,14 @@ UI: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 _TEXT = {"string": "{label}", "size": 9, "color": (1.0, 1.0, 1.0, 1.0), "anchor": "upper_left",
          "translation": (0, -3, 5)}
-#: white names over a dark halo (the same texts, shifted by a pixel each way, drawn below them), so that
-#: a name reads on the white backdrop and on dark hair alike
-_HALO = {**_TEXT, "color": (0.0, 0.0, 0.0, 1.0)}
-_HALO_SHIFTS = np.array([(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)])
 #: a name's box on screen (px): about six characters of the text above
 TEXT_BOX = (54.0, 13.0)
+#: white names on dark plates, so that a name reads on the white backdrop and on dark hair alike. A plate
+#: is a row of squares in the names' own layer (markers: where a halo of shifted texts cost four more texts);
+#: screen px: the squares' side and step (a marker is drawn a pixel smaller than its size), the plates'
+#: centre row from the text's anchor (napari puts the text just above it), the width of a character of
+#: the names' font and the margin left and right
+PLATE = {"side": 15.0, "step": 13.0, "row": -10.5, "char": 8.0, "pad": 3.0, "color": "#0000009e"}
 
 
 def ui(viewer) -> dict:
@@ -81,22 +82,31 @@ def world_point(viewer, camera: str, x: float, y: float, frame: int) -> np.ndarr
     return np.array([float(frame), r[0], c[0]])
 
 
+#: per points layer: the symbols last given to it (napari converts symbols one by one, the slowest part
+#: of an update of a whole take's points; most updates change none)
+_SYMBOLS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+
+
 def _set_points(layer, data, kwargs) -> None:
     # data first (it resizes features), then the features and colours that go with it
     with layer.events.blocker_all():
+        same = len(layer.data) == len(data)
         layer.data = data
         layer.features = kwargs["features"]
         if len(data):
             layer.face_color = kwargs["face_color"]
             layer.border_color = kwargs["border_color"]
-            layer.symbol = kwargs["symbol"]
+            symbols = np.asarray(kwargs["symbol"], dtype=object)
+            if not (same and np.array_equal(_SYMBOLS.get(layer, ()), symbols)):
+                layer.symbol = symbols
+                _SYMBOLS[layer] = symbols
     layer.refresh()
 
 
 def _add(viewer, data, kwargs, kind: str):
     # above the cameras and their stripes, below the marks the widgets add
     layer = viewer.add_points(data, **kwargs) if kind != "tracks" else viewer.add_tracks(data, **kwargs)
-    order = ["video", "stripes", "tracks", "names", "points", "proposals", "halo", "labels", "selection"]
+    order = ["video", "stripes", "tracks", "names", "points", "proposals", "labels", "selection"]
     want = sorted(range(len(viewer.layers)), key=lambda i: order.index(viewer.layers[i].metadata.get("kind"))
                   if viewer.layers[i].metadata.get("kind") in order else len(order))
     if want != list(range(len(viewer.layers))):
@@ -229,14 +239,10 @@ def ensure_marks(viewer) -> None:
         if kind not in have:
             _add(viewer, np.empty((0, 3)), {"name": kind, "face_color": "transparent", "border_width": 0.22,
                                             **style, "metadata": meta(root, kind, lay)}, kind)
-    if "halo" not in have:
-        _add(viewer, np.empty((0, 3)), {"name": "names (halo)", "size": 1, "face_color": "transparent",
-                                        "border_width": 0, "text": _HALO,
-                                        "features": pd.DataFrame({"label": pd.Series(dtype=str)}),
-                                        "metadata": meta(root, "halo", lay)}, "halo")
-    if "labels" not in have:
-        _add(viewer, np.empty((0, 3)), {"name": "names (text)", "size": 1, "face_color": "transparent",
-                                        "border_width": 0, "text": _TEXT,
+    if "labels" not in have:  # the names' plates (squares), each name's text on its plate's first square
+        _add(viewer, np.empty((0, 3)), {"name": "names (text)", "size": 1, "symbol": "square",
+                                        "face_color": PLATE["color"], "border_width": 0,
+                                        "canvas_size_limits": (0, 10000), "text": _TEXT,
                                         "features": pd.DataFrame({"label": pd.Series(dtype=str)}),
                                         "metadata": meta(root, "labels", lay)}, "labels")
     if "camera_names" not in have:  # which tile is which camera: its name above its top-left corner
@@ -246,10 +252,6 @@ def ensure_marks(viewer) -> None:
                                        "anchor": "lower_left"},
                               "features": pd.DataFrame({"camera": pd.Series(list(lay.cameras), dtype=str)}),
                               "metadata": meta(root, "camera_names", lay)}, "camera_names")
-    stripes = have.get("stripes")
-    if stripes is not None and not stripes.metadata.get("outlined"):  # once: a user may set their own later
-        stripes.contour = STRIPE_CONTOUR
-        stripes.metadata["outlined"] = True
     if active is not None:  # adding a layer makes it the active one: keep the user's
         viewer.layers.selection.active = active
 
@@ -347,20 +349,37 @@ def update_text(viewer) -> None:
         return
     data = np.c_[np.full(len(shown), float(frame)), shown.row.to_numpy(float), shown.col.to_numpy(float)]
     labels = [f"{s}:{j}{x}" for s, j, x in zip(shown.strand, shown.stripe, shown.suffix)]
-    _set_texts(layer, data.reshape(-1, 3), labels)
-    halo = have.get("halo")
-    if halo is not None:  # one screen pixel each way, whatever the zoom
-        shifts = _HALO_SHIFTS / zoom
-        around = (data[None, :, :] + np.c_[np.zeros(len(shifts)), shifts][:, None, :]).reshape(-1, 3)
-        _set_texts(halo, around, labels * len(shifts))
-
-
-def _set_texts(layer, data: np.ndarray, labels: list[str]) -> None:
+    # a layer the user hid is not sliced, so its texts cannot be set (they are when it is shown again)
+    if not layer.visible:
+        return
+    centres, first, side = plate_squares(data.reshape(-1, 3), [len(t) for t in labels], zoom)
+    texts = np.full(len(centres), "", dtype=object)
+    texts[first] = labels
     with layer.events.blocker_all():
-        layer.data = data
-        layer.features = pd.DataFrame({"label": pd.Series(labels, dtype=str)})
+        layer.data = centres
+        layer.features = pd.DataFrame({"label": pd.Series(texts, dtype=str)})
+        if len(centres):
+            layer.size = side
+            layer.face_color = PLATE["color"]
+        # the text's point is its plate's first square: move the text back to where the name goes
+        layer.text.translation = -np.r_[0.0, PLATE["row"], PLATE["side"] / 2 - PLATE["pad"]] / zoom
     layer.text.refresh(layer.features)
     layer.refresh()
+
+
+def plate_squares(data: np.ndarray, chars, zoom: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """The squares of the plates under names at `data` (frame, row, col each: the points they name) of
+    `chars` characters each, at `zoom` (screen px per data px): their centres (N, 3), the index of each
+    plate's first square, and their side (data px)."""
+    side, step = PLATE["side"], PLATE["step"]
+    width = np.asarray(chars, float) * PLATE["char"] + 2 * PLATE["pad"]
+    n = np.maximum(np.ceil((width - side) / step).astype(int) + 1, 1)
+    which = np.repeat(np.arange(len(n)), n)
+    k = np.arange(len(which)) - np.repeat(np.cumsum(n) - n, n)  # the square's place in its plate
+    out = data[which] + np.asarray(_TEXT["translation"], float)
+    out[:, 1] += PLATE["row"] / zoom
+    out[:, 2] += (side / 2 - PLATE["pad"] + k * step) / zoom
+    return out.reshape(-1, 3), np.cumsum(n) - n, side / zoom
 
 
 def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
@@ -387,8 +406,12 @@ def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
     state.labels_changed.connect(on(lambda v: refresh_names(v, state)))
     state.tracks_changed.connect(on(lambda v, frames, payload=None: refresh_tracks(v, state, payload, later=later)))
     layers_of(viewer)["proposals"].events.data.connect(texts)
+    if "labels" in layers_of(viewer):
+        layers_of(viewer)["labels"].events.visible.connect(texts)
     _view(viewer).events.zoom.connect(texts)
-    viewer.dims.events.current_step.connect(texts)
+    # on a new frame at once, not at the next turn: the draw that shows the frame then shows its names
+    # (deferred, a move drew the canvas twice)
+    viewer.dims.events.current_step.connect(lambda *_: update_text(ref()) if ref() is not None else None)
 
 
 # -- views -------------------------------------------------------------------------------------

@@ -16,7 +16,35 @@ from hairlab.config import DetectConfig
 from hairlab.detect import background_plate, dye_labels
 from hairlab.video import VideoReader
 
-__all__ = ["VideoArray", "StripeLabels", "Mosaic", "mosaic_levels", "full_resolution"]
+__all__ = ["VideoArray", "StripeLabels", "Mosaic", "mosaic_levels", "full_resolution", "outline_codes"]
+
+
+def outline_codes(codes: np.ndarray, thickness: int) -> np.ndarray:
+    """The borders of the regions of a code image, `thickness` px thick inside each region.
+
+    The same outlines napari's ``Labels.contour`` draws, made once per cached tile instead of
+    on every slice of the view (at 1920x1080 that was a fifth of a time-slider move).
+
+    Parameters
+    ----------
+    codes : (H, W) uint8 array
+        Region codes, 0 the background.
+    thickness : int
+        Border thickness in pixels (at least 1).
+
+    Returns
+    -------
+    (H, W) uint8 array
+        `codes` where another code is within `thickness` px (4-connected), else 0.
+    """
+    if not codes.size:
+        return codes.copy()
+    cross = cv2.getStructuringElement(cv2.MORPH_CROSS, (3, 3))
+    # as napari: a pixel is a border if a higher code touches it or a lower one is within `thickness`
+    # (4-connected); at the image's edge OpenCV pads with the extreme value, so the edge is no border
+    hi = cv2.dilate(codes, cross)
+    lo = cv2.erode(codes, cross, iterations=max(int(thickness), 1))
+    return np.where(hi != lo, codes, 0).astype(codes.dtype, copy=False)
 
 
 class _LRU(OrderedDict):
@@ -168,11 +196,15 @@ class Mosaic:
         Value between the cameras.
     cache : int
         Downsampled camera frames kept.
+    outline : int
+        For region codes: show only the regions' borders, this many pixels of this level
+        thick (:func:`outline_codes`); 0 shows the regions filled.
     """
 
     def __init__(self, sources, offsets, shape, *, factor: int = 1, fill: int = 0, cache: int = 64,
-                 preview: bool = False):
+                 preview: bool = False, outline: int = 0):
         self.sources, self.factor, self.fill, self.preview = list(sources), int(factor), fill, preview
+        self.outline = int(outline)
         self.offsets = np.asarray(offsets, int) // self.factor
         first = self.sources[0]
         self.dtype = first.dtype
@@ -200,11 +232,11 @@ class Mosaic:
 
     def _scaled(self, img: np.ndarray) -> np.ndarray:
         f = self.factor
-        if f == 1:
-            return img
         if img.ndim == 3:  # a picture: average, as a screen would show it
-            return cv2.resize(img, (-(-img.shape[1] // f), -(-img.shape[0] // f)), interpolation=cv2.INTER_AREA)
-        return np.ascontiguousarray(img[::f, ::f])  # region codes: no averaging of codes
+            return img if f == 1 else cv2.resize(img, (-(-img.shape[1] // f), -(-img.shape[0] // f)),
+                                                 interpolation=cv2.INTER_AREA)
+        codes = np.ascontiguousarray(img[::f, ::f]) if f > 1 else img  # region codes: no averaging of codes
+        return outline_codes(codes, self.outline) if self.outline else codes
 
     def compose(self, frame: int, rows: slice = slice(None), cols: slice = slice(None)) -> np.ndarray:
         """The mosaic of `frame` in the box `rows` x `cols` (step 1)."""
@@ -268,17 +300,19 @@ class _Crop:
         raise TypeError("a lazily composed mosaic has no whole-array form; index it by frame")
 
 
-def mosaic_levels(sources, offsets, shape, *, fill: int = 0, smallest: int = 2048) -> list[Mosaic]:
-    """A multiscale pyramid of :class:`Mosaic` levels (factors 1, 2, 4, ...) down to `smallest` px wide.
+def mosaic_levels(sources, offsets, shape, *, fill: int = 0, smallest: int = 2048, outline: int = 0) -> list[Mosaic]:
+    """A multiscale pyramid of :class:`Mosaic` levels (factors 1, 2, 4, ...) down to `smallest` px wide
+    (`outline`: see :class:`Mosaic`).
 
     napari crops a multiscale layer to the view (so only the cameras on screen are
     decoded) but makes the layer's thumbnail from the whole smallest level: that one is a
     preview, which shows the frames already decoded and decodes none.
     """
-    levels = [Mosaic(sources, offsets, shape, fill=fill)]
+    levels = [Mosaic(sources, offsets, shape, fill=fill, outline=outline)]
     while levels[-1].shape[2] > smallest and levels[-1].factor < 8:
-        levels.append(Mosaic(sources, offsets, shape, factor=levels[-1].factor * 2, fill=fill))
-    levels.append(Mosaic(sources, offsets, shape, factor=levels[-1].factor * 2, fill=fill, preview=True))
+        levels.append(Mosaic(sources, offsets, shape, factor=levels[-1].factor * 2, fill=fill, outline=outline))
+    levels.append(Mosaic(sources, offsets, shape, factor=levels[-1].factor * 2, fill=fill, preview=True,
+                         outline=outline))
     return levels
 
 

@@ -43,8 +43,9 @@ from .convert import (
 )
 
 #: Labels colours of the dye codes 1, 2, 3
-#: the detected stripes are outlined (``contour``) in pale tints of their dyes: a fill in the dye itself
-#: vanished on the stripe it covers, an outline in a tint shows on it and still says which dye was found
+#: the detected stripes are outlined (STRIPE_CONTOUR px, made with each cached tile) in pale tints of their
+#: dyes: a fill in the dye itself vanished on the stripe it covers, an outline in a tint shows on it and still
+#: says which dye was found
 LABEL_COLORS = {0: (0, 0, 0, 0), 1: (1.0, 0.72, 0.72, 1.0), 2: (0.72, 1.0, 0.72, 1.0), 3: (0.72, 0.84, 1.0, 1.0),
                 None: (0, 0, 0, 0)}
 STRIPE_CONTOUR = 2
@@ -168,7 +169,7 @@ def read_session(path):
         stripes.append(StripeLabels(videos[cam], background=s.path(bg) if bg else None, options=cfg.detect,
                                     color_model=models.get(cam)))
     image = mosaic_levels([videos[c] for c in cfg.cameras], layout.offsets, layout.shape, fill=GAP_GREY)
-    regions = mosaic_levels(stripes, layout.offsets, layout.shape)
+    regions = mosaic_levels(stripes, layout.offsets, layout.shape, outline=STRIPE_CONTOUR)
     layers = [(image, {"name": "cameras", "rgb": True, "multiscale": True, "contrast_limits": (0, 255),
                        "metadata": meta(s.root, "video", layout)}, "image"),
               (regions, {"name": "stripes", "multiscale": True, "opacity": 0.9, "colormap": LABEL_COLORS,

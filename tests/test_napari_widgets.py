@@ -218,6 +218,10 @@ def test_a_reopen_after_a_crash_shows_the_retracked_state(make_napari_viewer, tr
     again = st2.tracks.set_index(["camera", "frame", "strand", "stripe"]).sort_index()
     pd.testing.assert_frame_equal(again[["x", "y", "status"]], shown[["x", "y", "status"]])
     pts = layers_of(viewer2)["points"]
+    viewer2.dims.set_current_step(0, 5)
+    # the layer holds the shown frame's points only (a long take's would not fit), all of them
+    assert set(np.rint(pts.data[:, 0])) == {5.0}
+    assert len(pts.data) == (again.xs(5, level="frame").x.notna()).sum()
     i = find_point(pts, 5, "cam2", r.strand, int(r.stripe))
     assert pts.features.status.iloc[i] == "corrected"  # the screen shows the user's edit at once
 

@@ -27,7 +27,8 @@ from ._reader import (
 from .convert import LOW_CONFIDENCE, Layout, labels_to_points, thin_labels, tracks_to_points, tracks_to_tracks_layer
 
 __all__ = ["layers_of", "layout_of", "camera_at", "world_point", "refresh_names", "refresh_tracks",
-           "find_point", "follow_state", "ensure_marks", "tracks_payload", "update_text", "show_selection",
+           "find_point", "follow_state", "show_frame_points", "ensure_marks", "tracks_payload", "update_text",
+           "show_selection",
            "show_proposals", "zoom_to_camera",
            "zoom_to_grid", "to_screen", "UI"]
 
@@ -127,11 +128,55 @@ def refresh_names(viewer, state) -> None:
 
 def tracks_payload(tracks, layout: Layout, points, stripe_colors) -> dict:
     """What the ``points`` and ``tracks`` layers need to show `tracks`: pure conversions, so a worker
-    thread can make them and the UI thread only hands them over."""
+    thread can make them and the UI thread only hands them over. The points are in frame order."""
     data, feats = tracks_to_points(tracks, layout)
+    order = np.argsort(data[:, 0], kind="stable")
+    data, feats = data[order], feats.iloc[order].reset_index(drop=True)
     tdata, tfeats = tracks_to_tracks_layer(tracks, layout, points)
     return {"points": (data, feats, points_kwargs(feats, stripe_colors)),
             "tracks": (tdata, tfeats, tracks_kwargs(tfeats, stripe_colors)["features"])}
+
+
+def _rows(kw: dict, a: int, b: int) -> dict:
+    """Points `a`:`b` of a points layer's keyword arguments (features, colours, symbols)."""
+    out = {"features": kw["features"].iloc[a:b].reset_index(drop=True)}
+    out.update({k: kw[k][a:b] for k in ("face_color", "border_color", "symbol") if k in kw})
+    return out
+
+
+def show_frame_points(viewer) -> None:
+    """The ``points`` layer shows the tracked points of the current frame.
+
+    With the dock, the layer holds one frame's points, not the take's: a retrack or a
+    move updates a few hundred points whatever the length of the take (a whole take's
+    points made each edit stall the viewer, and napari cannot hold a long take's).
+    """
+    whole, layer = ui(viewer).get("points_whole"), layers_of(viewer).get("points")
+    if whole is None or layer is None:
+        return
+    data, kw, frames = whole
+    f = int(viewer.dims.current_step[0]) if viewer.dims.ndim else 0
+    a, b = np.searchsorted(frames, [f, f + 1])
+    _set_points(layer, data[a:b], _rows(kw, a, b))
+
+
+def _take_points(viewer, state, points) -> None:
+    """Keep the take's tracked points (`points`: from :func:`tracks_payload`) and show the current frame's."""
+    data, feats, kw = points
+    by = ui(viewer).get("color_by", "dye")
+    if by != "dye" and len(feats):  # the payload (made in a worker) is coloured by dye
+        kw = points_kwargs(feats, state.colors, color_by=by)
+    ui(viewer)["points_whole"] = (data, kw, np.rint(data[:, 0]).astype(int))
+    have = layers_of(viewer)
+    if "points" in have:
+        show_frame_points(viewer)
+        return
+    if "names" in have:  # the tracked points show the names from now on
+        have["names"].visible = False
+    f = int(viewer.dims.current_step[0]) if viewer.dims.ndim else 0
+    a, b = np.searchsorted(ui(viewer)["points_whole"][2], [f, f + 1])
+    _add(viewer, data[a:b], points_layer(state.root, layout_of(viewer), feats.iloc[:0], state.colors)
+         | _rows(kw, a, b), "points")
 
 
 def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda fn: fn()) -> None:
@@ -144,16 +189,7 @@ def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda f
         return
     lay, have = layout_of(viewer), layers_of(viewer)
     payload = payload or tracks_payload(state.tracks, lay, state.points, state.colors)
-    data, feats, kw = payload["points"]
-    by = ui(viewer).get("color_by", "dye")
-    if by != "dye" and len(feats):  # the payload (made in a worker) is coloured by dye
-        kw = points_kwargs(feats, state.colors, color_by=by)
-    if "points" in have:
-        _set_points(have["points"], data, kw)
-    else:
-        if "names" in have:  # the tracked points show the names from now on
-            have["names"].visible = False
-        _add(viewer, data, points_layer(state.root, lay, feats, state.colors) | kw, "points")
+    _take_points(viewer, state, payload["points"])
     tdata, tfeats, tkw = payload["tracks"]
     if not len(tdata):
         return
@@ -195,13 +231,11 @@ def set_color_by(viewer, state, by: str) -> None:
         raise ValueError(f"by: expected one of {', '.join(COLOR_BY)}, got {by!r}")
     ui(viewer)["color_by"] = by
     have = layers_of(viewer)
-    p = have.get("points")
-    if p is not None and len(p.data) and state is not None:
-        kw = points_kwargs(p.features, state.colors, color_by=by)
-        with p.events.blocker_all():
-            p.face_color = kw["face_color"]
-            p.border_color = kw["border_color"]
-        p.refresh()
+    whole = ui(viewer).get("points_whole")
+    if whole is not None and state is not None and len(whole[0]):
+        data, kw, frames = whole
+        ui(viewer)["points_whole"] = (data, points_kwargs(kw["features"], state.colors, color_by=by), frames)
+        show_frame_points(viewer)
     t = have.get("tracks")
     if t is not None and len(t.data) and state is not None:
         _color_tracks(t, state.colors, by)
@@ -403,6 +437,9 @@ def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
 
     ensure_marks(viewer)
     ui(viewer)["redraw_texts"] = texts
+    if state.tracks is not None:  # from now on the points layer holds the current frame's points
+        _take_points(viewer, state, tracks_payload(state.tracks, layout_of(viewer), state.points,
+                                                   state.colors)["points"])
     state.labels_changed.connect(on(lambda v: refresh_names(v, state)))
     state.tracks_changed.connect(on(lambda v, frames, payload=None: refresh_tracks(v, state, payload, later=later)))
     layers_of(viewer)["proposals"].events.data.connect(texts)
@@ -411,7 +448,8 @@ def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
     _view(viewer).events.zoom.connect(texts)
     # on a new frame at once, not at the next turn: the draw that shows the frame then shows its names
     # (deferred, a move drew the canvas twice)
-    viewer.dims.events.current_step.connect(lambda *_: update_text(ref()) if ref() is not None else None)
+    viewer.dims.events.current_step.connect(lambda *_: (show_frame_points(ref()), update_text(ref()))
+                                            if ref() is not None else None)
 
 
 # -- views -------------------------------------------------------------------------------------

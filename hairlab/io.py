@@ -18,7 +18,11 @@ import pandas as pd
 from .errors import HairlabError
 
 __all__ = ["atomic_path", "remove_stale_temporaries", "write_parquet", "write_csv", "write_text", "read_parquet",
-           "read_csv", "ParquetAppender"]
+           "read_csv", "ParquetAppender", "BLOCK_FRAMES", "frame_blocks", "read_frames", "frame_span"]
+
+#: frames a blocked stage holds at a time (review, export): its inputs are read, and its outputs
+#: written, this many frames at a time, so its memory does not grow with the length of the take
+BLOCK_FRAMES = 600
 
 #: rows converted to Arrow at a time when a table is written (the copy a write makes is this big, not the table)
 ROW_GROUP = 1 << 17
@@ -192,4 +196,66 @@ def read_csv(path: str | os.PathLike, columns: list[str] | tuple[str, ...] = ())
     missing = [c for c in columns if c not in df.columns]
     if missing:
         raise HairlabError(path, f"missing column(s) {', '.join(missing)}; expected {','.join(columns)}")
+    return df
+
+
+def frame_blocks(start: int, stop: int, block_frames: int = BLOCK_FRAMES):
+    """Yield ``(a, b)``: the frames [start, stop) in consecutive half-open blocks of `block_frames`."""
+    if block_frames < 1:
+        raise ValueError(f"block_frames: expected >= 1, got {block_frames}")
+    for a in range(int(start), int(stop), int(block_frames)):
+        yield a, min(a + int(block_frames), int(stop))
+
+
+def frame_span(path: str | os.PathLike) -> tuple[int, int]:
+    """``(first, last + 1)`` of a table's ``frame`` column, from the Parquet footer's statistics
+    (nothing else is read); ``(0, 0)`` for an empty table."""
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if not path.is_file():
+        raise HairlabError(path, "file not found (run the stage that writes it first)")
+    try:
+        meta = pq.ParquetFile(path).metadata
+        col = meta.schema.to_arrow_schema().get_field_index("frame")
+    except Exception as exc:
+        raise HairlabError(path, f"not a readable Parquet file ({type(exc).__name__}: {exc})") from None
+    if col < 0:
+        raise HairlabError(path, "missing column(s) frame")
+    lo = hi = None
+    for i in range(meta.num_row_groups):
+        rg = meta.row_group(i)
+        if not rg.num_rows:
+            continue
+        st = rg.column(col).statistics
+        if st is None or not st.has_min_max:  # no statistics: read the column
+            f = pq.read_table(path, columns=["frame"]).column("frame").to_numpy()
+            return (int(f.min()), int(f.max()) + 1) if len(f) else (0, 0)
+        lo = st.min if lo is None else min(lo, st.min)
+        hi = st.max if hi is None else max(hi, st.max)
+    return (0, 0) if lo is None else (int(lo), int(hi) + 1)
+
+
+def read_frames(path: str | os.PathLike, start: int, stop: int,
+                columns: list[str] | tuple[str, ...] = ()) -> pd.DataFrame:
+    """The rows of a Parquet table with ``start <= frame < stop``, the row order kept.
+
+    Only the row groups whose frame statistics overlap the range are read, so reading a
+    take block by block costs one pass over the file when its row groups hold neighbouring
+    frames (every table hairlab writes in blocks or sorted by frame). `columns` must be
+    present (:func:`read_parquet`'s check).
+    """
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if not path.is_file():
+        raise HairlabError(path, "file not found (run the stage that writes it first)")
+    try:
+        table = pq.read_table(path, filters=[("frame", ">=", int(start)), ("frame", "<", int(stop))])
+        df = table.to_pandas()
+    except Exception as exc:
+        raise HairlabError(path, f"not a readable Parquet file ({type(exc).__name__}: {exc})") from None
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise HairlabError(path, f"missing column(s) {', '.join(missing)}")
     return df

@@ -23,7 +23,16 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .geometry import pixel_size
-from .io import ParquetAppender, read_parquet, write_parquet, write_text
+from .io import (
+    BLOCK_FRAMES,
+    ParquetAppender,
+    frame_blocks,
+    frame_span,
+    read_frames,
+    read_parquet,
+    write_parquet,
+    write_text,
+)
 from .lock import session_lock
 from .session import Session
 from .tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
@@ -414,25 +423,53 @@ def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
         }
 
 
-def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Path]:
+def run_export(session, formats=None, *, progress: bool = False, block_frames: int = BLOCK_FRAMES) -> dict[str, Path]:
     """Export the strands and cards with every ``[export] formats`` exporter (or `formats`), one file each:
     ``usd`` -> ``output/hair.usda`` (or ``.usdc``), ``gltf`` -> ``output/hair.glb``, ``abc`` -> ``output/hair.abc``,
-    ``csv`` -> ``output/strands.csv`` (the exporters of :mod:`hairlab.registry`, kind ``"exporter"``)."""
+    ``csv`` -> ``output/strands.csv`` (the exporters of :mod:`hairlab.registry`, kind ``"exporter"``).
+
+    The exporters that stream (registry flag ``streams``: ``usd`` as ``.usda``, ``csv``) read the
+    strands and cards `block_frames` frames at a time (:class:`hairlab.export._common.Take`); the
+    others are given the whole tables.
+    """
     from . import registry
+    from .export._common import Take
 
     with _stage(session, labels=None) as s:
         cfg = s.config
         formats = list(formats or cfg.export.formats)
         exporters = [registry.method("exporter", f) for f in formats]  # ValueError naming the known ones
-        strands = read_parquet(s.output("strands"), list(STRANDS))
+        whole = [m for m in exporters if not m.flag("streams")]
+        strands = read_parquet(s.output("strands"), list(STRANDS)) if whole else None
         roots = read_parquet(s.output("roots"), list(ROOTS)) if any(m.flag("needs_roots") for m in exporters) else None
-        cards = read_parquet(s.output("cards"), list(CARDS)) if any(m.flag("needs_cards") for m in exporters) else None
+        cards = read_parquet(s.output("cards"), list(CARDS)) if any(m.flag("needs_cards") for m in whole) else None
+        take = None
+        if len(whole) < len(exporters):
+            take = Take(_table_blocks(s.output("strands"), list(STRANDS), block_frames),
+                        _table_blocks(s.output("cards"), list(CARDS), block_frames)
+                        if any(m.flag("needs_cards") for m in exporters) else None)
         out = {}
         for m in tqdm(exporters, desc="export", unit="file", disable=not progress):
-            out[m.name] = m.load()(s.output(m.name), strands, roots=roots, cards=cards, fps=cfg.capture.fps,
+            out[m.name] = m.load()(s.output(m.name), take if m.flag("streams") else strands, roots=roots,
+                                   cards=None if m.flag("streams") else cards, fps=cfg.capture.fps,
                                    card_width=cfg.strands.card_width, card_taper=cfg.strands.card_taper,
                                    options=cfg.export)
         return out
+
+
+def _table_blocks(path: Path, columns: list[str], block_frames: int):
+    """A callable giving a table's blocks of `block_frames` frames, in frame order (one pass per call)."""
+    read_parquet_columns = columns
+
+    def blocks():
+        start, stop = frame_span(path)
+        if start == stop:  # an empty table: one empty block, its columns checked
+            yield read_parquet(path, read_parquet_columns)
+            return
+        for a, b in frame_blocks(start, stop, block_frames):
+            yield read_frames(path, a, b, read_parquet_columns)
+
+    return blocks
 
 
 @dataclass

@@ -74,7 +74,9 @@ class Method:
         the calibration), ``incremental`` (a tracker whose corrections rerun only what they
         change, :func:`hairlab.track.make_tracker`), ``follow_head`` (a strand cleanup whose
         roots follow the head), ``pair`` (a triangulator of two cameras), ``needs_roots``,
-        ``needs_cards`` (an exporter given the ROOTS or CARDS table; else None), ``file`` (an
+        ``needs_cards`` (an exporter given the ROOTS or CARDS table; else None), ``streams`` (an
+        exporter that takes the strands as a :class:`hairlab.export._common.Take`, a block of
+        frames at a time, instead of whole tables), ``file`` (an
         exporter's file in ``output/``, for a name not in :data:`OUTPUTS`).
     """
 
@@ -205,12 +207,14 @@ for _kind, _name, _target, _summary, _flags in (
     ("strand_cleanup", "paper", "hairlab.strands:reject_paper",
      "rejected points take the previous frame, the root stays still (§5.1)", {}),
     ("exporter", "usd", "hairlab.export.usd:_usd_exporter",
-     "USD (hair.usda or .usdc): pinned curves and the card mesh, for Maya, Blender, Houdini", {"needs_cards": True}),
+     "USD (hair.usda or .usdc): pinned curves and the card mesh, for Maya, Blender, Houdini",
+     {"needs_cards": True, "streams": True}),
     ("exporter", "gltf", "hairlab.export.gltf:_gltf_exporter",
      "glTF 2.0 (hair.glb): skinned, textured cards for game engines", {"needs_roots": True}),
     ("exporter", "abc", "hairlab.export.alembic:_alembic_exporter",
      "Alembic groom (hair.abc) for Unreal's groom importer", {"needs_roots": True}),
-    ("exporter", "csv", "hairlab.export.table:_csv_exporter", "the strands table as CSV (strands.csv)", {}),
+    ("exporter", "csv", "hairlab.export.table:_csv_exporter", "the strands table as CSV (strands.csv)",
+     {"streams": True}),
 ):
     register(_kind, _name, _target, summary=_summary, **_flags)
 

@@ -372,17 +372,27 @@ def run_agreement(session, *, progress: bool = False) -> Path:
         return write_csv(table, s.output("agreement"))
 
 
-def run_review(session, *, progress: bool = False) -> Path:
+def run_review(session, *, progress: bool = False, block_frames: int = BLOCK_FRAMES) -> Path:
     """Rank the 2D points most likely wrong and the camera-frames where the agreement drops; writes
-    ``output/review.csv`` (:func:`hairlab.review.review_list`)."""
+    ``output/review.csv`` (:func:`hairlab.review.review_blocks`: the tables are read `block_frames`
+    frames at a time, the list equal to :func:`hairlab.review.review_list` of the whole tables)."""
     from .agreement import AGREEMENT
     from .io import write_csv
-    from .review import review_list
+    from .review import HALO, review_blocks
 
     with _stage(session, labels=False) as s:
-        tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
-        pts = read_parquet(s.output("points3d"), list(POINTS3D))
-        det = read_parquet(s.output("detections"), list(DETECTIONS))
+        paths = {n: s.output(n) for n in ("tracks2d", "points3d", "detections")}
+        columns = {"tracks2d": list(TRACKS2D), "points3d": list(POINTS3D), "detections": list(DETECTIONS)}
+        for n, p in paths.items():  # each missing input named before any work
+            read_frames(p, 0, 0, columns[n])
+        start, stop = frame_span(paths["tracks2d"])
+
+        def blocks():
+            for a, b in frame_blocks(start, stop, block_frames):
+                yield (a, b, read_frames(paths["tracks2d"], a - HALO, b, columns["tracks2d"]),
+                       read_frames(paths["points3d"], a - HALO, b, columns["points3d"]),
+                       read_frames(paths["detections"], a, b, columns["detections"]))
+
         agree = None
         path = s.output("agreement")
         # an agreement older than points3d judged another result (the review ran alone after a retrack)
@@ -391,9 +401,9 @@ def run_review(session, *, progress: bool = False) -> Path:
             table = pd.read_csv(path, dtype={"camera": str, "strand": str})
             if set(AGREEMENT) <= set(table.columns):  # an older file lacks where to look: run agreement again
                 agree = conform(table.assign(strand=table.strand.fillna("")), AGREEMENT)
-        rev = review_list(tracks, pts, s.calibration, hair=s.config.hair, detections=det,
-                          reprojection_px=s.config.triangulate.outlier_threshold, agreement=agree,
-                          options=s.config.agreement)
+        rev = review_blocks(blocks, s.calibration, hair=s.config.hair,
+                            reprojection_px=s.config.triangulate.outlier_threshold, agreement=agree,
+                            options=s.config.agreement)
         return write_csv(rev, s.output("review"))
 
 

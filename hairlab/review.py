@@ -37,7 +37,7 @@ from .camera import CameraGroup
 from .config import AgreementConfig, HairConfig, TriangulateConfig
 from .tables import REVIEW, conform, empty
 
-__all__ = ["review_list"]
+__all__ = ["review_list", "review_blocks", "jump_medians", "HALO"]
 
 
 def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfig,
@@ -72,15 +72,130 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
     Returns
     -------
     pandas.DataFrame
-        :data:`~hairlab.tables.REVIEW`, worst first: camera, frame, strand, stripe, x, y,
-        score, reason, reprojection_error (px), jump (px), spacing_error (fraction).
+        :data:`~hairlab.tables.REVIEW`, worst first (equal scores in camera, frame, strand,
+        stripe order): camera, frame, strand, stripe, x, y, score, reason,
+        reprojection_error (px), jump (px), spacing_error (fraction).
+
+    :func:`review_blocks` gives the same list reading a long take a block of frames at a time.
     """
     if not len(tracks2d):
         return empty(REVIEW)
     options = options if options is not None else AgreementConfig()
-    spacing, stripe_colors = hair.stripe_spacing, hair.stripe_colors
+    medians = jump_medians([(None, tracks2d)], cameras)
+    bad = _agreement_bad(agreement, options)
+    out = _review_rows(tracks2d, points3d, cameras, hair=hair, detections=detections, start=None,
+                       reprojection_px=reprojection_px, jump_factor=jump_factor, min_jump_px=min_jump_px,
+                       spacing_tolerance=spacing_tolerance, min_score=min_score, bad=bad, medians=medians,
+                       drop=options.drop)
+    return _ranked([out])
+
+
+#: frames before a block that its jumps need (``x_t - 2 x_(t-1) + x_(t-2)``)
+HALO = 2
+
+
+def review_blocks(blocks, cameras: CameraGroup, *, hair: HairConfig,
+                  reprojection_px: float = TriangulateConfig.outlier_threshold, jump_factor: float = 4.0,
+                  min_jump_px: float = 12.0, spacing_tolerance: float = 0.25, min_score: float = 1.0,
+                  agreement: pd.DataFrame | None = None, options: AgreementConfig | None = None) -> pd.DataFrame:
+    """:func:`review_list` over a take a block of frames at a time (the ``review`` stage of a long take).
+
+    Parameters
+    ----------
+    blocks : callable
+        ``blocks()`` returns an iterator of ``(start, stop, tracks2d, points3d, detections)``:
+        the rows of frames ``[start - HALO, stop)`` of each table (:data:`HALO` frames before the
+        block, for the jumps), consecutive blocks in frame order; `detections` may be None. It is
+        called twice: once for each camera's median jump, once for the rows.
+    cameras, hair, reprojection_px, jump_factor, min_jump_px, spacing_tolerance, min_score, agreement, options
+        As :func:`review_list`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        The rows :func:`review_list` gives for the whole take (equal to them). Held: one block's
+        tables, each camera's jumps (a float per tracked point, for its exact median) and the list.
+    """
+    options = options if options is not None else AgreementConfig()
+    medians = jump_medians(((a, t) for a, _, t, _, _ in blocks()), cameras)
+    bad = _agreement_bad(agreement, options)
+    parts = [_review_rows(t, p, cameras, hair=hair, detections=d, start=a, reprojection_px=reprojection_px,
+                          jump_factor=jump_factor, min_jump_px=min_jump_px, spacing_tolerance=spacing_tolerance,
+                          min_score=min_score, bad=bad if bad is None else bad[(bad.frame >= a) & (bad.frame < b)],
+                          medians=medians, drop=options.drop)
+             for a, b, t, p, d in blocks() if len(t)]
+    return _ranked(parts)
+
+
+def _track_order(tracks2d: pd.DataFrame, cameras: CameraGroup) -> pd.DataFrame:
     t = tracks2d[tracks2d.camera.isin(cameras.names)].sort_values(["camera", "strand", "stripe", "frame"])
-    t = t.reset_index(drop=True)
+    return t.reset_index(drop=True)
+
+
+def _jumps(t: pd.DataFrame) -> np.ndarray:
+    """Per row of `t` (sorted by track, then frame): how far it lands from where its own motion would have
+    taken it (``|x_t - 2 x_(t-1) + x_(t-2)|``, px; NaN without two frames before it)."""
+    xy = t[["x", "y"]].to_numpy(dtype=np.float64)
+    same = ((t.camera.to_numpy()[1:] == t.camera.to_numpy()[:-1])
+            & (t.strand.to_numpy()[1:] == t.strand.to_numpy()[:-1])
+            & (t.stripe.to_numpy()[1:] == t.stripe.to_numpy()[:-1])
+            & (t.frame.to_numpy()[1:] == t.frame.to_numpy()[:-1] + 1))
+    # fast hair tips move far but smoothly, a swap does not
+    vel = np.full((len(t), 2), np.nan)
+    vel[1:] = np.where(same[:, None], xy[1:] - xy[:-1], np.nan)
+    jump = np.full(len(t), np.nan)
+    jump[1:] = np.where(same, np.linalg.norm(vel[1:] - vel[:-1], axis=1), np.nan)
+    return jump
+
+
+def jump_medians(tracks, cameras: CameraGroup) -> dict:
+    """Each camera's median jump (:func:`_jumps`, px) over a take; NaN for a camera without one.
+
+    `tracks` gives ``(start, tracks2d)`` pairs: the take whole (start None), or in blocks, each
+    table holding :data:`HALO` frames before its `start` (its jumps are counted from `start` on).
+    """
+    vals: dict[str, list] = {}
+    for start, wide in tracks:
+        if not len(wide):
+            continue
+        t = _track_order(wide, cameras)
+        jump = _jumps(t)
+        keep = np.ones(len(t), bool) if start is None else t.frame.to_numpy() >= start
+        for cam, j in pd.Series(jump[keep]).groupby(t.camera.to_numpy()[keep]):
+            j = j.to_numpy()
+            vals.setdefault(cam, []).append(j[np.isfinite(j)])
+    return {c: float(np.median(np.concatenate(v))) if sum(map(len, v)) else np.nan for c, v in vals.items()}
+
+
+def _agreement_bad(agreement, options):
+    if agreement is None or not len(agreement):
+        return None
+    from .agreement import agreement_problems
+
+    bad = agreement_problems(agreement, column=options.column, drop=options.drop, floor=options.floor)
+    return bad[bad.stripe >= 0]
+
+
+def _ranked(parts) -> pd.DataFrame:
+    """The review rows of every block, worst first (ties in camera, frame, strand, stripe order)."""
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        return empty(REVIEW)
+    out = pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0]
+    out = out.sort_values(["score", "camera", "frame", "strand", "stripe"],
+                          ascending=[False, True, True, True, True], kind="stable")
+    return conform(out, REVIEW)
+
+
+def _review_rows(tracks2d, points3d, cameras, *, hair, detections, start, reprojection_px, jump_factor,
+                 min_jump_px, spacing_tolerance, min_score, bad, medians, drop) -> pd.DataFrame:
+    """The review rows of the tracked points of frames >= `start` (None: all) of the tables given."""
+    spacing, stripe_colors = hair.stripe_spacing, hair.stripe_colors
+    t = _track_order(tracks2d, cameras)
+    jump = _jumps(t)
+    if start is not None:
+        keep = (t.frame >= start).to_numpy()
+        t, jump = t[keep].reset_index(drop=True), jump[keep]
     key = ["frame", "strand", "stripe"]
     p = points3d.set_index(key)
     m = t.join(p[["x", "y", "z", "status"]].rename(columns={"x": "X", "y": "Y", "z": "Z", "status": "status3d"}),
@@ -94,18 +209,7 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
         if sel.any():
             proj[sel] = cam.project(XYZ[sel])
     reproj = np.linalg.norm(proj - xy, axis=1)
-    # frame-to-frame jumps per camera track (rows are sorted by track, then frame)
-    same = ((m.camera.to_numpy()[1:] == m.camera.to_numpy()[:-1])
-            & (m.strand.to_numpy()[1:] == m.strand.to_numpy()[:-1])
-            & (m.stripe.to_numpy()[1:] == m.stripe.to_numpy()[:-1])
-            & (m.frame.to_numpy()[1:] == m.frame.to_numpy()[:-1] + 1))
-    # the jump: how far the point lands from where its own motion would have taken it
-    # (x_t - 2 x_{t-1} + x_{t-2}); fast hair tips move far but smoothly, a swap does not
-    vel = np.full((len(m), 2), np.nan)
-    vel[1:] = np.where(same[:, None], xy[1:] - xy[:-1], np.nan)
-    jump = np.full(len(m), np.nan)
-    jump[1:] = np.where(same, np.linalg.norm(vel[1:] - vel[:-1], axis=1), np.nan)
-    med = pd.Series(jump).groupby(m.camera.to_numpy()).transform("median").to_numpy()
+    med = np.array([medians.get(c, np.nan) for c in m.camera.to_numpy()], dtype=np.float64)
     jump_scale = np.maximum(jump_factor * np.nan_to_num(med, nan=min_jump_px), min_jump_px)
     # spacing along the chain, in 3D
     pts = points3d.sort_values(["frame", "strand", "stripe"])
@@ -140,21 +244,17 @@ def review_list(tracks2d: pd.DataFrame, points3d: pd.DataFrame, cameras: CameraG
         "reprojection_error": reproj, "jump": jump, "spacing_error": spacing_err,
     })
     out = out[out.score >= min_score]
-    if agreement is not None and len(agreement):
-        out = pd.concat([out, _agreement_rows(agreement, out, m, reproj, jump, spacing_err, options)],
+    if bad is not None and len(bad):
+        out = pd.concat([out, _agreement_rows(bad, out, m, reproj, jump, spacing_err, drop)],
                         ignore_index=True)
         out = out[out.score >= min_score].sort_values("score", ascending=False, kind="stable")
         out = out.drop_duplicates(["camera", "frame", "strand", "stripe"])  # one row per point: its worst
-    out = out.sort_values(["score", "camera", "frame"], ascending=[False, True, True])
-    return conform(out, REVIEW)
+    return out
 
 
-def _agreement_rows(agreement, out, m, reproj, jump, spacing_err, options) -> pd.DataFrame:
-    """One review row per camera-frame where the agreement drops, at its stripe farthest off its dye."""
-    from .agreement import agreement_problems
-
-    bad = agreement_problems(agreement, column=options.column, drop=options.drop, floor=options.floor)
-    bad = bad[bad.stripe >= 0]
+def _agreement_rows(bad, out, m, reproj, jump, spacing_err, drop) -> pd.DataFrame:
+    """One review row per camera-frame where the agreement drops (`bad`, :func:`_agreement_bad`), at its
+    stripe farthest off its dye."""
     if not len(bad):
         return out.iloc[:0]
     key = ["camera", "frame", "strand", "stripe"]
@@ -165,7 +265,7 @@ def _agreement_rows(agreement, out, m, reproj, jump, spacing_err, options) -> pd
     # the tracked point where there is one (N selects it), else where the 3D stripe projects
     rows["x"] = rows.tx.where(rows.tx.notna(), rows.x)
     rows["y"] = rows.ty.where(rows.ty.notna(), rows.y)
-    rows["score"] = np.maximum(rows.shortfall.to_numpy() / max(options.drop, 1e-9), 1.0)
+    rows["score"] = np.maximum(rows.shortfall.to_numpy() / max(drop, 1e-9), 1.0)
     rows["reason"] = "agreement"
     return rows[list(out.columns)]
 

@@ -524,7 +524,7 @@ def densify(strands: pd.DataFrame, roots: pd.DataFrame, *, count: int = StrandsC
     Returns
     -------
     pandas.DataFrame
-        The captured strands followed by the new ones.
+        Frame by frame: the captured strands followed by the new ones.
     """
     if count < 0 or layers < 0:
         raise ValueError(f"count, layers: expected >= 0, got {count}, {layers}")
@@ -564,7 +564,10 @@ def densify(strands: pd.DataFrame, roots: pd.DataFrame, *, count: int = StrandsC
             lay = mean + a * (local - mean) - (1 - a) * layer_depth * grow * outward
             world = np.einsum("fij,fsnj->fsni", R, lay) + t[:, None, None]
             pieces.append(_strands_table(frames, [f"{s}/L{r}" for s in surf_names], world, "interior"))
-    return conform(pd.concat(pieces, ignore_index=True), STRANDS)
+    # frame by frame (each frame's captured strands, then the new ones): a long take's table is read
+    # a block of frames at a time (hairlab.io.read_frames)
+    out = pd.concat(pieces, ignore_index=True).sort_values("frame", kind="stable", ignore_index=True)
+    return conform(out, STRANDS)
 
 
 def _head_motion(roots: pd.DataFrame, frames: np.ndarray):

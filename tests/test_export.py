@@ -160,3 +160,62 @@ def test_gltf_rotation_keys_never_flip_and_the_cards_have_a_material(model, tmp_
     png = cv2.imdecode(np.frombuffer(blob[view.byteOffset:view.byteOffset + view.byteLength], np.uint8),
                        cv2.IMREAD_UNCHANGED)
     assert png.shape[2] == 4 and png[:, png.shape[1] // 2, 3].min() > 200 and png[:, 0, 3].max() < 128
+
+
+def _usd_values(path) -> dict:
+    """Every attribute value of a USD file, its default and each time sample, and the stage's metadata."""
+    from pxr import Usd
+
+    stage = Usd.Stage.Open(str(path))
+    out = {"meta": (stage.GetStartTimeCode(), stage.GetEndTimeCode(), stage.GetTimeCodesPerSecond(),
+                    dict(stage.GetRootLayer().customLayerData), str(stage.GetDefaultPrim().GetPath()))}
+    for prim in stage.Traverse():
+        for a in prim.GetAttributes():
+            out[(str(prim.GetPath()), a.GetName(), "default")] = a.Get()
+            for t in a.GetTimeSamples():
+                out[(str(prim.GetPath()), a.GetName(), t)] = np.asarray(a.Get(t))
+    return out
+
+
+def _blocks(df: pd.DataFrame, size: int):
+    """A table as blocks of `size` frames (a Take's source)."""
+    return lambda: (df[(df.frame >= a) & (df.frame < a + size)] for a in range(0, int(df.frame.max()) + 1, size))
+
+
+@pytest.mark.parametrize("size", [1, 3])
+def test_usda_written_in_blocks_is_the_stage_written_whole(model, tmp_path, size):
+    from hairlab.export._common import Take
+
+    strands, _, cards = model
+    whole = write_usd(tmp_path / "whole.usdc", strands, cards, fps=25)  # usd-core's layer, every sample in memory
+    blocked = write_usd(tmp_path / "blocks.usda", Take(_blocks(strands, size), _blocks(cards, size)), None, fps=25)
+    a, b = _usd_values(whole), _usd_values(blocked)
+    assert set(a) == set(b) and len([k for k in a if k[-1] == 5]) == 8  # 4 prims x (points, extent) at frame 5
+    for k in a:
+        assert (a[k] == b[k]) if k == "meta" or k[-1] == "default" else np.array_equal(a[k], b[k]), k
+    assert not list(tmp_path.glob(".*"))  # the samples' temporary files are gone
+
+
+def test_a_block_boundary_fills_gaps_as_the_whole_take_does():
+    from hairlab.export._common import Take, exportable
+
+    t = pd.DataFrame({"frame": np.repeat(np.arange(6), 3), "strand": np.tile(["a", "b", "c"], 6),
+                      "node": 0, "x": np.arange(18.0), "y": 1.0, "z": 2.0, "kind": "captured"})
+    t.loc[(t.strand == "a") & (t.frame <= 3), "x"] = np.nan  # a: first seen in the second block
+    t.loc[(t.strand == "b") & t.frame.isin([2, 3, 4]), "x"] = np.nan  # b: a gap across the boundary at 3
+    t.loc[t.strand == "c", "x"] = np.nan  # c: never seen
+    want = exportable(t, "node").sort_values(["frame", "strand"]).reset_index(drop=True)
+    got = pd.concat(Take(_blocks(t, 3)).blocks("node")).sort_values(["frame", "strand"]).reset_index(drop=True)
+    pd.testing.assert_frame_equal(got, want)
+    assert set(got.strand) == {"a", "b"}
+    assert (got[got.strand == "a"].x == 12.0).all() or got[got.strand == "a"].x.tolist()[:4] == [12.0] * 4
+    assert got[(got.strand == "b") & got.frame.isin([2, 3, 4])].x.tolist() == [4.0] * 3  # frame 1's, held
+
+
+def test_strands_csv_in_blocks_is_the_table_in_frame_order(model, tmp_path):
+    from hairlab.export._common import Take
+
+    strands = model[0].sort_values("frame", kind="stable")
+    write_strands_csv(tmp_path / "whole.csv", strands)
+    write_strands_csv(tmp_path / "blocks.csv", Take(_blocks(strands, 3)))
+    assert (tmp_path / "whole.csv").read_text() == (tmp_path / "blocks.csv").read_text()

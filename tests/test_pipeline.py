@@ -207,3 +207,37 @@ def test_a_stop_after_one_take_keeps_its_ok_line_and_says_what_finished(ran, tmp
         "hairlab: stopped with 1 of 2 take(s) finished (1 ok, 0 failed); the other 1 did not finish",
         "hairlab: stopped by SIGINT; finished work is kept (run again to resume)"]
     assert (first / "output" / "strands.parquet").exists() and not (second / "output" / "strands.parquet").exists()
+
+
+@pytest.mark.parametrize("block_frames", [1, 4])
+def test_review_and_export_in_blocks_write_what_the_whole_tables_give(ran, tmp_path, block_frames):
+    """The blocked stages (blocks of 1 and 4 of the 10 frames) write the files of the whole tables."""
+    import shutil
+
+    from pxr import Usd
+
+    from hairlab.export import write_usd
+    from hairlab.pipeline import run_export, run_review
+
+    dst = tmp_path / "session"
+    shutil.copytree(ran.root, dst)
+    s = Session(dst)
+    run_review(s, block_frames=block_frames)
+    pd.testing.assert_frame_equal(read_csv(s.output("review")), read_csv(ran.output("review")))
+    run_export(s, ["usd", "csv"], block_frames=block_frames)
+    strands, cards = read_parquet(s.output("strands")), read_parquet(s.output("cards"))
+    whole = write_usd(tmp_path / "whole.usdc", strands, cards, fps=s.config.capture.fps)
+    a, b = Usd.Stage.Open(str(whole)), Usd.Stage.Open(str(s.output("usd")))
+    n = 0
+    for prim in a.Traverse():
+        for attr in prim.GetAttributes():
+            other = b.GetPrimAtPath(prim.GetPath()).GetAttribute(attr.GetName())
+            assert attr.GetTimeSamples() == other.GetTimeSamples(), attr.GetPath()
+            for t in attr.GetTimeSamples():
+                assert np.array_equal(np.asarray(attr.Get(t)), np.asarray(other.Get(t))), (attr.GetPath(), t)
+                n += 1
+    assert n == 10 * 2 * 3  # points and extent of Captured, Densified and Cards in each frame
+    from hairlab.export import write_strands_csv
+
+    want = write_strands_csv(tmp_path / "whole.csv", strands.sort_values("frame", kind="stable"))
+    assert s.output("csv").read_text() == want.read_text()

@@ -57,3 +57,31 @@ def test_empty_tracks_give_a_typed_empty_list():
                       pd.DataFrame(), cap.cameras,
                       hair=HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors))
     assert len(out) == 0 and list(out.columns) == list(REVIEW)
+
+
+def test_the_list_in_blocks_is_the_whole_takes_list():
+    """Blocks of 1 and 3 frames (every boundary inside a track) rank the same rows with the same scores."""
+    from hairlab.review import HALO, review_blocks
+
+    cap = simulate(SynthOptions(frames=12, size=(640, 360), cameras=4, seed=5))
+    tracks = _exact_tracks(cap)
+    rng = np.random.default_rng(0)
+    tracks[["x", "y"]] += rng.normal(0, 0.8, (len(tracks), 2))
+    swap = (tracks.camera == "cam1") & (tracks.strand == "s02") & (tracks.frame >= 5)
+    tracks.loc[swap, "x"] += 25.0  # a jump at frame 5, inside a block of 3 and at the start of one of 1
+    hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripe_spacing=0.04)
+    pts = triangulate_tracks(tracks, cap.cameras, hair=hair, n_frames=12, options=TriangulateConfig(method="robust"))
+    det = tracks.assign(area=50, color=[cap.stripe_colors[s][j] for s, j in zip(tracks.strand, tracks.stripe)])
+    det = det[["camera", "frame", "x", "y", "area", "color"]]
+    whole = review_list(tracks, pts, cap.cameras, hair=hair, detections=det)
+    # the jump of frames 5 and 6 needs the two frames before them (the halo of a block starting there)
+    assert len(whole) > 10 and (whole[whole.frame.isin([5, 6])].jump > 20).sum() >= 2
+    for size in (1, 3):
+        def blocks(size=size):
+            for a in range(0, 12, size):
+                b = min(a + size, 12)
+                yield (a, b, tracks[(tracks.frame >= a - HALO) & (tracks.frame < b)],
+                       pts[(pts.frame >= a - HALO) & (pts.frame < b)], det[(det.frame >= a) & (det.frame < b)])
+
+        got = review_blocks(blocks, cap.cameras, hair=hair)
+        pd.testing.assert_frame_equal(got.reset_index(drop=True), whole.reset_index(drop=True))

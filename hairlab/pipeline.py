@@ -407,29 +407,35 @@ def run_review(session, *, progress: bool = False, block_frames: int = BLOCK_FRA
         return write_csv(rev, s.output("review"))
 
 
-def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
+def run_strands(session, *, progress: bool = False, block_frames: int = BLOCK_FRAMES) -> dict[str, Path]:
     """Clean, resample and densify the strands, build the cards.
 
     Writes ``output/strands.parquet`` (:data:`~hairlab.tables.STRANDS`),
-    ``output/roots.parquet`` and ``output/cards.parquet``.
+    ``output/roots.parquet`` and ``output/cards.parquet``; the strands and cards `block_frames`
+    frames at a time (:func:`hairlab.strands.build_strands_blocks`: the tables of
+    :func:`~hairlab.strands.build_strands` and :func:`~hairlab.strands.build_cards`).
     """
-    from .strands import build_cards, build_strands, head_center
+    from .strands import build_strands_blocks
 
     with _stage(session, labels=None) as s:
         cfg, options = s.config, s.config.strands
         pts = read_parquet(s.output("points3d"), list(POINTS3D))
         px = pixel_size(s.calibration, pts[["x", "y", "z"]].to_numpy()) if options.smoothing > 0 else None
-        with tqdm(total=2, desc="strands", unit="step", disable=not progress) as bar:
-            strands, _, roots = build_strands(pts, hair=cfg.hair, options=options, pixel_size=px,
-                                              max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
-                                              return_parts=True)
-            bar.update()
-            cards = build_cards(strands, head_center(roots), options=options)
-            bar.update()
+        roots, blocks = build_strands_blocks(pts, hair=cfg.hair, options=options, pixel_size=px,
+                                             max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
+                                             block_frames=block_frames)
+        del pts
+        n_blocks = -(-roots.frame.nunique() // block_frames) if len(roots) else 1
+        with ParquetAppender(s.output("strands")) as out_s, ParquetAppender(s.output("cards")) as out_c, \
+                tqdm(total=n_blocks, desc="strands", unit="block", disable=not progress) as bar:
+            for strands, cards in blocks:
+                out_s.write(strands)
+                out_c.write(cards)
+                bar.update()
         return {
-            "strands": write_parquet(strands, s.output("strands")),
+            "strands": s.output("strands"),
             "roots": write_parquet(roots, s.output("roots")),
-            "cards": write_parquet(cards, s.output("cards")),
+            "cards": s.output("cards"),
         }
 
 

@@ -55,7 +55,8 @@ from .tables import POINTS3D, ROOTS, STRANDS, conform, empty
 from .triangulate import fill_spline
 
 __all__ = ["clean_points", "strand_roots", "resample_strands", "neighbour_order", "densify",
-           "build_strands", "build_cards", "card_frames", "card_faces", "head_center", "segment_angles"]
+           "build_strands", "build_strands_blocks", "build_cards", "card_frames", "card_faces", "head_center",
+           "segment_angles"]
 
 
 # ---------------------------------------------------------------------------
@@ -626,3 +627,67 @@ def build_strands(points3d: pd.DataFrame, *, hair: HairConfig, options: StrandsC
     captured = resample_strands(cleaned, roots, spacing=spacing, root_offset=root_offset, nodes=options.nodes)
     out = densify(captured, roots, count=options.densify, layers=options.layers, layer_depth=options.layer_depth)
     return (out, cleaned, roots) if return_parts else out
+
+
+def build_strands_blocks(points3d: pd.DataFrame, *, hair: HairConfig, options: StrandsConfig = StrandsConfig(),
+                         max_interpolated_gap: int = TriangulateConfig.max_interpolated_gap,
+                         pixel_size: float | None = None, block_frames: int = 600):
+    """:func:`build_strands` and :func:`build_cards` of a long take, the strands and cards a block of frames at a time.
+
+    Parameters
+    ----------
+    points3d, hair, options, max_interpolated_gap, pixel_size
+        As :func:`build_strands`.
+    block_frames : int
+        Frames per block.
+
+    Returns
+    -------
+    roots : pandas.DataFrame
+        :data:`~hairlab.tables.ROOTS` of the whole take.
+    blocks : iterator of (strands, cards)
+        :data:`~hairlab.tables.STRANDS` and :data:`~hairlab.tables.CARDS` of consecutive blocks
+        of frames; concatenated, they are the tables of :func:`build_strands` and
+        :func:`build_cards` (rows in the same order).
+
+    The cleanup and the roots work on the whole take (its points: a row per stripe, what the
+    head and the refill need from every frame); the resampled, densified strands and the cards,
+    several rows per node, are made a block at a time. With interior layers (``options.layers``
+    > 0), whose rest pose is the mean over the take, the whole take is one block.
+    """
+    from . import registry
+
+    if block_frames < 1:
+        raise ValueError(f"block_frames: expected >= 1, got {block_frames}")
+    spacing = hair.stripe_spacing
+    root_offset = options.root_offset or spacing
+    cleaned = clean_points(points3d, method=options.method, angle_threshold=options.angle_threshold, spacing=spacing,
+                           max_interpolated_gap=max_interpolated_gap, smoothing=options.smoothing,
+                           pixel_size=pixel_size)
+    follow_head = registry.method("strand_cleanup", options.method).flag("follow_head")
+    roots = strand_roots(cleaned, root_offset=root_offset, follow_head=follow_head)
+
+    def blocks():
+        if not len(cleaned):
+            captured = resample_strands(cleaned, roots, spacing=spacing, root_offset=root_offset, nodes=options.nodes)
+            strands = densify(captured, roots, count=options.densify, layers=options.layers,
+                              layer_depth=options.layer_depth)
+            yield strands, build_cards(strands, head_center(roots), options=options)
+            return
+        frames = np.unique(cleaned.frame.to_numpy())
+        centers = head_center(roots)  # (F, 3), in the order of `frames`
+        step = len(frames) if options.layers else block_frames
+        c = cleaned.sort_values(["frame", "strand", "stripe"], kind="stable")
+        r = roots.sort_values(["frame", "strand"], kind="stable")
+        cf, rf = c.frame.to_numpy(), r.frame.to_numpy()
+        for a in range(0, len(frames), step):
+            lo, hi = frames[a], frames[min(a + step, len(frames)) - 1]
+            cb = c.iloc[np.searchsorted(cf, lo):np.searchsorted(cf, hi, side="right")]
+            rb = r.iloc[np.searchsorted(rf, lo):np.searchsorted(rf, hi, side="right")]
+            captured = resample_strands(cb, rb, spacing=spacing, root_offset=root_offset, nodes=options.nodes)
+            # the neighbours of each strand come from the whole take's roots (their mean position)
+            strands = densify(captured, roots, count=options.densify, layers=options.layers,
+                              layer_depth=options.layer_depth)
+            yield strands, build_cards(strands, centers[a:a + step], options=options)
+
+    return roots, blocks()

@@ -210,18 +210,21 @@ def test_a_stop_after_one_take_keeps_its_ok_line_and_says_what_finished(ran, tmp
 
 
 @pytest.mark.parametrize("block_frames", [1, 4])
-def test_review_and_export_in_blocks_write_what_the_whole_tables_give(ran, tmp_path, block_frames):
+def test_strands_review_and_export_in_blocks_write_what_the_whole_tables_give(ran, tmp_path, block_frames):
     """The blocked stages (blocks of 1 and 4 of the 10 frames) write the files of the whole tables."""
     import shutil
 
     from pxr import Usd
 
     from hairlab.export import write_usd
-    from hairlab.pipeline import run_export, run_review
+    from hairlab.pipeline import run_export, run_review, run_strands
 
     dst = tmp_path / "session"
     shutil.copytree(ran.root, dst)
     s = Session(dst)
+    run_strands(s, block_frames=block_frames)
+    for name in ("strands", "roots", "cards"):
+        pd.testing.assert_frame_equal(read_parquet(s.output(name)), read_parquet(ran.output(name)))
     run_review(s, block_frames=block_frames)
     pd.testing.assert_frame_equal(read_csv(s.output("review")), read_csv(ran.output("review")))
     run_export(s, ["usd", "csv"], block_frames=block_frames)

@@ -180,3 +180,26 @@ def test_empty_inputs_give_typed_empty_tables():
     assert len(strand_roots(empty(POINTS3D), root_offset=0.03)) == 0
     assert list(densify(empty(STRANDS), strand_roots(empty(POINTS3D), root_offset=0.03)).columns) == list(STRANDS)
     assert list(build_cards(empty(STRANDS), np.empty((0, 3))).columns) == list(CARDS)
+
+
+@pytest.mark.parametrize("block_frames", [1, 7])
+@pytest.mark.parametrize("layers", [0, 1])
+def test_strands_and_cards_in_blocks_are_the_whole_takes(block_frames, layers):
+    """Blocks of 1 and 7 of 20 frames (a kinked point refilled across a boundary) give the whole take's tables."""
+    from hairlab.strands import build_strands_blocks
+
+    cap, df, root_offset = _capture(frames=20, head_motion=1.0)
+    kinked = df.copy()
+    kinked.loc[(df.strand == "s03") & (df.stripe == 4) & df.frame.isin([6, 7, 8]), "x"] += 0.05
+    hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripe_spacing=0.04)
+    options = StrandsConfig(root_offset=root_offset, densify=2, layers=layers)
+    strands, cleaned, roots = build_strands(kinked, hair=hair, options=options, return_parts=True)
+    cards = build_cards(strands, head_center(roots), options=options)
+    assert cleaned.rejected.sum() == 3
+    got_roots, blocks = build_strands_blocks(kinked, hair=hair, options=options, block_frames=block_frames)
+    parts = list(blocks)
+    assert len(parts) == (1 if layers else -(-20 // block_frames))
+    pd.testing.assert_frame_equal(got_roots, roots)
+    pd.testing.assert_frame_equal(pd.concat([p[0] for p in parts], ignore_index=True), strands)
+    pd.testing.assert_frame_equal(pd.concat([p[1] for p in parts], ignore_index=True), cards)
+    assert (strands.frame.diff().fillna(0) >= 0).all()  # frame by frame: a block reads its own row groups

@@ -10,7 +10,7 @@ Each stage runs in a process of its own (``hairlab.pipeline.run_<stage>``), whic
 peak resident memory (``ru_maxrss``) and seconds; the whole ``hairlab run`` is measured the
 same way. A least-squares line over the lengths gives MB per frame and seconds per frame.
 
-    .venv/bin/python benchmarks/long_take.py [--size 960x540] [--lengths 150,600,1800] [--base 30]
+    .venv/bin/python benchmarks/long_take.py [--size 960x540] [--lengths 150,600,1800] [--base 30] [--block-frames N]
 
 The goal (issue 21): at most 2 GB for any length at 1920x1080, 8 cameras; time linear in frames.
 """
@@ -33,15 +33,17 @@ import numpy as np
 STAGE_NAMES = ("detect", "track", "triangulate", "strands", "agreement", "review", "export")
 
 _CHILD = r"""
-import json, resource, sys, time
+import inspect, json, resource, sys, time
 t0 = time.perf_counter()
 from hairlab import pipeline
-stage, session = sys.argv[1], sys.argv[2]
+stage, session, block = sys.argv[1], sys.argv[2], int(sys.argv[3])
 t1 = time.perf_counter()
 if stage == "run":
     pipeline.run(session)
 else:
-    getattr(pipeline, "run_" + stage)(session)
+    fn = getattr(pipeline, "run_" + stage)
+    kw = {"block_frames": block} if block and "block_frames" in inspect.signature(fn).parameters else {}
+    fn(session, **kw)
 t2 = time.perf_counter()
 print(json.dumps({"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                   "seconds": t2 - t1, "import_seconds": t1 - t0}))
@@ -136,11 +138,12 @@ def long_capture(base: Path, out: Path, length: int) -> Path:
     return out / "session"
 
 
-def measure(stage: str, session: Path) -> dict:
-    """Peak RSS (MB) and seconds of one stage run in a fresh process."""
+def measure(stage: str, session: Path, block_frames: int = 0) -> dict:
+    """Peak RSS (MB) and seconds of one stage run in a fresh process (`block_frames` > 0: the blocked
+    stages' block, else their default)."""
     env = {**os.environ, "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
-    res = subprocess.run([sys.executable, "-c", _CHILD, stage, str(session)], capture_output=True, text=True,
-                         env=env)
+    res = subprocess.run([sys.executable, "-c", _CHILD, stage, str(session), str(block_frames)],
+                         capture_output=True, text=True, env=env)
     if res.returncode:
         raise RuntimeError(f"{stage} failed on {session}:\n{res.stderr[-3000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -163,6 +166,9 @@ def main() -> None:
     ap.add_argument("--work", type=Path, help="Folder for the captures (kept; default: a temporary one).")
     ap.add_argument("--stages", default=",".join(STAGE_NAMES) + ",run",
                     help="Comma-separated stages to measure (run: the whole hairlab run, in one process).")
+    ap.add_argument("--block-frames", type=int, default=0,
+                    help="Frames per block of the stages that work in blocks (default hairlab.io.BLOCK_FRAMES); "
+                         "below the lengths, short takes show whether memory stays flat beyond a block.")
     a = ap.parse_args()
     w, h = (int(v) for v in a.size.lower().split("x"))
     lengths = [int(v) for v in a.lengths.split(",")]
@@ -188,12 +194,13 @@ def main() -> None:
         for st in stages:
             if st == "run":
                 shutil.rmtree(session / "output", ignore_errors=True)
-            rows[n][st] = measure(st, session)
+            rows[n][st] = measure(st, session, a.block_frames)
         load = os.getloadavg()[0]
         print(f"{n:6d} frames (built in {built:.0f} s, load {load:.1f}): " + ", ".join(
             f"{st} {r['rss_mb']:.0f} MB {r['seconds']:.1f} s" for st, r in rows[n].items()), flush=True)
     print(f"\n{w}x{h}, {a.cameras} cameras, a {a.base}-frame capture played back and forth; "
-          f"each stage in its own process; load {os.getloadavg()[0]:.1f}")
+          f"each stage in its own process; blocks of {a.block_frames or 'the default'} frames; "
+          f"load {os.getloadavg()[0]:.1f}")
     head = f"{'stage':<12}" + "".join(f"{f'{n} f MB':>11}{'ms/f':>8}" for n in lengths) + \
         f"{'MB/frame':>10}{'s/frame':>9}{'MB at 18000':>13}"
     print(head)

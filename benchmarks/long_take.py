@@ -7,8 +7,10 @@ encoded once per camera with a keyframe at its start, and its packets are repeat
 shifted timestamps: a take of any length costs no more encoding than the short one.
 
 Each stage runs in a process of its own (``hairlab.pipeline.run_<stage>``), which reports its
-peak resident memory (``ru_maxrss``) and seconds; the whole ``hairlab run`` is measured the
-same way. A least-squares line over the lengths gives MB per frame and seconds per frame.
+peak resident memory (``VmHWM`` of ``/proc/self/status``; ``ru_maxrss`` would start at this
+process's own size, which Linux carries across the child's ``execve``) and seconds; the whole
+``hairlab run`` is measured the same way. A least-squares line over the lengths gives MB per frame
+and seconds per frame.
 
     .venv/bin/python benchmarks/long_take.py [--size 960x540] [--lengths 150,600,1800] [--base 30] [--block-frames N]
 
@@ -45,8 +47,11 @@ else:
     kw = {"block_frames": block} if block and "block_frames" in inspect.signature(fn).parameters else {}
     fn(session, **kw)
 t2 = time.perf_counter()
-print(json.dumps({"rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                  "seconds": t2 - t1, "import_seconds": t1 - t0}))
+# the peak of this process's own memory (VmHWM, reset by exec); ru_maxrss would keep the parent's
+# resident size at the fork (Linux carries it across execve), which hid every stage below it
+hwm = [line for line in open("/proc/self/status") if line.startswith("VmHWM:")]
+peak = int(hwm[0].split()[1]) / 1024 if hwm else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps({"rss_mb": peak, "seconds": t2 - t1, "import_seconds": t1 - t0}))
 """
 
 

@@ -37,3 +37,27 @@ def test_appended_parts_make_one_table_and_a_failure_writes_nothing(tmp_path):
     pd.testing.assert_frame_equal(io.read_parquet(path), df)  # the previous table is untouched
     assert [p.name for p in tmp_path.iterdir()] == ["t.parquet"]  # and no temporary file is left
 
+
+
+def test_read_frames_reads_a_block_of_frames_from_its_row_groups(tmp_path):
+    from hairlab.errors import HairlabError
+    from hairlab.io import ParquetAppender, frame_blocks, frame_span, read_frames
+
+    path = tmp_path / "t.parquet"
+    with ParquetAppender(path) as out:  # one row group per 10 frames, as a blocked stage writes
+        for a in range(0, 40, 10):
+            f = np.repeat(np.arange(a, a + 10), 3)
+            out.write(pd.DataFrame({"frame": f, "x": f * 0.5, "name": np.tile(["a", "b", "c"], 10)}))
+    assert frame_span(path) == (0, 40)
+    got = read_frames(path, 15, 22, ["frame", "x"])
+    assert got.frame.tolist() == list(np.repeat(np.arange(15, 22), 3)) and got.name.tolist()[:3] == ["a", "b", "c"]
+    whole = pd.concat([read_frames(path, a, b) for a, b in frame_blocks(*frame_span(path), 7)], ignore_index=True)
+    pd.testing.assert_frame_equal(whole, pd.read_parquet(path))
+    assert list(frame_blocks(0, 10, 4)) == [(0, 4), (4, 8), (8, 10)]
+    assert len(read_frames(path, 50, 60)) == 0
+    with pytest.raises(HairlabError, match="missing column"):
+        read_frames(path, 0, 5, ["y"])
+    with pytest.raises(HairlabError, match="file not found"):
+        frame_span(tmp_path / "none.parquet")
+    with pytest.raises(ValueError, match="block_frames"):
+        list(frame_blocks(0, 10, 0))

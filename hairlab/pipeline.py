@@ -23,7 +23,16 @@ import pandas as pd
 from tqdm.auto import tqdm
 
 from .geometry import pixel_size
-from .io import ParquetAppender, read_parquet, write_parquet, write_text
+from .io import (
+    BLOCK_FRAMES,
+    ParquetAppender,
+    frame_blocks,
+    frame_span,
+    read_frames,
+    read_parquet,
+    write_parquet,
+    write_text,
+)
 from .lock import session_lock
 from .session import Session
 from .tables import CARDS, DETECTION_SHAPE, DETECTIONS, POINTS3D, ROOTS, STRANDS, TRACKS2D, conform, empty
@@ -363,17 +372,27 @@ def run_agreement(session, *, progress: bool = False) -> Path:
         return write_csv(table, s.output("agreement"))
 
 
-def run_review(session, *, progress: bool = False) -> Path:
+def run_review(session, *, progress: bool = False, block_frames: int = BLOCK_FRAMES) -> Path:
     """Rank the 2D points most likely wrong and the camera-frames where the agreement drops; writes
-    ``output/review.csv`` (:func:`hairlab.review.review_list`)."""
+    ``output/review.csv`` (:func:`hairlab.review.review_blocks`: the tables are read `block_frames`
+    frames at a time, the list equal to :func:`hairlab.review.review_list` of the whole tables)."""
     from .agreement import AGREEMENT
     from .io import write_csv
-    from .review import review_list
+    from .review import HALO, review_blocks
 
     with _stage(session, labels=False) as s:
-        tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
-        pts = read_parquet(s.output("points3d"), list(POINTS3D))
-        det = read_parquet(s.output("detections"), list(DETECTIONS))
+        paths = {n: s.output(n) for n in ("tracks2d", "points3d", "detections")}
+        columns = {"tracks2d": list(TRACKS2D), "points3d": list(POINTS3D), "detections": list(DETECTIONS)}
+        for n, p in paths.items():  # each missing input named before any work
+            read_frames(p, 0, 0, columns[n])
+        start, stop = frame_span(paths["tracks2d"])
+
+        def blocks():
+            for a, b in frame_blocks(start, stop, block_frames):
+                yield (a, b, read_frames(paths["tracks2d"], a - HALO, b, columns["tracks2d"]),
+                       read_frames(paths["points3d"], a - HALO, b, columns["points3d"]),
+                       read_frames(paths["detections"], a, b, columns["detections"]))
+
         agree = None
         path = s.output("agreement")
         # an agreement older than points3d judged another result (the review ran alone after a retrack)
@@ -382,57 +401,91 @@ def run_review(session, *, progress: bool = False) -> Path:
             table = pd.read_csv(path, dtype={"camera": str, "strand": str})
             if set(AGREEMENT) <= set(table.columns):  # an older file lacks where to look: run agreement again
                 agree = conform(table.assign(strand=table.strand.fillna("")), AGREEMENT)
-        rev = review_list(tracks, pts, s.calibration, hair=s.config.hair, detections=det,
-                          reprojection_px=s.config.triangulate.outlier_threshold, agreement=agree,
-                          options=s.config.agreement)
+        rev = review_blocks(blocks, s.calibration, hair=s.config.hair,
+                            reprojection_px=s.config.triangulate.outlier_threshold, agreement=agree,
+                            options=s.config.agreement)
         return write_csv(rev, s.output("review"))
 
 
-def run_strands(session, *, progress: bool = False) -> dict[str, Path]:
+def run_strands(session, *, progress: bool = False, block_frames: int = BLOCK_FRAMES) -> dict[str, Path]:
     """Clean, resample and densify the strands, build the cards.
 
     Writes ``output/strands.parquet`` (:data:`~hairlab.tables.STRANDS`),
-    ``output/roots.parquet`` and ``output/cards.parquet``.
+    ``output/roots.parquet`` and ``output/cards.parquet``; the strands and cards `block_frames`
+    frames at a time (:func:`hairlab.strands.build_strands_blocks`: the tables of
+    :func:`~hairlab.strands.build_strands` and :func:`~hairlab.strands.build_cards`).
     """
-    from .strands import build_cards, build_strands, head_center
+    from .strands import build_strands_blocks
 
     with _stage(session, labels=None) as s:
         cfg, options = s.config, s.config.strands
         pts = read_parquet(s.output("points3d"), list(POINTS3D))
         px = pixel_size(s.calibration, pts[["x", "y", "z"]].to_numpy()) if options.smoothing > 0 else None
-        with tqdm(total=2, desc="strands", unit="step", disable=not progress) as bar:
-            strands, _, roots = build_strands(pts, hair=cfg.hair, options=options, pixel_size=px,
-                                              max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
-                                              return_parts=True)
-            bar.update()
-            cards = build_cards(strands, head_center(roots), options=options)
-            bar.update()
+        roots, blocks = build_strands_blocks(pts, hair=cfg.hair, options=options, pixel_size=px,
+                                             max_interpolated_gap=cfg.triangulate.max_interpolated_gap,
+                                             block_frames=block_frames)
+        del pts
+        n_blocks = -(-roots.frame.nunique() // block_frames) if len(roots) else 1
+        with ParquetAppender(s.output("strands")) as out_s, ParquetAppender(s.output("cards")) as out_c, \
+                tqdm(total=n_blocks, desc="strands", unit="block", disable=not progress) as bar:
+            for strands, cards in blocks:
+                out_s.write(strands)
+                out_c.write(cards)
+                bar.update()
         return {
-            "strands": write_parquet(strands, s.output("strands")),
+            "strands": s.output("strands"),
             "roots": write_parquet(roots, s.output("roots")),
-            "cards": write_parquet(cards, s.output("cards")),
+            "cards": s.output("cards"),
         }
 
 
-def run_export(session, formats=None, *, progress: bool = False) -> dict[str, Path]:
+def run_export(session, formats=None, *, progress: bool = False, block_frames: int = BLOCK_FRAMES) -> dict[str, Path]:
     """Export the strands and cards with every ``[export] formats`` exporter (or `formats`), one file each:
     ``usd`` -> ``output/hair.usda`` (or ``.usdc``), ``gltf`` -> ``output/hair.glb``, ``abc`` -> ``output/hair.abc``,
-    ``csv`` -> ``output/strands.csv`` (the exporters of :mod:`hairlab.registry`, kind ``"exporter"``)."""
+    ``csv`` -> ``output/strands.csv`` (the exporters of :mod:`hairlab.registry`, kind ``"exporter"``).
+
+    The exporters that stream (registry flag ``streams``: ``usd`` as ``.usda``, ``csv``) read the
+    strands and cards `block_frames` frames at a time (:class:`hairlab.export._common.Take`); the
+    others are given the whole tables.
+    """
     from . import registry
+    from .export._common import Take
 
     with _stage(session, labels=None) as s:
         cfg = s.config
         formats = list(formats or cfg.export.formats)
         exporters = [registry.method("exporter", f) for f in formats]  # ValueError naming the known ones
-        strands = read_parquet(s.output("strands"), list(STRANDS))
+        whole = [m for m in exporters if not m.flag("streams")]
+        strands = read_parquet(s.output("strands"), list(STRANDS)) if whole else None
         roots = read_parquet(s.output("roots"), list(ROOTS)) if any(m.flag("needs_roots") for m in exporters) else None
-        cards = read_parquet(s.output("cards"), list(CARDS)) if any(m.flag("needs_cards") for m in exporters) else None
+        cards = read_parquet(s.output("cards"), list(CARDS)) if any(m.flag("needs_cards") for m in whole) else None
+        take = None
+        if len(whole) < len(exporters):
+            take = Take(_table_blocks(s.output("strands"), list(STRANDS), block_frames),
+                        _table_blocks(s.output("cards"), list(CARDS), block_frames)
+                        if any(m.flag("needs_cards") for m in exporters) else None)
         out = {}
         for m in tqdm(exporters, desc="export", unit="file", disable=not progress):
-            out[m.name] = m.load()(s.output(m.name), strands, roots=roots, cards=cards, fps=cfg.capture.fps,
+            out[m.name] = m.load()(s.output(m.name), take if m.flag("streams") else strands, roots=roots,
+                                   cards=None if m.flag("streams") else cards, fps=cfg.capture.fps,
                                    card_width=cfg.strands.card_width, card_taper=cfg.strands.card_taper,
                                    options=cfg.export)
         return out
+
+
+def _table_blocks(path: Path, columns: list[str], block_frames: int):
+    """A callable giving a table's blocks of `block_frames` frames, in frame order (one pass per call)."""
+    read_parquet_columns = columns
+
+    def blocks():
+        start, stop = frame_span(path)
+        if start == stop:  # an empty table: one empty block, its columns checked
+            yield read_parquet(path, read_parquet_columns)
+            return
+        for a, b in frame_blocks(start, stop, block_frames):
+            yield read_frames(path, a, b, read_parquet_columns)
+
+    return blocks
 
 
 @dataclass

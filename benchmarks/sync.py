@@ -19,7 +19,7 @@ one run:
 Accuracy is given over all frames and over the frames every camera of the faulty capture
 sees (at its ends, a camera that started late or stopped early is missing).
 
-    .venv/bin/python benchmarks/sync.py            # 960x540 calm and windy, 1920x1080 windy, drops
+    .venv/bin/python benchmarks/sync.py            # 960x540 and 1920x1080, calm and windy; drops
     .venv/bin/python benchmarks/sync.py --quick    # one small scenario
 """
 
@@ -49,6 +49,7 @@ OFFSETS = {"cam2": 2.4, "cam3": -1.35, "cam5": 0.65, "cam6": -4.8}
 SCENARIOS = {
     "960x540 calm": dict(size=(960, 540), wind=1.0, frames=40, offsets=OFFSETS),
     "960x540 windy": dict(size=(960, 540), wind=2.0, frames=40, offsets={"cam1": -3.7, "cam4": 4.95, "cam7": 1.5}),
+    "1920x1080 calm": dict(size=(1920, 1080), wind=1.0, frames=30, offsets=OFFSETS),
     "1920x1080 windy": dict(size=(1920, 1080), wind=2.0, frames=30, offsets=OFFSETS),
     "960x540 windy, dropped frames": dict(size=(960, 540), wind=2.0, frames=100, offsets=OFFSETS,
                                           drop=(("cam1", 30), ("cam4", 55), ("cam4", 56), ("cam6", 80))),
@@ -120,11 +121,19 @@ def scenario(name: str, kw: dict, work: Path) -> list[str]:
     dt = time.perf_counter() - t0
     errs = {c: res.offsets[c] - true[c] for c in true}
     lines.append(f"  sync: {res.rounds} rounds, {dt:.0f} s (with one detect, track, triangulate)")
-    lines.append(f"  {'camera':<8}{'true':>9}{'estimated':>11}{'error':>9}{'+-':>8}")
+    lines.append(f"  {'camera':<8}{'true':>9}{'estimated':>11}{'error':>9}{'+-':>8}{'error/+-':>10}")
+    z = {}
     for c in true:
-        lines.append(f"  {c:<8}{true[c]:>+9.3f}{res.offsets[c]:>+11.3f}{errs[c]:>+9.3f}{res.uncertainty[c]:>8.3f}")
+        u = res.uncertainty[c]
+        z[c] = abs(errs[c]) / u if u > 0 else np.nan
+        lines.append(f"  {c:<8}{true[c]:>+9.4f}{res.offsets[c]:>+11.4f}{errs[c]:>+9.4f}{u:>8.4f}"
+                     f"{z[c] if np.isfinite(z[c]) else float('nan'):>10.2f}")
     worst = max(abs(e) for e in errs.values())
-    lines.append(f"  largest offset error {worst:.3f} frame (goal <= 0.05): {'met' if worst <= 0.05 else 'NOT met'}")
+    lines.append(f"  largest offset error {worst:.4f} frame (goal <= 0.05): {'met' if worst <= 0.05 else 'NOT met'}")
+    zs = np.array([v for v in z.values() if np.isfinite(v)])
+    if len(zs):
+        lines.append(f"  error / stated uncertainty: largest {zs.max():.2f}, rms {np.sqrt(np.mean(zs ** 2)):.2f} "
+                     f"(honest: rms about 1, largest within about 3)")
 
     # accuracy
     sf = Session(faulty / "session")

@@ -162,13 +162,13 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         dP = (_project(cam, ahead) - _project(cam, behind)) / (2 * h)
         r = xy - P
         good = np.isfinite(r).all(axis=-1) & np.isfinite(dP).all(axis=-1)
-        r, g = r[good], dP[good]
+        r, g, tk = r[good], dP[good], np.nonzero(good)[0]
         if len(r) < min_samples:
             return "too few points matched"
         norm = np.hypot(r[:, 0], r[:, 1])
         mad = 1.4826 * np.median(np.abs(norm - np.median(norm)))
         keep = norm <= np.median(norm) + max(3 * mad, 0.5)
-        r, g = r[keep], g[keep]
+        r, g, tk = r[keep], g[keep], tk[keep]
         gg = float(np.sum(g * g))
         n = len(r)
         if n < min_samples or gg <= 0:
@@ -176,7 +176,7 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         step = float(np.clip(np.sum(g * r) / gg, -0.5, 0.5))
         delta += step
         res = r - g * step
-        sigma = float(np.sqrt(np.sum(res ** 2) / max(2 * n - 1, 1) / gg))
+        sigma = _bootstrap_sigma(g, res, tk, len(k))
         err = float(np.median(np.hypot(res[:, 0], res[:, 1])))
         if it % 3 == 2:
             radius = max(4.0 * err, 3.0)
@@ -196,6 +196,31 @@ def _one_camera(cam, X: np.ndarray, det: pd.DataFrame, dye: np.ndarray, *, max_o
         if len(e) >= min_samples:
             curve.append((float(d), float(np.median(e)), "fine"))
     return coarse, delta, sigma, n, err, curve
+
+
+def _bootstrap_sigma(g: np.ndarray, res: np.ndarray, frame: np.ndarray, n_frames: int, *, block: int = 4,
+                     draws: int = 400) -> float:
+    """Standard error of the sub-frame step ``sum(g . res) / sum(g . g)`` by a block bootstrap over frames.
+
+    The residuals of one frame are not independent (its 3D points share their errors, a strand's
+    points theirs), nor are those of neighbouring frames (the motion's errors are smooth in time):
+    the textbook ``sqrt(sum res^2 / (2n - 1) / sum g^2)`` counts every point as a separate measurement
+    and came out up to 5x below the true errors. Resampling runs of `block` frames keeps what is
+    shared within them.
+    """
+    nb = max(int(np.ceil(n_frames / block)), 1)
+    b = np.minimum(frame // block, nb - 1)
+    sgr = np.bincount(b, weights=np.sum(g * res, axis=-1), minlength=nb)
+    sgg = np.bincount(b, weights=np.sum(g * g, axis=-1), minlength=nb)
+    used = sgg > 0
+    sgr, sgg = sgr[used], sgg[used]
+    if len(sgg) < 2:
+        return np.inf
+    rng = np.random.default_rng(0)  # the same figures every run
+    w = rng.multinomial(len(sgg), np.full(len(sgg), 1.0 / len(sgg)), size=draws).astype(np.float64)
+    den = w @ sgg
+    steps = (w @ sgr)[den > 0] / den[den > 0]
+    return float(np.std(steps, ddof=1)) if len(steps) > 1 else np.inf
 
 
 def estimate_offsets(points3d: pd.DataFrame, detections: pd.DataFrame, cameras, *, hair, n_frames: int,

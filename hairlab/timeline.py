@@ -175,7 +175,9 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
         t = ref - off
         val = sample_in_time(xy, t)  # (F, M, 2)
         i = np.clip(np.floor(t).astype(int), 0, K - 1)
-        j = np.clip(i + 1, 0, K - 1)
+        # the frame after, where the cubic reaches it (at a whole frame only that frame counts)
+        j = np.where(np.abs(t - np.rint(t)) < 1e-9, np.clip(np.rint(t).astype(int), 0, K - 1), np.clip(i + 1, 0, K - 1))
+        i = np.where(np.abs(t - np.rint(t)) < 1e-9, j, i)
         c = np.fmin(conf[i], conf[j])
         near = np.clip(np.rint(t).astype(int), 0, K - 1)
         src = row[near]  # (F, M) the nearest own frame's row, -1 if none
@@ -189,6 +191,16 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
         base["x"], base["y"] = val[..., 0].ravel(), val[..., 1].ravel()
         found = np.isfinite(val).all(axis=-1).ravel()
         base["confidence"] = np.where(found, np.nan_to_num(c.ravel()), 0.0)
+        if {"dx", "dy", "weight"} <= set(g.columns):
+            # the observations' quality (:func:`hairlab.track.observation_quality`) moves in time with them:
+            # the shift to the band's centre interpolated, the weight the lower of the two frames'
+            d = np.zeros((K, len(keys), 2))
+            d[fr[measured], m[measured]] = np.nan_to_num(g[["dx", "dy"]].to_numpy(dtype=np.float64)[measured])
+            dv = np.nan_to_num(sample_in_time(d, np.clip(t, 0, K - 1)))
+            base["dx"], base["dy"] = dv[..., 0].ravel(), dv[..., 1].ravel()
+            w = np.zeros((K, len(keys)))
+            w[fr[ok], m[ok]] = g.weight.to_numpy(dtype=np.float64)[ok]
+            base["weight"] = np.where(found, np.fmin(w[i], w[j]).ravel(), 0.0)
         base["status"] = np.where(found & have.ravel(), base["status"].to_numpy(dtype=object), "lost")
         parts.append(base)
     out = pd.concat(parts, ignore_index=True).sort_values(["camera", "frame", "strand", "stripe"], kind="stable")
@@ -288,12 +300,10 @@ def _track_subframe(detections, labels, residual, *, hair, n_frames, cameras, op
     frames + `residual`, (C,) in frames): it looks for a point where the camera saw it, and triangulates
     what the camera saw moved back to the timeline's instant (:class:`_SubframeTracker`).
 
-    The observations get the columns of :data:`~hairlab.tables.TRACKS2D_QUALITY` without the occlusion
-    pass (:func:`~hairlab.track.observation_quality` with none): it predicts what hides what from the
-    views of one frame as one instant, which these views are not.
+    The observations get the columns of :data:`~hairlab.tables.TRACKS2D_QUALITY` from the occlusion pass
+    (:func:`~hairlab.track.observation_quality`) told the same remainders: what hides what in a camera's
+    view is predicted from the 3D points interpolated to that camera's own instants.
     """
-    import dataclasses
-
     from .track import observation_quality, seeds_from_labels
 
     seeds = seeds_from_labels(labels, detections, hair.stripe_colors, snap_tolerance)
@@ -302,8 +312,10 @@ def _track_subframe(detections, labels, residual, *, hair, n_frames, cameras, op
                            threshold=outlier_threshold, spacing=hair.stripe_spacing, corrections=corrections)
     trk.residual = np.asarray(residual, dtype=np.float64)
     trk.run(progress=progress)
-    return observation_quality(trk.tracks(), cameras, hair=hair, n_frames=n_frames,
-                               options=dataclasses.replace(options, occlusion_passes=0))
+    quality = {k: v for k, v in (("band_width", band_width), ("band_length", band_length)) if v is not None}
+    return observation_quality(trk.tracks(), cameras, hair=hair, n_frames=n_frames, options=options,
+                               outlier_threshold=outlier_threshold, offsets=dict(zip(cameras.names, trk.residual)),
+                               **quality)
 
 
 def _subframe_tracker_class():
@@ -317,29 +329,87 @@ def _subframe_tracker_class():
 
         residual: np.ndarray
         _vel = None
+        _last: dict | None = None
 
         def _shift(self, ci, X):
             """(M, 2): the image motion of X over camera ci's remainder (0 without a velocity)."""
             r = self.residual[ci]
             if self._vel is None or r == 0:
-                return np.zeros((len(X), 2))
-            cam = self.cameras.cameras[ci]
-            d = cam.project(X + r * self._vel) - cam.project(X)
-            return np.where(np.isfinite(d), d, 0.0)
+                d = np.zeros((len(X), 2))
+            else:
+                cam = self.cameras.cameras[ci]
+                d = cam.project(X + r * self._vel) - cam.project(X)
+                d = np.where(np.isfinite(d), d, 0.0)
+            if self._last is None:
+                self._last = {}
+            self._last[ci] = d  # what this match moved camera ci's views by (for the user's points, _hold)
+            return d
+
+        def _hold(self, obs, status, conf, f):
+            """The user's points, clicked at the camera's instant, moved back to the frame's (as matches are)."""
+            super()._hold(obs, status, conf, f)
+            if not self._last:
+                return
+            for ci in range(self.C):
+                d = self._last.get(ci)
+                user = np.isin(status[ci], ("labelled", "corrected")) & np.isfinite(obs[ci]).all(axis=-1)
+                if d is not None and user.any():
+                    obs[ci, user] -= d[user]
 
         def _step(self, f, prev, prev2, lost_for):
+            # The motion over the remainder comes from the two frames before, triangulated from what the
+            # cameras saw (unmoved), not from the tracker's state: the state is triangulated from views
+            # moved by this very motion, and a velocity taken from it feeds its own error back frame after
+            # frame (an oscillation that grows when the remainders lean one way), and carries any
+            # disturbance, such as a dropped frame, on for ever. From the views as seen, it is a function
+            # of the matches of the last frames only.
+            if getattr(self, "Xraw", None) is None:
+                self.Xraw = np.full((self.n_frames, self.M, 3), np.nan)
             self._vel = None
-            if prev is not None and prev2 is not None:
-                vel = prev - prev2
+            if f - 2 >= self.start:
+                vel = self.Xraw[f - 1] - self.Xraw[f - 2]
                 self._vel = np.where(np.isfinite(vel), vel, 0.0)
+            self._last = None
             out = super()._step(f, prev, prev2, lost_for)
-            # the tracks as each camera saw them: matched and predicted points moved to its instant
+            # the tracks as each camera saw them: a match is its detection, a predicted point moved to the
+            # camera's instant, the user's points exactly where they were clicked
+            self._snap_tracked(f)
             X = np.where(np.isfinite(self.X[f]), self.X[f], 0.0)
             for ci in range(self.C):
-                moved = np.isin(self.status[f, ci], ("tracked", "predicted"))
+                moved = self.status[f, ci] == "predicted"
                 if moved.any():
                     self.xs[f, ci, moved] += self._shift(ci, X)[moved]
+            self._restore_user(f)
+            seen = np.isin(self.status[f], ("tracked", "labelled", "corrected"))
+            self.Xraw[f] = self._triangulate(self.cameras, np.where(seen[..., None], self.xs[f], np.nan),
+                                             threshold=self.threshold)[0]
             return out
+
+        def _snap_tracked(self, f):
+            """A tracked view is its detection: the one nearest where the moved-back match puts it."""
+            for ci, name in enumerate(self.names):
+                tracked = self.status[f, ci] == "tracked"
+                if not tracked.any() or self.residual[ci] == 0:
+                    continue
+                d = self._last.get(ci) if self._last else None
+                if d is not None:
+                    self.xs[f, ci, tracked] += d[tracked]  # first guess: moved by the last match's shift
+                for dye in np.unique(self.dye[tracked]):
+                    sel = np.flatnonzero(tracked & (self.dye == dye))
+                    dets = self.by_key.get((name, f, dye))
+                    if dets is None or not len(sel):
+                        continue
+                    p = self.xs[f, ci, sel]
+                    k = np.argmin(np.hypot(p[:, None, 0] - dets[None, :, 0], p[:, None, 1] - dets[None, :, 1]), axis=1)
+                    self.xs[f, ci, sel] = dets[k]
+
+        def _restore_user(self, f):
+            if f == self.start:
+                lab = np.isfinite(self.seed_obs).all(axis=-1) & (self.status[f] == "labelled")
+                self.xs[f][lab] = self.seed_obs[lab]
+            for ci, m, xy in self.corr.get(f, []):
+                if self.status[f, ci, m] == "corrected":
+                    self.xs[f, ci, m] = xy
 
     return SubframeTracker
 

@@ -365,3 +365,19 @@ def test_labels_before_the_tracking_start_name_one_camera_so(faulty):
                           spans={c: s.frame_span(c) for c in cfg.cameras}, hair=cfg.hair, cameras=s.calibration,
                           options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
                           outlier_threshold=cfg.triangulate.outlier_threshold)
+
+
+def test_stated_uncertainty_covers_the_true_error(synced):
+    """Each camera's printed offset lies within 3 of its printed uncertainties of the truth, and the
+    uncertainty is not inflated past use (below the goal's 0.05 frame)."""
+    import re
+
+    _, output = synced
+    got = {m[1]: (float(m[2]), float(m[3])) for m in re.finditer(r"^(cam\d)\s+([+-]\d+\.\d+) \+- (\d+\.\d+)",
+                                                                 output, re.M)}
+    assert set(got) >= {"cam1", "cam2", "cam3"}, output
+    for cam, true in {"cam1": 0.0, **OFFSETS}.items():
+        value, sigma = got[cam]
+        # the printed offset is rounded to 3 decimals: half a unit of the last one counts too
+        assert abs(value - true) <= 3 * sigma + 0.0005, (cam, value, sigma)
+        assert 0 < sigma < 0.05, (cam, sigma)

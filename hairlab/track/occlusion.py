@@ -193,7 +193,8 @@ def band_visibility(X: np.ndarray, cam, *, n_strands: int, spacing: float, band_
 def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_frames: int,
                         options: TrackConfig = TrackConfig(), band_width: float = AgreementConfig.width,
                         band_length: float = AgreementConfig.band_length,
-                        outlier_threshold: float = TriangulateConfig.outlier_threshold) -> pd.DataFrame:
+                        outlier_threshold: float = TriangulateConfig.outlier_threshold,
+                        offsets: dict[str, float] | None = None) -> pd.DataFrame:
     """Correct, down-weight or drop the tracked points that other strands partly hide.
 
     Triangulates `tracks2d`, predicts in every camera which part of each band the
@@ -216,6 +217,11 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
         The dyed band's width and length (metres; length 0 = half the stripe spacing).
     outlier_threshold : float
         ``[triangulate] outlier_threshold`` (pixels), for the triangulations in between.
+    offsets : dict, optional
+        Cameras not in sync (:mod:`hairlab.timeline`): camera -> frames by which its frame ``f`` shows
+        the instant ``f + offset`` of the others. Its tracks are interpolated in time before each
+        triangulation, and what hides what in its view is predicted from the 3D points at its own
+        instants (interpolated in time), not at the frame's.
 
     Returns
     -------
@@ -245,8 +251,13 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
     dy = np.zeros(len(t))
     weight = np.ones(len(t))
     flag = np.full(len(t), "clean", dtype=object)
+    off = {c: float((offsets or {}).get(c, 0.0)) for c in (cameras.names if cameras is not None else [])}
     for _ in range(options.occlusion_passes if cameras is not None else 0):
         cur = t.assign(dx=dx, dy=dy, weight=weight)
+        if any(off.values()):
+            from ..timeline import align_tracks
+
+            cur = align_tracks(cur, off, n_frames)
         pts = fill_gaps(triangulate_tracks(cur, cameras, hair=hair, n_frames=n_frames, options=tri), hair=hair,
                         options=tri)
         X = _points_array(pts, points, n_frames)
@@ -254,8 +265,14 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
             rows = np.flatnonzero(judged & (cam_idx == ci))
             if not len(rows):
                 continue
+            Xc = X
+            if off[cameras.names[ci]]:
+                from ..timeline import sample_in_time
+
+                # the strands where this camera saw them (at the ends, the nearest instant the others saw)
+                Xc = sample_in_time(X, np.clip(np.arange(n_frames) + off[cameras.names[ci]], 0, n_frames - 1))
             vis, shift, split, touching, ambiguous = band_visibility(
-                X, cam, n_strands=S, spacing=hair.stripe_spacing, band_width=band_width, band_length=length,
+                Xc, cam, n_strands=S, spacing=hair.stripe_spacing, band_width=band_width, band_length=length,
                 dyes=dyes)
             fr, m = f[rows], pt_idx[rows]
             v = vis[fr, m]

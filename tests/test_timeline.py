@@ -1,0 +1,134 @@
+"""The common timeline's tracker: sub-frame motion, the occlusion pass at each camera's instants, dropped frames."""
+
+import shutil
+import warnings
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hairlab.evaluate import compare_tracks2d
+from hairlab.io import read_parquet
+from hairlab.pipeline import run_detect, run_track
+from hairlab.session import Session
+from hairlab.sync import write_offsets
+from hairlab.synth import SynthOptions, synthesize
+from hairlab.tables import DETECTIONS, TRACKS2D, TRUTH2D
+
+# every camera off the reference by +0.45 frame beyond whole frames: the remainders lean one way, which
+# made the sub-frame tracker's motion feed its own error back (a velocity taken from its own state)
+OFFSETS = {"cam1": 0.45, "cam2": 1.45, "cam3": -0.55}
+LEANING = SynthOptions(frames=20, size=(480, 270), cameras=4, seed=2, wind=1.5, offsets=OFFSETS)
+DROPPED = ("cam2", 9)
+
+
+@pytest.fixture(scope="module")
+def leaning(tmp_path_factory):
+    """The capture, detected, its offsets written, tracked: (session, tracks2d, truth2d)."""
+    paths = synthesize(tmp_path_factory.mktemp("leaning"), LEANING, progress=False)
+    s = paths["session"]
+    run_detect(s)
+    write_offsets(s, OFFSETS)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_track(s)
+    tracks = read_parquet(Session(s).output("tracks2d"), list(TRACKS2D))
+    truth = read_parquet(paths["truth"] / "points2d.parquet", list(TRUTH2D))
+    return s, tracks, truth
+
+
+def test_subframe_tracker_names_points_where_each_camera_saw_them(leaning):
+    """With every remainder +0.45 frame, the tracked 2D points are where each camera saw their stripes."""
+    _, tracks, truth = leaning
+    for cam in ["cam0", *OFFSETS]:
+        # (4 cameras at 480x270 in wind: identity is far from perfect even in sync, so the median only;
+        # identity is measured in benchmarks/sync.py)
+        r = compare_tracks2d(tracks[tracks.camera == cam], truth, tolerance=3.0)
+        assert r["tracked"] > 300, (cam, r)
+        assert r["median_px"] < 1.0, (cam, r)
+    # a tracked point is the detection it matched, exactly (not moved to the frame's instant and back)
+    s = Session(leaning[0])
+    det = read_parquet(s.output("detections"), list(DETECTIONS))
+    t = tracks[(tracks.status == "tracked") & (tracks.camera == "cam2")]
+    m = t.merge(det, on=["camera", "frame", "x", "y"], how="left", indicator=True)
+    assert (m.drop_duplicates(["frame", "strand", "stripe"])._merge == "both").mean() == 1.0
+
+
+def test_occlusion_pass_runs_at_each_cameras_instants(leaning):
+    """Cameras out of sync get the occlusion pass too, and it finds as much hidden in their views as in the
+    reference camera's (predicted at the frame's instant instead of theirs, or not at all, it would not)."""
+    _, tracks, _ = leaning
+    assert {"dx", "dy", "weight", "flag"} <= set(tracks.columns)
+    t = tracks[tracks.status == "tracked"]
+    judged = t.flag.ne("clean").groupby(t.camera).mean()
+    shifted = (np.hypot(t.dx, t.dy) > 0.1).groupby(t.camera).mean()
+    assert judged["cam0"] > 0.1 and shifted["cam0"] > 0.02, (judged, shifted)
+    for cam in OFFSETS:
+        assert abs(judged[cam] - judged["cam0"]) < 0.15, judged
+        assert shifted[cam] > 0.4 * shifted["cam0"], shifted
+    # weights go into the triangulation, at the reference instants (align_tracks keeps them)
+    assert (t.weight < 1).groupby(t.camera).mean()[list(OFFSETS)].min() > 0.05
+
+
+@pytest.fixture(scope="module")
+def dropped(leaning, tmp_path_factory):
+    """The same detections with cam2's frame 9 taken out, tracked: (tracks before, after, merged, instants)."""
+    s, tracks, _ = leaning
+    gap = tmp_path_factory.mktemp("dropped") / "session"
+    shutil.copytree(s, gap)
+    det = read_parquet(Session(gap).output("detections"), list(DETECTIONS))
+    cam, f = DROPPED
+    det[~((det.camera == cam) & (det.frame == f))].to_parquet(Session(gap).output("detections"))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run_track(gap)
+    after = read_parquet(Session(gap).output("tracks2d"), list(TRACKS2D))
+    m = tracks.merge(after, on=["camera", "frame", "strand", "stripe"], suffixes=("", "_b"))
+    assert len(m) == len(tracks) == len(after)
+    inst = (m.frame + m.camera.map({"cam0": 0.0, **OFFSETS})).to_numpy()  # on the reference's frames
+    return tracks, after, m, inst - (f + OFFSETS[cam])
+
+
+def _unchanged(m, sel, columns=("x", "y", "dx", "dy", "weight")):
+    key = ["camera", "frame", "strand", "stripe"]
+    same = (m.status == m.status_b).to_numpy()
+    assert same[sel].all(), m[sel & ~same][key + ["status", "status_b"]].head()
+    meas = sel & (m.status == "tracked").to_numpy()
+    for c in columns:
+        d = np.abs(m[c] - m[c + "_b"]).to_numpy()[meas]
+        assert np.nanmax(d, initial=0) < 1e-6, (c, np.nanmax(d))
+
+
+def test_a_dropped_frame_is_a_gap_and_changes_nothing_before_it(dropped):
+    _, after, m, since = dropped
+    cam, f = DROPPED
+    assert set(after[(after.camera == cam) & (after.frame == f)].status) <= {"lost", "predicted"}
+    before = since <= -3  # the occlusion pass and the alignment reach 2 frames either side
+    assert before.sum() > 0.3 * len(m)
+    # the tracker's names and points; (not yet the occlusion pass's dx, dy, weight: its triangulation checks
+    # segments against lengths measured over the whole take, which the frames after the gap change)
+    _unchanged(m, before, columns=("x", "y"))
+
+
+@pytest.mark.xfail(strict=True, reason="issue 19, not met: on this 4-camera capture a dropped view changes the "
+                                        "tracker's matches after the gap (identity is fragile here even in sync)")
+def test_a_dropped_frame_changes_nothing_after_its_gap(dropped):
+    _, _, m, since = dropped
+    _unchanged(m, since >= 3)
+
+
+def test_aligned_quality_columns_move_in_time():
+    """align_tracks interpolates each view's shift to the band's centre, and takes the lower weight."""
+    from hairlab.timeline import align_tracks
+
+    f = np.arange(6)
+    t = pd.DataFrame({"camera": "c1", "frame": f, "strand": "s00", "stripe": 0, "x": 10.0 * f, "y": 5.0,
+                      "status": "tracked", "confidence": 1.0, "dx": 0.1 * f, "dy": 0.0,
+                      "weight": [1, 1, 0.5, 1, 1, 1.0], "flag": "clean"})
+    a = align_tracks(t, {"c1": 0.5}, 6).set_index("frame")
+    # reference frame 3 is c1's instant 2.5: between its frames 2 and 3
+    assert a.loc[3, "x"] == pytest.approx(25.0)
+    assert a.loc[3, "dx"] == pytest.approx(0.25)
+    assert a.loc[3, "weight"] == pytest.approx(0.5) and a.loc[4, "weight"] == pytest.approx(1.0)
+    b = align_tracks(t, {"c1": 1.0}, 6).set_index("frame")  # a whole frame: that frame's weight alone
+    assert b.loc[3, "weight"] == pytest.approx(0.5) and b.loc[4, "weight"] == pytest.approx(1.0)

@@ -449,6 +449,7 @@ def run_export(session, formats=None, *, progress: bool = False, block_frames: i
     others are given the whole tables.
     """
     from . import registry
+    from .errors import HairlabError
     from .export._common import Take
 
     with _stage(session, labels=None) as s:
@@ -456,6 +457,10 @@ def run_export(session, formats=None, *, progress: bool = False, block_frames: i
         formats = list(formats or cfg.export.formats)
         exporters = [registry.method("exporter", f) for f in formats]  # ValueError naming the known ones
         whole = [m for m in exporters if not m.flag("streams")]
+        for name, wanted in (("strands", True), ("roots", any(m.flag("needs_roots") for m in exporters)),
+                             ("cards", any(m.flag("needs_cards") for m in exporters))):
+            if wanted and not s.output(name).exists():  # the first missing input in the order they are made
+                raise HairlabError(s.output(name), "file not found (run the stage that writes it first)")
         strands = read_parquet(s.output("strands"), list(STRANDS)) if whole else None
         roots = read_parquet(s.output("roots"), list(ROOTS)) if any(m.flag("needs_roots") for m in exporters) else None
         cards = read_parquet(s.output("cards"), list(CARDS)) if any(m.flag("needs_cards") for m in whole) else None

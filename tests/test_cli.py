@@ -79,6 +79,11 @@ def test_strands_and_export_commands(ran_capture, tmp_path):
     r = hairlab("export", session, "--format", "usd", "-q")
     assert r.returncode == 2 and "strands.parquet" in r.stderr and len(r.stderr.strip().splitlines()) == 1
     assert (out / "hair.usda").read_bytes() == before
+    # nothing made yet: the first missing input is named (strands, not cards)
+    for name in ("strands", "cards", "roots"):
+        (out / f"{name}.parquet").unlink(missing_ok=True)
+    r = hairlab("export", session, "-q")
+    assert r.returncode == 2 and "strands.parquet: file not found" in r.stderr, r.stderr
 
 
 def test_corrections_file_is_input_and_never_rewritten(session_copy):

@@ -41,12 +41,12 @@ def snap_labels(labels: pd.DataFrame, detections: pd.DataFrame, *, stripe_colors
     lab = conform(labels, LABELS)
     lab["color"] = [stripe_colors[s][j] for s, j in zip(lab.strand, lab.stripe)]
     out = lab.copy()
-    unsnapped = 0
+    unsnapped = []  # label indices
     det_groups = {k: g for k, g in detections.groupby(["camera", "frame", "color"], sort=False)}
     for key, g in lab.groupby(["camera", "frame", "color"], sort=False):
         d = det_groups.get(key)
         if d is None or not len(d):
-            unsnapped += len(g)
+            unsnapped += list(g.index)
             continue
         cost = np.hypot(g.x.values[:, None] - d.x.values[None], g.y.values[:, None] - d.y.values[None])
         big = 1e6
@@ -55,10 +55,13 @@ def snap_labels(labels: pd.DataFrame, detections: pd.DataFrame, *, stripe_colors
         idx = g.index.values[r[ok]]
         out.loc[idx, "x"] = d.x.values[c[ok]]
         out.loc[idx, "y"] = d.y.values[c[ok]]
-        unsnapped += len(g) - int(ok.sum())
+        unsnapped += list(np.setdiff1d(g.index.values, idx))
     if unsnapped:
-        warnings.warn(f"{unsnapped} label(s) had no detection of their dye within {tolerance} px; "
-                      "kept where they were clicked", stacklevel=2)
+        rows = lab.loc[sorted(unsnapped), ["camera", "strand", "stripe", "frame"]].itertuples(index=False)
+        which = [f"{c} {s}:{j}" + (f" frame {f}" if f else "") for c, s, j, f in rows]
+        more = f", and {len(which) - 4} more" if len(which) > 4 else ""
+        warnings.warn(f"{len(which)} label(s) had no detection of their dye within {tolerance} px "
+                      f"({', '.join(which[:4])}{more}); kept where they were clicked", stacklevel=2)
     out["status"] = "labelled"
     out["confidence"] = 1.0
     return conform(out, TRACKS2D)

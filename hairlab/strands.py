@@ -583,6 +583,19 @@ def _head_motion(roots: pd.DataFrame, frames: np.ndarray):
 # ---------------------------------------------------------------------------
 # all of it
 # ---------------------------------------------------------------------------
+def _cleaned(points3d, hair, options, max_interpolated_gap, pixel_size):
+    """What building strands starts from: the spacing, the root offset, the cleaned points and the roots."""
+    from . import registry
+
+    spacing = hair.stripe_spacing
+    root_offset = options.root_offset or spacing
+    cleaned = clean_points(points3d, method=options.method, angle_threshold=options.angle_threshold, spacing=spacing,
+                           max_interpolated_gap=max_interpolated_gap, smoothing=options.smoothing,
+                           pixel_size=pixel_size)
+    follow_head = registry.method("strand_cleanup", options.method).flag("follow_head")
+    return spacing, root_offset, cleaned, strand_roots(cleaned, root_offset=root_offset, follow_head=follow_head)
+
+
 def build_strands(points3d: pd.DataFrame, *, hair: HairConfig, options: StrandsConfig = StrandsConfig(),
                   max_interpolated_gap: int = TriangulateConfig.max_interpolated_gap,
                   pixel_size: float | None = None, return_parts: bool = False):
@@ -615,15 +628,7 @@ def build_strands(points3d: pd.DataFrame, *, hair: HairConfig, options: StrandsC
     cleaned, roots : pandas.DataFrame
         Only with `return_parts`.
     """
-    from . import registry
-
-    spacing = hair.stripe_spacing
-    root_offset = options.root_offset or spacing
-    cleaned = clean_points(points3d, method=options.method, angle_threshold=options.angle_threshold, spacing=spacing,
-                           max_interpolated_gap=max_interpolated_gap, smoothing=options.smoothing,
-                           pixel_size=pixel_size)
-    follow_head = registry.method("strand_cleanup", options.method).flag("follow_head")
-    roots = strand_roots(cleaned, root_offset=root_offset, follow_head=follow_head)
+    spacing, root_offset, cleaned, roots = _cleaned(points3d, hair, options, max_interpolated_gap, pixel_size)
     captured = resample_strands(cleaned, roots, spacing=spacing, root_offset=root_offset, nodes=options.nodes)
     out = densify(captured, roots, count=options.densify, layers=options.layers, layer_depth=options.layer_depth)
     return (out, cleaned, roots) if return_parts else out
@@ -655,17 +660,9 @@ def build_strands_blocks(points3d: pd.DataFrame, *, hair: HairConfig, options: S
     several rows per node, are made a block at a time. With interior layers (``options.layers``
     > 0), whose rest pose is the mean over the take, the whole take is one block.
     """
-    from . import registry
-
     if block_frames < 1:
         raise ValueError(f"block_frames: expected >= 1, got {block_frames}")
-    spacing = hair.stripe_spacing
-    root_offset = options.root_offset or spacing
-    cleaned = clean_points(points3d, method=options.method, angle_threshold=options.angle_threshold, spacing=spacing,
-                           max_interpolated_gap=max_interpolated_gap, smoothing=options.smoothing,
-                           pixel_size=pixel_size)
-    follow_head = registry.method("strand_cleanup", options.method).flag("follow_head")
-    roots = strand_roots(cleaned, root_offset=root_offset, follow_head=follow_head)
+    spacing, root_offset, cleaned, roots = _cleaned(points3d, hair, options, max_interpolated_gap, pixel_size)
 
     def blocks():
         if not len(cleaned):

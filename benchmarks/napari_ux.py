@@ -63,11 +63,23 @@ def open_viewer(session: Path):
     return viewer, dock, opened
 
 
+_DRAWS: dict = {}
+
+
 def draw(viewer) -> None:
+    """Turn the event loop until the canvas has drawn once: what the loop does by itself (a change
+    posts a draw), and a draw now if it did not (an unchanged canvas: the floor)."""
     from qtpy.QtWidgets import QApplication
 
+    canvas = viewer.window._qt_viewer.canvas
+    drawn = _DRAWS.get(id(canvas))
+    if drawn is None:
+        drawn = _DRAWS[id(canvas)] = [0]
+        canvas._scene_canvas.events.draw.connect(lambda _e: drawn.__setitem__(0, drawn[0] + 1))
+    n = drawn[0]
     QApplication.instance().processEvents()
-    viewer.window._qt_viewer.canvas.native.repaint()  # one draw, now
+    if drawn[0] == n:
+        canvas.native.repaint()  # one draw, now
 
 
 def scrub(viewer, moves: int) -> tuple[list[float], list[float], float]:

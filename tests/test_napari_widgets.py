@@ -226,6 +226,35 @@ def test_a_reopen_after_a_crash_shows_the_retracked_state(make_napari_viewer, tr
     assert pts.features.status.iloc[i] == "corrected"  # the screen shows the user's edit at once
 
 
+def test_the_tracks_layer_holds_the_frames_round_the_shown_one(make_napari_viewer, tracked, monkeypatch):
+    from napari_hairlab import _layers
+    from napari_hairlab import _testing as T
+    from napari_hairlab._layers import layers_of, ui
+    from napari_hairlab.convert import tracks_to_tracks_layer
+
+    monkeypatch.setattr(_layers, "TRACK_MARGIN", 1)  # the capture is short: a window of a few frames
+    viewer, dock = _open(make_napari_viewer, tracked)
+    st = dock.ctl.state
+    layer = layers_of(viewer)["tracks"]
+    tail = int(layer.tail_length)
+    whole, _ = tracks_to_tracks_layer(st.tracks, _layers.layout_of(viewer), st.points)
+    windows = {}
+    for f in (0, 11, 10, 4):
+        viewer.dims.set_current_step(0, f)
+        T.wait_until(lambda: False, 0.05)
+        held = np.rint(layer.data[:, 1])
+        lo, hi = ui(viewer)["tracks_window"]
+        assert held.min() >= lo and held.max() <= hi and hi - lo <= tail + 2 * 1
+        assert lo <= max(f - tail, 0) and hi >= f  # every tail drawn at f is held
+        # ... and drawn as the whole take's trajectories would be
+        want = whole[(whole[:, 1] >= max(f - tail, 0)) & (whole[:, 1] <= f)]
+        got = layer.data[(held >= max(f - tail, 0)) & (held <= f)]
+        np.testing.assert_allclose(got, want)
+        windows[f] = (lo, hi)
+    assert windows[10] == windows[11]  # a move within the window changes nothing
+    assert windows[4] != windows[11]
+
+
 def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
     from napari_hairlab import _testing as T
     from napari_hairlab._layers import PLATE, TEXT_BOX, layers_of, to_screen, zoom_to_camera, zoom_to_grid

@@ -48,6 +48,9 @@ PICK_PX = 10.0
 OVERLAP_PX = 3.0
 #: a press this close (screen px) to a proposed name's centre grabs its ring (a move under CLICK_PX fixes it)
 RING_PX = 5.0
+#: ms a deferred update waits so that the loop first draws what the turn changed (the canvas asks for its
+#: draw at once; a timer never interrupts it)
+AFTER_DRAW_MS = 20
 
 #: action -> (default key, what it does); napari actions "napari-hairlab:<action>"
 KEYS = {
@@ -173,12 +176,16 @@ class Controller(NamingActions, QObject):
     def say(self, text: str) -> None:
         self.message.emit(text)
 
-    def later(self, fn, key=None) -> None:
+    def later(self, fn, key=None, *, after_draw: bool = False) -> None:
         """Run `fn` at a coming turn of the event loop, once per `key` however often it was asked for until
-        then (the names are redrawn once per action; heavy layer updates get a turn each)."""
+        then (heavy layer updates get a turn each).
+
+        `after_draw`: not before the loop has drawn what this turn changed, for heavy updates
+        that can wait (the trajectories after a retrack): they get a turn and a draw of their own.
+        """
         key = key if key is not None else id(fn)
         if key not in self._soon:
-            QTimer.singleShot(0, lambda: self._run_soon(key))
+            QTimer.singleShot(AFTER_DRAW_MS if after_draw else 0, lambda: self._run_soon(key))
         self._soon[key] = fn
 
     def _run_soon(self, key) -> None:
@@ -321,7 +328,7 @@ class Controller(NamingActions, QObject):
         self.selected = item
         show_selection(self.viewer, [] if item is None else
                        [(item["camera"], item["frame"], item["x"], item["y"])])
-        self.later(lambda: update_text(self.viewer), key="texts")  # the selected point's name comes first
+        update_text(self.viewer)  # the selected point's name comes first, in the draw that rings it
         if item is not None and not quiet:
             self.say(f"selected {item['strand']}:{item['stripe']} in {item['camera']} frame {item['frame']}"
                      + (f" ({item['status']})" if item.get("status") else ""))

@@ -9,6 +9,7 @@ the edits change.
 
 from __future__ import annotations
 
+import itertools
 import warnings
 import weakref
 
@@ -27,13 +28,13 @@ from ._reader import (
 from .convert import LOW_CONFIDENCE, Layout, labels_to_points, thin_labels, tracks_to_points, tracks_to_tracks_layer
 
 __all__ = ["layers_of", "layout_of", "camera_at", "world_point", "refresh_names", "refresh_tracks",
-           "find_point", "follow_state", "show_frame_points", "ensure_marks", "tracks_payload", "update_text",
-           "show_selection",
-           "show_proposals", "zoom_to_camera",
-           "zoom_to_grid", "to_screen", "UI"]
+           "find_point", "follow_state", "show_frame_points", "show_frame_tracks", "ensure_marks", "tracks_payload",
+           "update_text", "show_selection", "show_proposals", "zoom_to_camera", "zoom_to_grid", "to_screen", "UI"]
 
 #: per viewer: what the names' priorities depend on (selection, hover, recent edits, proposals)
 UI: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+#: stamps of the names' updates, asked for and done (an update asked for soon is not done if one ran since)
+_TEXTS = itertools.count()
 
 _TEXT = {"string": "{label}", "size": 9, "color": (1.0, 1.0, 1.0, 1.0), "anchor": "upper_left",
          "translation": (0, -3, 5)}
@@ -112,6 +113,7 @@ def _add(viewer, data, kwargs, kind: str):
                   if viewer.layers[i].metadata.get("kind") in order else len(order))
     if want != list(range(len(viewer.layers))):
         viewer.layers.move_multiple(want, 0)
+    _no_thumbnail(layer)
     return layer
 
 
@@ -179,11 +181,12 @@ def _take_points(viewer, state, points) -> None:
          | _rows(kw, a, b), "points")
 
 
-def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda fn: fn()) -> None:
+def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda fn, **_: fn()) -> None:
     """The ``points`` and ``tracks`` layers show the state's tracks (made if missing).
 
-    `payload`: from :func:`tracks_payload` (made here if not given); `later(fn)` runs the
-    trajectories' update at the next turn of the event loop, so no turn does both.
+    `payload`: from :func:`tracks_payload` (made here if not given); ``later(fn, key=...,
+    after_draw=True)`` runs the trajectories' update at a coming turn of the event loop,
+    after the draw of the new points and names, so that no turn does both.
     """
     if state.tracks is None:
         return
@@ -197,19 +200,71 @@ def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda f
         t = _add(viewer, tdata, tracks_layer(state.root, lay, tfeats, state.colors), "tracks")
         if ui(viewer).get("color_by", "dye") != "dye":
             _color_tracks(t, state.colors, ui(viewer)["color_by"])
+        if "points_whole" in ui(viewer):  # with the dock, the layer holds the frames round the current one
+            later(lambda: _take_tracks(viewer, state, payload["tracks"]), key="trajectories", after_draw=True)
         return
+    later(lambda: _take_tracks(viewer, state, payload["tracks"]), key="trajectories", after_draw=True)
 
-    def trajectories():
-        t = layers_of(viewer).get("tracks")
-        if t is None:
-            return
-        with warnings.catch_warnings():  # new data drops the features for a moment: napari warns
-            warnings.simplefilter("ignore", UserWarning)
-            t.data = tdata
-        t.features = tkw
-        _color_tracks(t, state.colors, ui(viewer).get("color_by", "dye"))
 
-    later(trajectories)
+#: frames of trajectories the ``tracks`` layer holds beyond the current frame's tails, on either side: a
+#: move within them changes nothing, a move past them takes the frames round the new one
+TRACK_MARGIN = 16
+
+
+def _take_tracks(viewer, state, tracks) -> None:
+    """Keep the take's trajectories (`tracks`: from :func:`tracks_payload`) and show those round the
+    current frame (the whole take's, when the points layer holds the whole take: no dock)."""
+    tdata, _, tkw = tracks
+    windowed = ui(viewer).get("points_whole") is not None  # as the points: with the dock
+    ui(viewer)["tracks_whole"] = (tdata, tkw, np.rint(tdata[:, 1]).astype(int), state.colors) if windowed else None
+    ui(viewer).pop("tracks_window", None)
+    if windowed:
+        show_frame_tracks(viewer)
+    elif "tracks" in layers_of(viewer):
+        _set_tracks(layers_of(viewer)["tracks"], tdata, tkw, state.colors, ui(viewer).get("color_by", "dye"))
+
+
+def show_frame_tracks(viewer) -> None:
+    """The ``tracks`` layer holds the trajectories of the frames round the current one.
+
+    Like the points (:func:`show_frame_points`): a retrack updates a few dozen frames'
+    trajectories whatever the length of the take, and a long take's never sit in napari
+    at once. The layer draws each point's last ``tail_length`` frames; it holds
+    :data:`TRACK_MARGIN` more on either side, so most moves change nothing.
+    """
+    got, layer = ui(viewer).get("tracks_whole"), layers_of(viewer).get("tracks")
+    if got is None or layer is None:
+        return
+    tdata, tkw, frames, colors = got
+    f = int(viewer.dims.current_step[0]) if viewer.dims.ndim else 0
+    tail = int(layer.tail_length)
+    win = ui(viewer).get("tracks_window")
+    if win is not None and win[0] <= max(f - tail, 0) and f <= win[1]:
+        return
+    lo, hi = max(f - tail - TRACK_MARGIN, 0), f + TRACK_MARGIN
+    keep = (frames >= lo) & (frames <= hi)
+    if not keep.any():  # napari holds no empty tracks layer; a track of one vertex draws nothing
+        keep[:1] = True
+    _set_tracks(layer, tdata[keep], tkw[keep].reset_index(drop=True), colors, ui(viewer).get("color_by", "dye"))
+    ui(viewer)["tracks_window"] = (lo, hi)
+
+
+def _set_tracks(layer, data, features, stripe_colors, by: str) -> None:
+    with warnings.catch_warnings():  # new data drops the features for a moment: napari warns
+        warnings.simplefilter("ignore", UserWarning)
+        layer.data = data
+    layer.features = features
+    _color_tracks(layer, stripe_colors, by)
+
+
+def _no_thumbnail(layer) -> None:
+    """Keep `layer`'s thumbnail in the layer list as it is.
+
+    napari redraws every layer's thumbnail at each slice and refresh, and the layer list
+    repaints its row: for the mosaic's layers that was about a tenth of a time-slider move,
+    for a picture nobody reads while scrubbing.
+    """
+    layer._update_thumbnail = lambda *_, **__: None
 
 
 def _color_tracks(layer, stripe_colors, by: str) -> None:
@@ -238,7 +293,7 @@ def set_color_by(viewer, state, by: str) -> None:
         show_frame_points(viewer)
     t = have.get("tracks")
     if t is not None and len(t.data) and state is not None:
-        _color_tracks(t, state.colors, by)
+        _color_tracks(t, state.colors, by)  # the window's colours; a new window takes ui's color_by
 
 
 def find_point(layer, frame: int, camera: str, strand: str, stripe: int) -> int | None:
@@ -318,8 +373,7 @@ def show_proposals(viewer, rows: pd.DataFrame | None) -> None:
         r, c = layout_of(viewer).to_mosaic(seen.camera.to_numpy(), seen.x.to_numpy(float), seen.y.to_numpy(float))
         data = np.c_[seen.frame.to_numpy(float), r, c]
     _set_marks(viewer, "proposals", data)
-    # the proposed names ("s00:3?") are drawn with the others: soon, once per turn (see follow_state)
-    ui(viewer).get("redraw_texts", lambda: update_text(viewer))()
+    update_text(viewer)  # the proposed names ("s00:3?") are drawn with the others, in the same draw
 
 
 # -- names that can be read --------------------------------------------------------------------
@@ -372,6 +426,7 @@ def update_text(viewer) -> None:
     if not have or layout_of(viewer) is None:
         return
     u = ui(viewer)
+    u["texts_drawn"] = next(_TEXTS)
     frame = int(viewer.dims.current_step[0]) if viewer.dims.ndim else 0
     cand = _candidates(viewer, frame) if u["texts"] else _candidates(viewer, frame).iloc[:0]
     zoom = float(_view(viewer).zoom)
@@ -416,7 +471,7 @@ def plate_squares(data: np.ndarray, chars, zoom: float) -> tuple[np.ndarray, np.
     return out.reshape(-1, 3), np.cumsum(n) - n, side / zoom
 
 
-def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
+def follow_state(viewer, state, later=lambda fn, **_: fn()) -> None:
     """Keep the layers in step with `state`, and the names with the view (once per viewer and state).
 
     `later(fn, key=...)`: runs `fn` soon, once per `key` however often it is asked within one
@@ -425,21 +480,28 @@ def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
     ref = weakref.ref(viewer)
 
     def texts(*_):
+        # soon (a wheel's zoom steps, a hover): once however often asked, unless drawn since the ask
         if ref() is not None:
-            later(lambda: update_text(ref()) if ref() is not None else None, key="texts")
+            asked = next(_TEXTS)
+            later(lambda: update_text(ref()) if ref() is not None and ui(ref())["texts_drawn"] < asked else None,
+                  key="texts")
 
     def on(fn):
         def run(*a):
             if ref() is not None:
                 fn(ref(), *a)
-                texts()
+                update_text(ref())  # now: the draw that shows an edit or a retrack shows its names
         return run
 
     ensure_marks(viewer)
     ui(viewer)["redraw_texts"] = texts
-    if state.tracks is not None:  # from now on the points layer holds the current frame's points
-        _take_points(viewer, state, tracks_payload(state.tracks, layout_of(viewer), state.points,
-                                                   state.colors)["points"])
+    for layer in layers_of(viewer).values():
+        _no_thumbnail(layer)
+    if state.tracks is not None:  # from now on the points and tracks layers hold the current frame's
+        payload = tracks_payload(state.tracks, layout_of(viewer), state.points, state.colors)
+        _take_points(viewer, state, payload["points"])
+        if len(payload["tracks"][0]):
+            _take_tracks(viewer, state, payload["tracks"])
     state.labels_changed.connect(on(lambda v: refresh_names(v, state)))
     state.tracks_changed.connect(on(lambda v, frames, payload=None: refresh_tracks(v, state, payload, later=later)))
     layers_of(viewer)["proposals"].events.data.connect(texts)
@@ -448,8 +510,8 @@ def follow_state(viewer, state, later=lambda fn, key=None: fn()) -> None:
     _view(viewer).events.zoom.connect(texts)
     # on a new frame at once, not at the next turn: the draw that shows the frame then shows its names
     # (deferred, a move drew the canvas twice)
-    viewer.dims.events.current_step.connect(lambda *_: (show_frame_points(ref()), update_text(ref()))
-                                            if ref() is not None else None)
+    viewer.dims.events.current_step.connect(lambda *_: (show_frame_points(ref()), show_frame_tracks(ref()),
+                                                         update_text(ref())) if ref() is not None else None)
 
 
 # -- views -------------------------------------------------------------------------------------

@@ -25,6 +25,7 @@ from ._layers import (
     follow_state,
     layers_of,
     layout_of,
+    one_names_update,
     show_proposals,
     show_selection,
     tracks_payload,
@@ -202,7 +203,8 @@ class Controller(NamingActions, QObject):
         if self.bind() is None:
             self.say(_NO_SESSION)
             return None
-        return getattr(self, f"do_{name}")()
+        with one_names_update(self.viewer):
+            return getattr(self, f"do_{name}")()
 
     def do_undo(self):
         what = self.state.undo()
@@ -423,13 +425,14 @@ class Controller(NamingActions, QObject):
         # names anew (a still click there still accepts and names the next strand, or adds a stripe)
         nudge = hit is not None and hit["kind"] == "proposals" and hit["screen_px"] <= RING_PX \
             and np.hypot(*(np.asarray(event.pos, float) - start_px)) >= 1.0
-        if moved or nudge:
-            if hit is not None:
-                self.drag(hit, self._pixel_in(hit["camera"], end), exact=exact)
-        elif self.naming:
-            self.click(end, exact=exact)  # naming: a click names (H and Delete act on the ring under the cursor)
-        else:
-            self.select(hit)
+        with one_names_update(viewer):
+            if moved or nudge:
+                if hit is not None:
+                    self.drag(hit, self._pixel_in(hit["camera"], end), exact=exact)
+            elif self.naming:
+                self.click(end, exact=exact)  # naming: a click names (H and Delete act on the ring under the cursor)
+            else:
+                self.select(hit)
 
     def _pixel_in(self, camera: str, position) -> tuple[float, float]:
         """Pixel (x, y) of world `position` in `camera`'s own image (even outside it)."""
@@ -496,9 +499,13 @@ class Controller(NamingActions, QObject):
             return tracks, frames, tracks_payload(tracks, lay, st.points, st.colors)
 
         self.worker = create_worker(job, st.corrections)
-        self.worker.returned.connect(lambda out: self._retracked(out, t0))
+        self.worker.returned.connect(lambda out: self._in_one_update(self._retracked, out, t0))
         self.worker.errored.connect(self._retrack_failed)
         self.worker.start()
+
+    def _in_one_update(self, fn, *args):
+        with one_names_update(self.viewer):
+            return fn(*args)
 
     def _retracked(self, out, t0) -> None:
         tracks, frames, payload = out

@@ -9,6 +9,7 @@ the edits change.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import warnings
 import weakref
@@ -29,7 +30,8 @@ from .convert import LOW_CONFIDENCE, Layout, labels_to_points, thin_labels, trac
 
 __all__ = ["layers_of", "layout_of", "camera_at", "world_point", "refresh_names", "refresh_tracks",
            "find_point", "follow_state", "show_frame_points", "show_frame_tracks", "ensure_marks", "tracks_payload",
-           "update_text", "show_selection", "show_proposals", "zoom_to_camera", "zoom_to_grid", "to_screen", "UI"]
+           "update_text", "one_names_update", "show_selection", "show_proposals", "zoom_to_camera", "zoom_to_grid",
+           "to_screen", "UI"]
 
 #: per viewer: what the names' priorities depend on (selection, hover, recent edits, proposals)
 UI: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -420,12 +422,32 @@ def _candidates(viewer, frame: int) -> pd.DataFrame:
     return out
 
 
+@contextlib.contextmanager
+def one_names_update(viewer):
+    """Within the block, :func:`update_text` waits, and runs once at its end (if asked for).
+
+    An action that changes several things (names, proposals, the selection) redraws the
+    names once, before the draw that shows it all.
+    """
+    u = ui(viewer)
+    u["batch"] = u.get("batch", 0) + 1
+    try:
+        yield
+    finally:
+        u["batch"] -= 1
+        if not u["batch"] and u.pop("texts_due", False):
+            update_text(viewer)
+
+
 def update_text(viewer) -> None:
     """Draw the names that can be read at this zoom and frame, most important first, none overlapping."""
     have = layers_of(viewer)
     if not have or layout_of(viewer) is None:
         return
     u = ui(viewer)
+    if u.get("batch"):
+        u["texts_due"] = True
+        return
     u["texts_drawn"] = next(_TEXTS)
     frame = int(viewer.dims.current_step[0]) if viewer.dims.ndim else 0
     cand = _candidates(viewer, frame) if u["texts"] else _candidates(viewer, frame).iloc[:0]

@@ -215,7 +215,7 @@ class NamingActions:
             return best[:2]
 
         self._proposer = create_worker(job)
-        self._proposer.returned.connect(lambda out: self._proposed(cam, strand, out))
+        self._proposer.returned.connect(lambda out: self._in_one_update(self._proposed, cam, strand, out))
         self._proposer.errored.connect(lambda exc: (self.say(f"no proposal: {_one_line(exc)}"), self._proposal_done()))
         self._proposer.start()
 

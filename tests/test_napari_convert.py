@@ -10,6 +10,7 @@ from napari_hairlab.convert import (
     DYE_COLORS,
     Layout,
     labels_to_points,
+    place_labels,
     point_colors,
     point_symbols,
     points_to_labels,
@@ -157,6 +158,29 @@ def test_thinning_is_the_plain_greedy_pass_by_priority():
         pri = rng.integers(0, 4, n).astype(float)  # many ties: the stable order decides
         w, h = rng.uniform(4, 90), rng.uniform(3, 30)
         assert (thin_labels(rows, cols, pri, width=w, height=h) == greedy(rows, cols, pri, w, h)).all()
+
+
+def test_names_move_to_a_side_where_they_cover_no_other_point():
+    # boxes 40 x 12 centred above right of their points, or above left, below right, below left
+    offsets = [(-8.0, 22.0), (-8.0, -22.0), (8.0, 22.0), (8.0, -22.0)]
+    rows, cols = np.array([100.0, 92.0, 300.0]), np.array([100.0, 125.0, 300.0])  # point 1 sits in 0's first place
+    keep, where = place_labels(rows, cols, np.array([2.0, 1.0, 0.0]), width=40.0, height=12.0, offsets=offsets,
+                               clearance=3.0)
+    assert keep.all()
+    assert where[0] != 0 and where[2] == 0  # 0 goes elsewhere; 2, alone, stays above right
+    boxes = np.c_[rows + np.take(offsets, where, axis=0)[:, 0], cols + np.take(offsets, where, axis=0)[:, 1]]
+    for i, (y, x) in enumerate(boxes):  # no box over another point, nor over another box
+        others = np.arange(3) != i
+        assert not ((np.abs(rows[others] - y) < 6 + 3) & (np.abs(cols[others] - x) < 20 + 3)).any()
+        assert not ((np.abs(boxes[others, 0] - y) < 12) & (np.abs(boxes[others, 1] - x) < 40)).any()
+    # with no room on any side, a name still goes where no other name is (above right)
+    rng = np.random.default_rng(1)
+    r, c = rng.uniform(0, 60, 300), rng.uniform(0, 200, 300)  # denser than the boxes
+    k2, w2 = place_labels(r, c, rng.uniform(0, 1, 300), width=40.0, height=12.0, offsets=offsets, clearance=3.0)
+    assert k2.any() and (w2[k2] == 0).all()
+    # no offsets, no clearance: the thinning
+    k3, _ = place_labels(r, c, np.zeros(300), width=40.0, height=12.0)
+    assert (k3 == thin_labels(r, c, np.zeros(300), width=40.0, height=12.0)).all()
 
 
 def test_reader_gives_one_layer_per_kind_for_all_cameras(ran_capture, tmp_path):

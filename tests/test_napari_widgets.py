@@ -257,7 +257,7 @@ def test_the_tracks_layer_holds_the_frames_round_the_shown_one(make_napari_viewe
 
 def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
     from napari_hairlab import _testing as T
-    from napari_hairlab._layers import PLATE, TEXT_BOX, layers_of, to_screen, zoom_to_camera, zoom_to_grid
+    from napari_hairlab._layers import PLATE, POINT_RADIUS, TEXT_BOX, layers_of, to_screen, zoom_to_camera, zoom_to_grid
 
     viewer, dock = _open(make_napari_viewer, tracked)
     texts = layers_of(viewer)["labels"]
@@ -275,6 +275,14 @@ def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
         chars = texts.features.label.str.len().to_numpy()[named]
         assert (per_name >= np.ceil(chars * PLATE["char"] / PLATE["step"]) - 1).all()
         counts[name] = len(x)
+        if name == "4x":  # where there is room, a name's plate keeps off the other points
+            pts = layers_of(viewer)["points"]
+            px, py = to_screen(viewer, pts.data[:, 1], pts.data[:, 2])
+            sx, sy = to_screen(viewer, texts.data[:, 1], texts.data[:, 2])
+            half = PLATE["side"] / 2 + POINT_RADIUS - 1
+            over = [((np.abs(px[:, None] - sx[None, a:b]) < half) & (np.abs(py[:, None] - sy[None, a:b]) < half)).any()
+                    for a, b in zip(np.flatnonzero(named), np.r_[np.flatnonzero(named)[1:], len(named)])]
+            assert np.mean(over) <= 0.05, np.mean(over)
         viewer.screenshot(str(tmp_path / f"{name}.png"), canvas_only=False)
     assert counts["camera"] >= 10 and counts["camera"] >= counts["grid"]
     T.key(viewer, "T")

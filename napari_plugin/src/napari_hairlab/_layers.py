@@ -3,7 +3,7 @@
 Layers are updated in place (data, features, colours), so the user's layer settings
 (visibility, opacity, zoom) survive a retrack. Names are drawn by a small ``labels``
 layer that holds only the names that can be read at the current zoom and frame
-(:func:`~napari_hairlab.convert.thin_labels`), refreshed when the view, the frame or
+(:func:`~napari_hairlab.convert.place_labels`), refreshed when the view, the frame or
 the edits change.
 """
 
@@ -26,7 +26,7 @@ from ._reader import (
     tracks_kwargs,
     tracks_layer,
 )
-from .convert import LOW_CONFIDENCE, Layout, labels_to_points, thin_labels, tracks_to_points, tracks_to_tracks_layer
+from .convert import LOW_CONFIDENCE, Layout, labels_to_points, place_labels, tracks_to_points, tracks_to_tracks_layer
 
 __all__ = ["layers_of", "layout_of", "camera_at", "world_point", "refresh_names", "refresh_tracks",
            "find_point", "follow_state", "show_frame_points", "show_frame_tracks", "ensure_marks", "tracks_payload",
@@ -42,6 +42,8 @@ _TEXT = {"string": "{label}", "size": 9, "color": (1.0, 1.0, 1.0, 1.0), "anchor"
          "translation": (0, -3, 5)}
 #: a name's box on screen (px): about six characters of the text above
 TEXT_BOX = (54.0, 13.0)
+#: a point's radius on screen (px) that a name's plate keeps clear of, where it can (points are 9 px)
+POINT_RADIUS = 5.0
 #: white names on dark plates, so that a name reads on the white backdrop and on dark hair alike. A plate
 #: is a row of squares in the names' own layer (markers: where a halo of shifted texts cost four more texts);
 #: screen px: the squares' side and step (a marker is drawn a pixel smaller than its size), the plates'
@@ -452,9 +454,10 @@ def update_text(viewer) -> None:
     frame = int(viewer.dims.current_step[0]) if viewer.dims.ndim else 0
     cand = _candidates(viewer, frame) if u["texts"] else _candidates(viewer, frame).iloc[:0]
     zoom = float(_view(viewer).zoom)
-    keep = thin_labels(cand.row.to_numpy(float), cand.col.to_numpy(float), cand.priority.to_numpy(float),
-                       width=TEXT_BOX[0] / zoom, height=TEXT_BOX[1] / zoom)
-    shown = cand[keep]
+    keep, where = place_labels(cand.row.to_numpy(float), cand.col.to_numpy(float), cand.priority.to_numpy(float),
+                               width=TEXT_BOX[0] / zoom, height=TEXT_BOX[1] / zoom, offsets=plate_offsets(zoom),
+                               clearance=POINT_RADIUS / zoom)
+    shown, where = cand[keep], where[keep]
     layer = have.get("labels")
     if layer is None:
         return
@@ -463,7 +466,7 @@ def update_text(viewer) -> None:
     # a layer the user hid is not sliced, so its texts cannot be set (they are when it is shown again)
     if not layer.visible:
         return
-    centres, first, side = plate_squares(data.reshape(-1, 3), [len(t) for t in labels], zoom)
+    centres, first, side = plate_squares(data.reshape(-1, 3), [len(t) for t in labels], zoom, where=where)
     texts = np.full(len(centres), "", dtype=object)
     texts[first] = labels
     with layer.events.blocker_all():
@@ -478,10 +481,23 @@ def update_text(viewer) -> None:
     layer.refresh()
 
 
-def plate_squares(data: np.ndarray, chars, zoom: float) -> tuple[np.ndarray, np.ndarray, float]:
+def plate_offsets(zoom: float) -> np.ndarray:
+    """(4, 2) where a name's box (:data:`TEXT_BOX`) is centred from its point at `zoom`, in data px (row, col), in
+    order of preference: above right (the plate of :func:`plate_squares`), above left, below right, below left."""
+    row = _TEXT["translation"][1] + PLATE["row"] / zoom
+    col = _TEXT["translation"][2] + (TEXT_BOX[0] / 2 - PLATE["pad"]) / zoom
+    return np.array([[row, col], [row, -col], [-row, col], [-row, -col]])
+
+
+def plate_squares(data: np.ndarray, chars, zoom: float, *, where=None) -> tuple[np.ndarray, np.ndarray, float]:
     """The squares of the plates under names at `data` (frame, row, col each: the points they name) of
     `chars` characters each, at `zoom` (screen px per data px): their centres (N, 3), the index of each
-    plate's first square, and their side (data px)."""
+    plate's first square, and their side (data px).
+
+    `where` (N,): each plate's place round its point, as in :func:`plate_offsets` (default: 0, above
+    right); a plate on the left or below is the one above right mirrored through its point, its text
+    with it.
+    """
     side, step = PLATE["side"], PLATE["step"]
     width = np.asarray(chars, float) * PLATE["char"] + 2 * PLATE["pad"]
     n = np.maximum(np.ceil((width - side) / step).astype(int) + 1, 1)
@@ -490,6 +506,13 @@ def plate_squares(data: np.ndarray, chars, zoom: float) -> tuple[np.ndarray, np.
     out = data[which] + np.asarray(_TEXT["translation"], float)
     out[:, 1] += PLATE["row"] / zoom
     out[:, 2] += (side / 2 - PLATE["pad"] + k * step) / zoom
+    if where is not None and len(which):
+        where = np.asarray(where, int)[which]
+        # mirrored through the point: the plate's centre row, and its span of columns, the other side of it
+        below, left = np.isin(where, (2, 3)), np.isin(where, (1, 3))
+        out[below, 1] -= 2 * (_TEXT["translation"][1] + PLATE["row"] / zoom)
+        span = (side + (n[which] - 1) * step) / zoom  # the plate's width
+        out[left, 2] -= 2 * (_TEXT["translation"][2] - PLATE["pad"] / zoom) + span[left]
     return out.reshape(-1, 3), np.cumsum(n) - n, side / zoom
 
 

@@ -18,7 +18,7 @@ from hairlab.tables import DYES, LABELS, TRACKS2D, conform, empty
 __all__ = ["Layout", "tracks_to_points", "points_to_tracks", "labels_to_points", "points_to_labels",
            "tracks_to_tracks_layer", "tracks_layer_to_tracks", "face_colors", "point_colors", "point_symbols",
            "strand_face_colors", "strand_codes", "strand_palette", "COLOR_BY", "dye_codes", "thin_labels",
-           "DYE_COLORS", "MARKS"]
+           "place_labels", "DYE_COLORS", "MARKS"]
 
 #: face colour per dye (RGBA)
 DYE_COLORS = {"red": (0.95, 0.15, 0.15, 1.0), "green": (0.1, 0.85, 0.25, 1.0), "blue": (0.2, 0.4, 1.0, 1.0)}
@@ -304,6 +304,92 @@ def dye_codes(features: pd.DataFrame, stripe_colors: dict[str, list[str]]) -> np
     return np.array([lut[(s, int(j))] for s, j in zip(features.strand, features.stripe)], dtype=int)
 
 
+def place_labels(rows: np.ndarray, cols: np.ndarray, priority: np.ndarray, *, width: float, height: float,
+                 offsets=((0.0, 0.0),), clearance: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Which names to draw, and on which side of its point each goes, so that no two overlap and none
+    covers another point where it can help it (greedy, the most important first).
+
+    Parameters
+    ----------
+    rows, cols : (N,) arrays
+        The points named (world pixels).
+    priority : (N,) array
+        Higher first.
+    width, height : float
+        A name's box in world pixels.
+    offsets : sequence of (row, col)
+        Where a box's centre may sit from its point (world pixels), in order of preference.
+    clearance : float, optional
+        With it, a box is not put over another point (within `clearance` of its edge) where
+        another of `offsets` is free of points and of other names; where none is, it takes
+        the first (if free of other names). A name goes to another place only where it
+        covers no point there. Without it, points are not looked at. Where the points are denser than
+        the boxes (more than two in a box's area at the median), a name always covers some:
+        each stays in its first place.
+
+    Returns
+    -------
+    keep : (N,) bool array
+        True for the names to draw.
+    where : (N,) int array
+        The index in `offsets` of each drawn name's place (0 where not drawn).
+    """
+    n = len(rows)
+    keep, where = np.zeros(n, bool), np.zeros(n, int)
+    if not n or width <= 0 or height <= 0:
+        return keep, where
+    rows, cols = np.asarray(rows, float), np.asarray(cols, float)
+    off = np.asarray(offsets, float).reshape(-1, 2)
+    covered = np.zeros((n, len(off)), bool)  # (name, place): its box over another point
+    if clearance is not None:
+        cells = np.c_[np.floor(rows / height), np.floor(cols / width)].astype(np.int64)
+        _, counts = np.unique(cells, axis=0, return_counts=True)
+        if np.median(counts) <= 2:
+            from scipy.spatial import cKDTree
+
+            hy, hx = height / 2 + clearance, width / 2 + clearance
+            # a box is a square in rows x (cols scaled by hy / hx): points within it by the max norm
+            tree = cKDTree(np.c_[rows, cols * (hy / hx)])
+            cy, cx = rows[:, None] + off[None, :, 0], cols[:, None] + off[None, :, 1]
+            inside = tree.query_ball_point(np.c_[cy.ravel(), cx.ravel() * (hy / hx)], r=hy, p=np.inf,
+                                           return_length=True).reshape(n, len(off))
+            own = (np.abs(rows[:, None] - cy) <= hy) & (np.abs(cols[:, None] - cx) <= hx)
+            covered = inside - own > 0
+        else:  # every side covers points: names stay in their first place (as many, as dense, as ever)
+            off, covered = off[:1], covered[:, :1]
+    look = clearance is not None and len(off) > 1
+
+    # each place's box centre and its cell in a width x height grid: boxes overlap only with boxes centred
+    # in the neighbouring cells, and two centred in one cell always do (most names fail at once at grid zoom)
+    K = len(off) if look else 1
+    cy, cx = rows[:, None] + off[None, :K, 0], cols[:, None] + off[None, :K, 1]
+    ys, xs, cover = cy.ravel().tolist(), cx.ravel().tolist(), covered[:, :K].ravel().tolist()
+    rs = np.floor(cy / height).astype(np.int64).ravel().tolist()
+    cs = np.floor(cx / width).astype(np.int64).ravel().tolist()
+    near = [(dr, dc) for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc]
+    taken: dict[tuple[int, int], tuple[float, float]] = {}
+    for i in np.argsort(-np.asarray(priority, float), kind="stable").tolist():
+        chosen = -1
+        for j in range(i * K, i * K + K):
+            r, c = rs[j], cs[j]
+            if (r, c) in taken:
+                continue
+            y, x = ys[j], xs[j]
+            if any((o := taken.get((r + dr, c + dc))) is not None and abs(o[0] - y) < height
+                   and abs(o[1] - x) < width for dr, dc in near):
+                continue
+            if j == i * K:
+                chosen = j  # the first place, unless another is free of points too
+            if not cover[j]:
+                chosen = j
+                break
+        if chosen < 0:
+            continue
+        keep[i], where[i] = True, chosen - i * K
+        taken[(rs[chosen], cs[chosen])] = (ys[chosen], xs[chosen])
+    return keep, where
+
+
 def thin_labels(rows: np.ndarray, cols: np.ndarray, priority: np.ndarray, *, width: float,
                 height: float) -> np.ndarray:
     """Which names to draw so that no two overlap: the most important first (greedy).
@@ -329,23 +415,4 @@ def thin_labels(rows: np.ndarray, cols: np.ndarray, priority: np.ndarray, *, wid
     ...             width=20.0, height=10.0).tolist()
     [False, True, True]
     """
-    n = len(rows)
-    keep = np.zeros(n, bool)
-    if not n or width <= 0 or height <= 0:
-        return keep
-    rows, cols = np.asarray(rows, float), np.asarray(cols, float)
-    # boxes overlap only with boxes in the neighbouring cells of a width x height grid, and two in one
-    # cell always do: a name in a cell already taken is dropped at once (most of them, at grid zoom)
-    cell = np.c_[np.floor(rows / height), np.floor(cols / width)].astype(np.int64).tolist()
-    taken: dict[tuple[int, int], tuple[float, float]] = {}
-    for i in np.argsort(-np.asarray(priority, float), kind="stable").tolist():
-        r, c = cell[i]
-        if (r, c) in taken:
-            continue
-        y, x = rows[i], cols[i]
-        if any((o := taken.get((r + dr, c + dc))) is not None and abs(o[0] - y) < height and abs(o[1] - x) < width
-               for dr in (-1, 0, 1) for dc in (-1, 0, 1) if dr or dc):
-            continue
-        keep[i] = True
-        taken[(r, c)] = (y, x)
-    return keep
+    return place_labels(rows, cols, priority, width=width, height=height)[0]

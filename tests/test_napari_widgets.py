@@ -255,6 +255,24 @@ def test_the_tracks_layer_holds_the_frames_round_the_shown_one(make_napari_viewe
     assert windows[4] != windows[11]
 
 
+def test_the_review_list_holds_every_problem_of_a_long_take(qtbot):
+    from hairlab.tables import REVIEW, conform, empty
+    from napari_hairlab._widgets import ReviewTable
+
+    n = 5000  # a long take's (the list showed its first 500, filled cell by cell at each Run's end)
+    rev = conform(pd.DataFrame({"camera": [f"cam{i % 8}" for i in range(n)], "frame": np.arange(n) // 8,
+                                "strand": [f"s{i % 13:02d}" for i in range(n)], "stripe": np.arange(n) % 6,
+                                "x": 1.0, "y": 2.0, "score": np.linspace(9, 1, n), "reason": "jump",
+                                "reprojection_error": 0.5, "jump": 3.0, "spacing_error": 0.1}), REVIEW)
+    model = ReviewTable()
+    model.set_review(rev)
+    assert (model.rowCount(), model.columnCount()) == (n, 5)
+    last = [model.data(model.index(n - 1, j)) for j in range(5)]
+    assert last == ["cam7", str((n - 1) // 8), f"s{(n - 1) % 13:02d}:{(n - 1) % 6}", "jump", "1.0"]
+    model.set_review(empty(REVIEW))
+    assert model.rowCount() == 0
+
+
 def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
     from napari_hairlab import _testing as T
     from napari_hairlab._layers import PLATE, POINT_RADIUS, TEXT_BOX, layers_of, to_screen, zoom_to_camera, zoom_to_grid

@@ -17,7 +17,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from qtpy.QtCore import QObject, QTimer, Signal
+from qtpy.QtCore import QAbstractTableModel, QModelIndex, QObject, Qt, QTimer, Signal
 from qtpy.QtWidgets import (
     QAbstractItemView,
     QCheckBox,
@@ -28,8 +28,7 @@ from qtpy.QtWidgets import (
     QListWidget,
     QProgressBar,
     QPushButton,
-    QTableWidget,
-    QTableWidgetItem,
+    QTableView,
     QTabWidget,
     QVBoxLayout,
     QWidget,
@@ -181,20 +180,57 @@ def _parse_point(text: str) -> tuple[str, int]:
     return s, int(rest.split()[0])
 
 
-class ReviewWidget(_SessionWidget):
-    """The ranked review list; N goes to the next problem: its frame, its camera, the point selected."""
+class ReviewTable(QAbstractTableModel):
+    """The review list as a read-only Qt model: a view draws only the rows on screen, so the list
+    shows every problem of a long take and refills at once after a Run."""
 
     COLUMNS = ("camera", "frame", "point", "reason", "score")
 
+    def __init__(self):
+        super().__init__()
+        self._texts: list[list[str]] = [[] for _ in self.COLUMNS]
+
+    def set_review(self, review) -> None:
+        """Show `review` (:data:`~hairlab.tables.REVIEW` rows, ranked)."""
+        self.beginResetModel()
+        self._texts = [review.camera.astype(str).tolist(), review.frame.astype(int).astype(str).tolist(),
+                       (review.strand.astype(str) + ":" + review.stripe.astype(int).astype(str)).tolist(),
+                       review.reason.astype(str).tolist(), [f"{v:.1f}" for v in review.score.to_numpy(float)]]
+        self.endResetModel()
+
+    def rowCount(self, parent=QModelIndex()) -> int:
+        return 0 if parent.isValid() else len(self._texts[0])
+
+    def columnCount(self, parent=QModelIndex()) -> int:
+        return 0 if parent.isValid() else len(self.COLUMNS)
+
+    def data(self, index, role=Qt.ItemDataRole.DisplayRole):
+        if role == Qt.ItemDataRole.DisplayRole and index.isValid():
+            return self._texts[index.column()][index.row()]
+        return None
+
+    def headerData(self, section, orientation, role=Qt.ItemDataRole.DisplayRole):
+        if role == Qt.ItemDataRole.DisplayRole and orientation == Qt.Orientation.Horizontal:
+            return self.COLUMNS[section]
+        return None
+
+
+class ReviewWidget(_SessionWidget):
+    """The ranked review list; N goes to the next problem: its frame, its camera, the point selected."""
+
+    COLUMNS = ReviewTable.COLUMNS
+
     def __init__(self, napari_viewer):
         super().__init__(napari_viewer)
-        self.table = QTableWidget(0, len(self.COLUMNS))
-        self.table.setHorizontalHeaderLabels(self.COLUMNS)
+        self.model = ReviewTable()
+        self.table = QTableView()
+        self.table.setModel(self.model)
         self.table.setSelectionBehavior(QAbstractItemView.SelectRows)
         self.table.setEditTriggers(QAbstractItemView.NoEditTriggers)
-        self.table.cellDoubleClicked.connect(lambda r, c: self.go_to(r))
+        self.table.doubleClicked.connect(lambda index: self.go_to(index.row()))
         self.table.verticalHeader().setVisible(False)
-        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.ResizeToContents)
+        # widths fitted once to the header and a few rows (fitting every row at each refill cost a Run's end)
+        self.table.horizontalHeader().setSectionResizeMode(QHeaderView.Interactive)
         self.table.horizontalHeader().setStretchLastSection(True)
         row = QHBoxLayout()
         row.addWidget(self._button("Previous", "previous_problem"))
@@ -204,6 +240,7 @@ class ReviewWidget(_SessionWidget):
         layout.addWidget(self.table)
         layout.addWidget(self.status)
         self._bound = None
+        self._fitted = False
         self._refresh()
 
     @property
@@ -222,13 +259,11 @@ class ReviewWidget(_SessionWidget):
     def _fill(self) -> None:
         rev = self.ctl.state.review
         self.ctl.review_index = -1
-        shown = rev.head(500)
-        self.table.setRowCount(len(shown))
-        for i, r in enumerate(shown.itertuples(index=False)):
-            for j, v in enumerate((r.camera, r.frame, f"{r.strand}:{r.stripe}", r.reason, f"{r.score:.1f}")):
-                self.table.setItem(i, j, QTableWidgetItem(str(v)))
-        more = f" (first 500 of {len(rev)})" if len(rev) > 500 else ""
-        self.status.setText(f"{len(rev)} points to look at{more}" if len(rev) else
+        self.model.set_review(rev)
+        if len(rev) and not self._fitted:
+            self.table.resizeColumnsToContents()  # once: fitted to every row at each refill, the list stalled a Run
+            self._fitted = True
+        self.status.setText(f"{len(rev)} points to look at" if len(rev) else
                             "nothing to review (run track, triangulate and review)")
 
     def next_problem(self) -> dict | None:

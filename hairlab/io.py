@@ -18,7 +18,7 @@ import pandas as pd
 from .errors import HairlabError
 
 __all__ = ["atomic_path", "remove_stale_temporaries", "write_parquet", "write_csv", "write_text", "read_parquet",
-           "read_csv", "ParquetAppender", "BLOCK_FRAMES", "frame_blocks", "read_frames", "frame_span"]
+           "read_csv", "ParquetAppender", "BLOCK_FRAMES", "frame_blocks", "read_frames", "frame_span", "Spill"]
 
 #: frames a blocked stage holds at a time (review, export): its inputs are read, and its outputs
 #: written, this many frames at a time, so its memory does not grow with the length of the take
@@ -259,3 +259,84 @@ def read_frames(path: str | os.PathLike, start: int, stop: int,
     if missing:
         raise HairlabError(path, f"missing column(s) {', '.join(missing)}")
     return df
+
+
+class Spill:
+    """Blocks of a table put aside while a stage works, and read back in order as often as it needs.
+
+    Parameters
+    ----------
+    folder : path-like, optional
+        Where to keep them: a temporary Parquet file there, one row group per block, removed by
+        :meth:`close` (the ``with`` block's end); None keeps them in memory (a short take).
+
+    Examples
+    --------
+    >>> with Spill() as spill:
+    ...     spill.add(0, 2, pd.DataFrame({"frame": [0, 1]}))
+    ...     [(a, b, len(df)) for a, b, df in spill.blocks()]
+    [(0, 2, 2)]
+    """
+
+    def __init__(self, folder: str | os.PathLike | None = None):
+        self._folder = None if folder is None else Path(folder)
+        self._index: list[tuple[int, int, int | None]] = []  # (a, b, row group or None: empty)
+        self._parts: list[pd.DataFrame] = []
+        self._writer = self._schema = self._empty = self.path = None
+
+    def __enter__(self) -> "Spill":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def add(self, a: int, b: int, df: pd.DataFrame) -> None:
+        """Put aside the rows of frames [a, b) (its columns and types those of the first block)."""
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        if self._empty is None:
+            self._empty = df.iloc[:0].copy()
+        if self._folder is None:
+            self._index.append((int(a), int(b), len(self._parts)))
+            self._parts.append(df)
+            return
+        if not len(df):
+            self._index.append((int(a), int(b), None))
+            return
+        if self._writer is None:
+            # named like atomic_path's temporaries: a killed run's is removed (remove_stale_temporaries)
+            fd, tmp = tempfile.mkstemp(prefix=".spill.", suffix=".tmp.parquet", dir=self._folder)
+            os.close(fd)
+            self.path = Path(tmp)
+            self._schema = pa.Schema.from_pandas(df, preserve_index=False)
+            self._writer = pq.ParquetWriter(self.path, self._schema)
+        self._writer.write_table(pa.Table.from_pandas(df, schema=self._schema, preserve_index=False),
+                                 row_group_size=max(len(df), 1))
+        self._index.append((int(a), int(b), sum(1 for *_, g in self._index if g is not None)))
+
+    def blocks(self):
+        """Yield ``(a, b, rows)`` of every block put aside, in the order they came."""
+        import pyarrow.parquet as pq
+
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        reader = pq.ParquetFile(self.path) if self.path is not None else None
+        for a, b, g in self._index:
+            if g is None:
+                yield a, b, self._empty.copy()
+            elif self._folder is None:
+                yield a, b, self._parts[g]
+            else:
+                yield a, b, reader.read_row_group(g).to_pandas()
+
+    def close(self) -> None:
+        """Forget the blocks and remove the file."""
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        if self.path is not None:
+            with contextlib.suppress(FileNotFoundError):
+                self.path.unlink()
+        self._index, self._parts, self.path = [], [], None

@@ -317,13 +317,21 @@ def _write_detections(s: Session, tasks: list[tuple], parts: Path, models: dict)
     return out
 
 
-def run_track(session, *, progress: bool = False) -> Path:
-    """Snap labels, track, apply ``labels/corrections.csv``; writes ``output/tracks2d.parquet``."""
-    from .track import track
+def run_track(session, *, progress: bool = False, block_frames: int = BLOCK_FRAMES) -> Path:
+    """Snap labels, track, apply ``labels/corrections.csv``; writes ``output/tracks2d.parquet``.
+
+    Cameras in sync: the detections are read, tracked and written `block_frames` frames at a time
+    (:func:`hairlab.track.track_blocks`; the tracks between its passes put aside in a temporary file of
+    ``output/``), the table equal to :func:`hairlab.track.track`'s of the whole take. Cameras out of sync
+    are tracked whole, on the common timeline (:func:`hairlab.timeline.track_on_timeline`).
+    """
+    import tempfile
+
+    from .track import track_blocks
 
     with _stage(session, labels=True) as s:
         cfg = s.config
-        det = read_parquet(s.output("detections"), list(DETECTIONS))
+        path = s.output("detections")
         options = dict(hair=cfg.hair, cameras=s.calibration, options=cfg.track,
                        snap_tolerance=cfg.labels.snap_tolerance, outlier_threshold=cfg.triangulate.outlier_threshold,
                        progress=progress, band_width=cfg.agreement.width,
@@ -331,30 +339,54 @@ def run_track(session, *, progress: bool = False) -> Path:
         if cfg.capture.offsets:  # cameras out of sync: tracked on the common timeline (hairlab.timeline)
             from .timeline import track_on_timeline
 
+            det = read_parquet(path, list(DETECTIONS))
             s.n_frames  # noqa: B018 - checks the timeline first
             tracks = track_on_timeline(det, s.labels(), offsets=s.offsets, corrections=s.corrections(),
                                        spans={c: s.frame_span(c) for c in cfg.cameras}, **options)
-        else:
-            tracks = track(det, s.labels(), n_frames=s.n_frames, corrections=s.corrections(), **options)
-        return write_parquet(tracks, s.output("tracks2d"))
+            return write_parquet(tracks, s.output("tracks2d"))
+        read_frames(path, 0, 0, list(DETECTIONS))  # a missing or unreadable table named before any work
+
+        def detections(a, b):
+            return read_frames(path, a, b, list(DETECTIONS))
+
+        with tempfile.TemporaryDirectory(dir=s.output_dir, prefix=".track-") as tmp, \
+                ParquetAppender(s.output("tracks2d")) as out:
+            for part in track_blocks(detections, s.labels(), n_frames=s.n_frames, corrections=s.corrections(),
+                                     block_frames=block_frames, spill=tmp, **options):
+                out.write(part)
+        return s.output("tracks2d")
 
 
-def run_triangulate(session, *, progress: bool = False) -> Path:
+def run_triangulate(session, *, progress: bool = False, block_frames: int = BLOCK_FRAMES) -> Path:
     """Triangulate, fill gaps and smooth over time (``[smooth]``, :mod:`hairlab.smooth`); writes
-    ``output/points3d.parquet``."""
+    ``output/points3d.parquet``.
+
+    Cameras in sync: the tracks are read and triangulated `block_frames` frames at a time
+    (:func:`hairlab.triangulate.triangulate_blocks`); the checks over time, the filling and the
+    smoothing see the whole take's 3D points. Cameras out of sync: the whole tracks, aligned in time.
+    """
     from .registry import method
-    from .triangulate import triangulate
+    from .triangulate import triangulate, triangulate_blocks
 
     with _stage(session, labels=False) as s:
-        tracks = read_parquet(s.output("tracks2d"), list(TRACKS2D))
-        if s.config.capture.offsets:  # each camera's tracks at the reference camera's instants
+        path = s.output("tracks2d")
+        cfg = s.config
+        if cfg.capture.offsets:  # each camera's tracks at the reference camera's instants
             from .timeline import align_tracks
 
-            tracks = align_tracks(tracks, s.offsets, s.n_frames)
-        pts = triangulate(tracks, s.calibration, hair=s.config.hair, n_frames=s.n_frames,
-                          options=s.config.triangulate)
-        smoother = method("smoother", s.config.smooth.method).load()
-        pts = smoother(pts, s.calibration, fps=s.config.capture.fps, options=s.config.smooth)
+            tracks = align_tracks(read_parquet(path, list(TRACKS2D)), s.offsets, s.n_frames)
+            pts = triangulate(tracks, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=cfg.triangulate)
+            del tracks
+        else:
+            read_frames(path, 0, 0, list(TRACKS2D))  # a missing or unreadable table named before any work
+            n_frames = s.n_frames
+            blocks = ((a, b, read_frames(path, a, b, list(TRACKS2D)))
+                      for a, b in tqdm(list(frame_blocks(0, n_frames, block_frames)), desc="triangulate",
+                                       unit="block", disable=not progress))
+            pts = triangulate_blocks(blocks, s.calibration, hair=cfg.hair, n_frames=n_frames,
+                                     options=cfg.triangulate)
+        smoother = method("smoother", cfg.smooth.method).load()
+        pts = smoother(pts, s.calibration, fps=cfg.capture.fps, options=cfg.smooth)
         return write_parquet(pts, s.output("points3d"))
 
 

@@ -31,7 +31,8 @@ from .camera import CameraGroup
 from .config import HairConfig, TriangulateConfig
 from .tables import POINTS3D, conform, empty
 
-__all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "triangulate", "reject_chain_outliers",
+__all__ = ["tracks_to_array", "triangulate_points", "triangulate_tracks", "triangulate", "triangulate_blocks",
+           "reject_chain_outliers",
            "gate_two_view", "fill_gaps", "fill_spline",
            "fill_paper", "triangulate_robust", "triangulate_dlt", "triangulate_stereo"]
 
@@ -267,6 +268,46 @@ def triangulate(tracks2d: pd.DataFrame, cameras: CameraGroup, *, hair: HairConfi
     pts = gate_two_view(pts, hair=hair, options=options)
     return fill_gaps(pts, hair=hair, options=options)
 
+
+
+def triangulate_blocks(blocks, cameras: CameraGroup, *, hair: HairConfig, n_frames: int,
+                       options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:
+    """:func:`triangulate` of a take whose 2D tracks are given in blocks of frames, one block held at a time.
+
+    Each block is triangulated on its own (a frame's points need only that frame's views); the
+    checks over time and the filling then see the whole take's 3D points, one row per frame and
+    point (much smaller than its tracks: one row per camera too). The result equals
+    :func:`triangulate` of the whole take.
+
+    Parameters
+    ----------
+    blocks : iterable
+        ``(a, b, tracks2d)``: the :data:`~hairlab.tables.TRACKS2D` rows of frames [a, b),
+        consecutive blocks covering 0 .. `n_frames`.
+    cameras, hair, n_frames, options
+        As :func:`triangulate`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        :data:`~hairlab.tables.POINTS3D`, filled.
+    """
+    parts = []
+    for a, b, tracks in blocks:
+        b = min(b, n_frames)
+        if b <= a:
+            continue
+        pts = triangulate_tracks(tracks.assign(frame=tracks.frame - a), cameras, hair=hair, n_frames=b - a,
+                                 options=options)
+        parts.append(pts.assign(frame=pts.frame + a))
+        del tracks, pts
+    if n_frames <= 0 or not len(hair.points) or not parts:  # what triangulate makes of no frames or points
+        return fill_gaps(empty(POINTS3D), hair=hair, options=options)
+    pts = pd.concat(parts, ignore_index=True)
+    del parts
+    pts = reject_chain_outliers(pts, tolerance=options.chain_tolerance, spacing=hair.stripe_spacing)
+    pts = gate_two_view(pts, hair=hair, options=options)
+    return fill_gaps(pts, hair=hair, options=options)
 
 def gate_two_view(points3d: pd.DataFrame, *, hair: HairConfig | None = None,
                   options: TriangulateConfig = TriangulateConfig()) -> pd.DataFrame:

@@ -405,3 +405,41 @@ def test_band_visibility_of_a_band_behind_another_strand(occluder_y, split):
         assert abs(shift[0, 1, 1] - f * (hidden_from - 0.01) / 2) < 0.3 * f * 0.0042 and abs(shift[0, 1, 0]) < 0.1
     else:
         assert vis[0, 1] < 0.6
+
+
+@pytest.fixture(scope="module")
+def tracked_with_losses(tracked_small):
+    """The small capture tracked whole, with points lost across the boundaries of blocks of 1 and 5 frames."""
+    s, det, kw = tracked_small
+    cfg = s.config
+    # two dyes vanish in every camera over frames 4..6 (followed by the chain, then found again), and one
+    # camera sees nothing from frame 2 on
+    hide = (det.frame.between(4, 6) & det.color.isin(["red", "green"])) | ((det.camera == "cam2") & (det.frame >= 2))
+    det = det[~hide].reset_index(drop=True)
+    opts = dict(options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance, corrections=s.corrections(),
+                band_width=cfg.agreement.width, band_length=cfg.agreement.band_length, **kw)
+    return s, det, opts, track(det, s.labels(), **opts)
+
+
+@pytest.mark.parametrize("block_frames", [1, 5])
+def test_tracks_in_blocks_are_the_whole_takes(tracked_with_losses, block_frames, tmp_path):
+    """Issue 21: the tracker run block by block (its 3D state carried over each boundary, the occlusion
+    passes judged a block at a time) gives the whole take's tracks."""
+    from hairlab.track import track_blocks
+
+    s, det, opts, whole = tracked_with_losses
+    key = ["frame", "camera", "strand", "stripe"]
+    assert (whole.status == "lost").sum() > 20 and (whole.flag == "partial").sum() > 20
+    assert whole.frame.min() == 0 and whole.frame.max() == s.n_frames - 1
+
+    def read(a, b):
+        return det[(det.frame >= a) & (det.frame < b)]
+
+    parts = list(track_blocks(read, s.labels(), block_frames=block_frames, spill=tmp_path, **opts))
+    assert not list(tmp_path.iterdir())  # the spilled tracks are gone
+    assert len(parts) == -(-s.n_frames // block_frames)
+    for i, p in enumerate(parts):  # each block its own frames (a block reads its own row groups)
+        assert p.frame.between(i * block_frames, (i + 1) * block_frames - 1).all()
+    got = pd.concat(parts, ignore_index=True)
+    pd.testing.assert_frame_equal(got.sort_values(key).reset_index(drop=True),
+                                  whole.sort_values(key).reset_index(drop=True))

@@ -307,3 +307,46 @@ def test_a_two_view_point_is_kept_only_where_the_others_put_it():
     filled = fill_gaps(out, hair=_hair(3))
     assert abs(filled.set_index(["frame", "stripe"]).loc[(5, 2), "x"] - 0.01) < 1e-3
     assert (gate_two_view(pts, options=TriangulateConfig(two_view_gate=0.0)).status == "measured").all()
+
+
+def test_triangulation_in_blocks_is_the_whole_takes():
+    """Issue 21: the tracks triangulated a block at a time (blocks of 1, 4 and 7 frames), then checked over time
+    and filled over the whole take, give the whole take's points: gaps across boundaries, short (interpolated)
+    and long (the pattern, at either end), a wrong view, two-view points and a point off its strand."""
+    from hairlab.synth import SynthOptions, simulate
+    from hairlab.triangulate import triangulate, triangulate_blocks
+
+    cap = simulate(SynthOptions(frames=16, size=(640, 360), cameras=4, seed=2))
+    P = cap.stripe_points
+    F, S, J, _ = P.shape
+    rows = []
+    for cam in cap.cameras.cameras:
+        uv = cam.project(P.reshape(-1, 3)).reshape(F, S, J, 2)
+        rows.append(pd.DataFrame({
+            "camera": cam.name, "frame": np.repeat(np.arange(F), S * J),
+            "strand": np.tile(np.repeat(cap.strand_names, J), F), "stripe": np.tile(np.arange(J), F * S),
+            "x": uv[..., 0].ravel(), "y": uv[..., 1].ravel(), "status": "tracked", "confidence": 1.0}))
+    tracks = pd.concat(rows, ignore_index=True)
+    tracks[["x", "y"]] += np.random.default_rng(1).normal(0, 0.5, (len(tracks), 2))
+    s0, s1, s2 = cap.strand_names[:3]
+    gone = ((tracks.strand == s0) & (tracks.stripe == 2) & tracks.frame.between(3, 5)   # short, across 4
+            | (tracks.strand == s1) & (tracks.stripe == 1) & tracks.frame.between(6, 15)  # long, to the end
+            | (tracks.strand == s2) & (tracks.stripe == 0) & (tracks.frame <= 8)          # long, from the start
+            | (tracks.strand == s2) & (tracks.stripe == 3) & tracks.frame.between(2, 12)
+            & tracks.camera.isin(["cam0", "cam1"]))                                       # two views left
+    tracks = tracks[~gone]
+    wrong = (tracks.camera == "cam2") & (tracks.strand == s0) & (tracks.stripe == 4) & (tracks.frame == 7)
+    tracks.loc[wrong, "x"] += 40.0
+    off = (tracks.strand == s1) & (tracks.stripe == 4) & (tracks.frame == 8)  # every view: off its strand
+    tracks.loc[off, "y"] += 30.0
+    hair = HairConfig(strands=list(cap.strand_names), stripe_colors=cap.stripe_colors, stripes_per_strand=J,
+                      stripe_spacing=0.04)
+    options = TriangulateConfig(two_view_gate=0.002)
+    whole = triangulate(tracks, cap.cameras, hair=hair, n_frames=F, options=options)
+    assert {"interpolated", "pattern"} <= set(whole.status) and (whole.status == "pattern").sum() >= 19
+    assert whole.query("frame == 8 and strand == @s1 and stripe == 4").status.item() != "measured"
+    for size in (1, 4, 7):
+        blocks = ((a, min(a + size, F), tracks[(tracks.frame >= a) & (tracks.frame < a + size)])
+                  for a in range(0, F, size))
+        got = triangulate_blocks(blocks, cap.cameras, hair=hair, n_frames=F, options=options)
+        pd.testing.assert_frame_equal(got.reset_index(drop=True), whole.reset_index(drop=True))

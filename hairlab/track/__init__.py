@@ -30,13 +30,14 @@ from __future__ import annotations
 import pandas as pd
 
 from ..config import AgreementConfig, HairConfig, LabelsConfig, TrackConfig, TriangulateConfig
+from ..io import BLOCK_FRAMES
 from .multiview import MultiviewTracker, make_tracker, track_multiview
 from .nearest import track_nearest
-from .occlusion import observation_quality
+from .occlusion import observation_quality, observation_quality_blocks
 from .seeds import seeds_from_labels, snap_labels
 
 __all__ = ["snap_labels", "seeds_from_labels", "track", "track_nearest", "track_multiview", "MultiviewTracker",
-           "make_tracker", "observation_quality"]
+           "make_tracker", "observation_quality", "observation_quality_blocks", "track_blocks"]
 
 
 def track(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n_frames: int, cameras=None,
@@ -93,3 +94,78 @@ def track(detections: pd.DataFrame, labels: pd.DataFrame, *, hair: HairConfig, n
                          outlier_threshold=outlier_threshold, corrections=corrections, progress=progress)
     return observation_quality(out, cameras, hair=hair, n_frames=n_frames, options=options, band_width=band_width,
                                band_length=band_length, outlier_threshold=outlier_threshold)
+
+
+def track_blocks(detections, labels: pd.DataFrame, *, hair: HairConfig, n_frames: int, cameras=None,
+                 options: TrackConfig = TrackConfig(), snap_tolerance: float = LabelsConfig.snap_tolerance,
+                 outlier_threshold: float = TriangulateConfig.outlier_threshold,
+                 corrections: pd.DataFrame | None = None, progress: bool = False,
+                 band_width: float = AgreementConfig.width, band_length: float = AgreementConfig.band_length,
+                 block_frames: int = BLOCK_FRAMES, spill=None):
+    """:func:`track` of a take read and tracked in blocks of frames: memory that does not grow with its length.
+
+    The multi-view tracker (:meth:`MultiviewTracker.run_blocks`) carries its 3D state from one
+    block to the next and holds one block's detections and history; its tracks are put aside
+    (:class:`hairlab.io.Spill`) and judged block by block for what other strands hide
+    (:func:`~hairlab.track.occlusion.observation_quality_blocks`). Another ``[track] method``
+    is given the whole take's detections (its memory grows with the take).
+
+    Parameters
+    ----------
+    detections : callable
+        ``detections(start, stop)``: the :data:`~hairlab.tables.DETECTIONS` of frames [start, stop)
+        (for a table on disk, :func:`hairlab.io.read_frames`).
+    labels, hair, n_frames, cameras, options, snap_tolerance, outlier_threshold, corrections, progress, \
+band_width, band_length
+        As :func:`track`.
+    block_frames : int
+        Frames per block.
+    spill : path-like, optional
+        A folder for the tracks between the passes over the take (a temporary file, removed at the
+        end); None holds them in memory.
+
+    Yields
+    ------
+    pandas.DataFrame
+        The rows of :func:`track` (with the quality columns), one block of frames at a time in frame
+        order, each block sorted by camera, frame and point; at least one (empty) table.
+    """
+    from .. import registry
+    from ..io import Spill, frame_blocks
+    from .multiview import _multiview
+
+    if block_frames < 1:
+        raise ValueError(f"block_frames: expected >= 1, got {block_frames}")
+    tracker = registry.method("tracker", options.method)
+    if tracker.flag("needs_cameras") and cameras is None:
+        raise ValueError(f"cameras: method {options.method!r} needs the calibrated cameras")
+    first = [int(f) for f in pd.unique(labels.frame)] if len(labels) else []
+    at_labels = [detections(f, f + 1) for f in first if 0 <= f < n_frames]
+    seeds = seeds_from_labels(labels, pd.concat(at_labels, ignore_index=True) if at_labels
+                              else detections(0, 0), hair.stripe_colors, snap_tolerance)
+    del at_labels
+    spans = list(frame_blocks(0, max(n_frames, 0), block_frames))
+    with Spill(spill) as raw:
+        if tracker.flag("incremental"):  # the trackers make_tracker builds (MultiviewTracker) run in blocks
+            trk = _multiview(detections(0, 0), seeds, hair=hair, n_frames=n_frames, cameras=cameras,
+                             options=options, outlier_threshold=outlier_threshold, corrections=corrections)
+            for (a, b), part in zip(spans, trk.run_blocks(((a, b, detections(a, b)) for a, b in spans),
+                                                          progress=progress)):
+                raw.add(a, b, part)
+            del trk
+        else:
+            det = pd.concat([detections(a, b) for a, b in spans] or [detections(0, 0)], ignore_index=True)
+            out = tracker.load()(det, seeds, hair=hair, n_frames=n_frames, cameras=cameras, options=options,
+                                 outlier_threshold=outlier_threshold, corrections=corrections, progress=progress)
+            del det
+            for a, b in spans:
+                raw.add(a, b, out[(out.frame >= a) & (out.frame < b)])
+            del out
+        n = 0
+        for part in observation_quality_blocks(raw.blocks, cameras, hair=hair, n_frames=n_frames, options=options,
+                                               band_width=band_width, band_length=band_length,
+                                               outlier_threshold=outlier_threshold):
+            n += 1
+            yield part
+        if not n:  # a take of no frames: its typed empty table
+            yield observation_quality(seeds.iloc[:0], cameras, hair=hair, n_frames=n_frames, options=options)

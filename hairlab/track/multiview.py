@@ -455,6 +455,69 @@ class MultiviewTracker:
         return conform(out.sort_values(["camera", "frame", "strand", "stripe"]), TRACKS2D)
 
 
+    def run_blocks(self, blocks, *, progress: bool = False):
+        """Track a take given in blocks of frames, holding one block's detections and history at a time.
+
+        The 3D state (positions, velocities, frames lost) is carried from one block to the next,
+        so the rows equal those of :meth:`run` then :meth:`tracks`; the tracker keeps only the
+        last block afterwards (:meth:`correct` needs :meth:`run`).
+
+        Parameters
+        ----------
+        blocks : iterable
+            ``(a, b, detections)``: consecutive frames [a, b) from 0 to `n_frames`, and the
+            :data:`~hairlab.tables.DETECTIONS` of those frames.
+        progress : bool
+            Show a tqdm bar (frames).
+
+        Yields
+        ------
+        pandas.DataFrame
+            :data:`~hairlab.tables.TRACKS2D` of each block's frames from the first labelled one on.
+        """
+        from tqdm.auto import tqdm
+
+        C, M = self.C, self.M
+        state = None
+        with tqdm(total=max(self.n_frames - self.start, 0), desc="track", unit="frame", disable=not progress,
+                  leave=False) as bar:
+            for a, b, det in blocks:
+                n = b - a
+                self.by_key = _group_detections(det[det.camera.isin(self.names)])
+                self.xs = _Window(np.full((n, C, M, 2), np.nan), a)
+                self.status = _Window(np.full((n, C, M), "lost", dtype=object), a)
+                self.conf = _Window(np.zeros((n, C, M)), a)
+                self.X = _Window(np.full((n, M, 3), np.nan), a)
+                self.P2 = _Window(np.full((n, M, 3), np.nan), a)
+                self.lost_for = _Window(np.zeros((n, M), int), a)
+                for f in range(max(a, self.start), min(b, self.n_frames)):
+                    if state is None:  # the first frame tracked (:meth:`_state_before` its start)
+                        state = self._state_before(f)
+                    state = self._step(f, *state)
+                    bar.update()
+                yield self.tracks(frames=range(a, min(b, self.n_frames)))
+
+
+class _Window:
+    """Frames [first, first + n) of a take-long history array, indexed by the take's frame numbers (one
+    block of :meth:`MultiviewTracker.run_blocks`)."""
+
+    def __init__(self, data: np.ndarray, first: int):
+        self.data, self.first = data, int(first)
+
+    def _at(self, f):
+        i = np.asarray(f) - self.first
+        if i.size and (i.min() < 0 or i.max() >= len(self.data)):  # never wrap round to another frame
+            raise IndexError(f"frame(s) {f} outside the block [{self.first}, {self.first + len(self.data)})")
+        return int(i) if i.ndim == 0 else i
+
+    def __getitem__(self, f):
+        return self.data[self._at(f)]
+
+    def __setitem__(self, f, value):
+        self.data[self._at(f)] = value
+
+
 def _same_state(a, b) -> bool:
     Xa, la, sa, xa = a
     Xb, lb, sb, xb = b

@@ -24,7 +24,7 @@ import pandas as pd
 from ..config import AgreementConfig, HairConfig, TrackConfig, TriangulateConfig
 from ..tables import TRACKS2D, TRACKS2D_QUALITY, conform
 
-__all__ = ["observation_quality", "band_visibility", "strand_ribbons"]
+__all__ = ["observation_quality", "observation_quality_blocks", "band_visibility", "strand_ribbons"]
 
 _NU, _NV = 12, 6        # band samples along the strand and across it
 _SUB = 4                # ribbon pieces per stripe spacing
@@ -235,38 +235,115 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
     t = with_quality(tracks2d).reset_index(drop=True)
     if not len(t):
         return conform(t, {**TRACKS2D, **TRACKS2D_QUALITY})
-    length = band_length if band_length > 0 else 0.5 * hair.stripe_spacing
-    points = hair.points
-    S = len(hair.strands)
-    cam_idx = pd.Index(cameras.names if cameras is not None else []).get_indexer(t.camera)
-    pt_idx = points.get_indexer(pd.MultiIndex.from_arrays([t.strand, t.stripe]))
-    f = t.frame.to_numpy()
-    # a measurement: a detection or the user's point (a predicted point is a reprojection)
-    ok = (((cam_idx >= 0) | (cameras is None)) & (pt_idx >= 0) & (f >= 0) & (f < n_frames)
-          & np.isfinite(t[["x", "y"]]).all(axis=1).to_numpy() & (t.status != "predicted").to_numpy())
-    judged = ok & ~t.status.isin(_USER).to_numpy()
-    dyes = np.array([hair.stripe_colors[s][j] for s, j in points])
+    rows = _Rows(t, cameras, hair, n_frames)
     tri = TriangulateConfig(outlier_threshold=outlier_threshold)
-    dx = np.zeros(len(t))
-    dy = np.zeros(len(t))
-    weight = np.ones(len(t))
-    flag = np.full(len(t), "clean", dtype=object)
     off = {c: float((offsets or {}).get(c, 0.0)) for c in (cameras.names if cameras is not None else [])}
     for _ in range(options.occlusion_passes if cameras is not None else 0):
-        cur = t.assign(dx=dx, dy=dy, weight=weight)
+        cur = t.assign(dx=rows.dx, dy=rows.dy, weight=rows.weight)
         if any(off.values()):
             from ..timeline import align_tracks
 
             cur = align_tracks(cur, off, n_frames)
         pts = fill_gaps(triangulate_tracks(cur, cameras, hair=hair, n_frames=n_frames, options=tri), hair=hair,
                         options=tri)
-        X = _points_array(pts, points, n_frames)
+        X = _points_array(pts, hair.points, n_frames)
+        rows.judge(X, 0, cameras, hair=hair, options=options, band_width=band_width, band_length=band_length,
+                   offsets=off)
+    return rows.finish(t)
+
+
+def observation_quality_blocks(blocks, cameras, *, hair: HairConfig, n_frames: int,
+                               options: TrackConfig = TrackConfig(), band_width: float = AgreementConfig.width,
+                               band_length: float = AgreementConfig.band_length,
+                               outlier_threshold: float = TriangulateConfig.outlier_threshold):
+    """:func:`observation_quality` of a take given in blocks of frames, one block's tracks held at a time.
+
+    Each pass triangulates the take block by block, fills its gaps over the whole take (the
+    3D points are small: one row per frame and point) and keeps the (F, M, 3) stripe centres;
+    what a camera sees of each band in a frame depends only on that frame's centres, so the
+    next pass (and the result) judges each block from them alone. The blocks' rows equal
+    those of :func:`observation_quality` of the whole take (cameras in sync only: the
+    ``offsets`` of :mod:`hairlab.timeline` interpolate in time across blocks).
+
+    Parameters
+    ----------
+    blocks : callable
+        ``blocks()`` yields ``(a, b, tracks2d)``: the take's :data:`~hairlab.tables.TRACKS2D` rows of
+        the frames [a, b), consecutive blocks in frame order; it is called once per pass and once more.
+    cameras, hair, n_frames, options, band_width, band_length, outlier_threshold
+        As :func:`observation_quality`.
+
+    Yields
+    ------
+    pandas.DataFrame
+        Each block's rows with the :data:`~hairlab.tables.TRACKS2D_QUALITY` columns.
+    """
+    from ..triangulate import fill_gaps, triangulate_tracks
+
+    tri = TriangulateConfig(outlier_threshold=outlier_threshold)
+    judge = dict(hair=hair, options=options, band_width=band_width, band_length=band_length)
+    X = None
+    for _ in range(options.occlusion_passes if cameras is not None else 0):
+        parts = []
+        for a, b, block in blocks():
+            t = with_quality(block).reset_index(drop=True)
+            rows = _Rows(t, cameras, hair, n_frames)
+            if X is not None:
+                rows.judge(X[a:b], a, cameras, **judge)
+            cur = t.assign(dx=rows.dx, dy=rows.dy, weight=rows.weight, frame=t.frame - a)
+            pts = triangulate_tracks(cur, cameras, hair=hair, n_frames=b - a, options=tri)
+            parts.append(pts.assign(frame=pts.frame + a))
+            del t, rows, cur
+        pts = pd.concat(parts, ignore_index=True) if parts else None
+        del parts
+        if pts is None or not len(pts):
+            break
+        X = _points_array(fill_gaps(pts, hair=hair, options=tri), hair.points, n_frames)
+        del pts
+    for a, b, block in blocks():
+        t = with_quality(block).reset_index(drop=True)
+        if not len(t):
+            yield conform(t, {**TRACKS2D, **TRACKS2D_QUALITY})
+            continue
+        rows = _Rows(t, cameras, hair, n_frames)
+        if X is not None:
+            rows.judge(X[a:b], a, cameras, **judge)
+        yield rows.finish(t)
+
+
+class _Rows:
+    """Each row's camera, point and frame, whether it is a measurement, and its quality so far."""
+
+    def __init__(self, t: pd.DataFrame, cameras, hair: HairConfig, n_frames: int):
+        self.cam_idx = pd.Index(cameras.names if cameras is not None else []).get_indexer(t.camera)
+        self.pt_idx = hair.points.get_indexer(pd.MultiIndex.from_arrays([t.strand, t.stripe]))
+        f = self.f = t.frame.to_numpy()
+        # a measurement: a detection or the user's point (a predicted point is a reprojection)
+        self.ok = (((self.cam_idx >= 0) | (cameras is None)) & (self.pt_idx >= 0) & (f >= 0) & (f < n_frames)
+                   & np.isfinite(t[["x", "y"]]).all(axis=1).to_numpy() & (t.status != "predicted").to_numpy())
+        self.judged = self.ok & ~t.status.isin(_USER).to_numpy()
+        self.n_frames = n_frames
+        self.dx = np.zeros(len(t))
+        self.dy = np.zeros(len(t))
+        self.weight = np.ones(len(t))
+        self.flag = np.full(len(t), "clean", dtype=object)
+
+    def judge(self, X: np.ndarray, first: int, cameras, *, hair: HairConfig, options: TrackConfig,
+              band_width: float, band_length: float, offsets: dict[str, float] | None = None) -> None:
+        """The judged rows' shift, weight and flag from the stripe centres `X` of frames first, first + 1, ..."""
+        length = band_length if band_length > 0 else 0.5 * hair.stripe_spacing
+        S = len(hair.strands)
+        dyes = np.array([hair.stripe_colors[s][j] for s, j in hair.points])
+        f, pt_idx, cam_idx, judged = self.f, self.pt_idx, self.cam_idx, self.judged
+        dx, dy, weight, flag = self.dx, self.dy, self.weight, self.flag
+        off = offsets or {}
+        n_frames = self.n_frames
         for ci, cam in enumerate(cameras.cameras):
             rows = np.flatnonzero(judged & (cam_idx == ci))
             if not len(rows):
                 continue
             Xc = X
-            if off[cameras.names[ci]]:
+            if off.get(cameras.names[ci]):
                 from ..timeline import sample_in_time
 
                 # the strands where this camera saw them (at the ends, the nearest instant the others saw)
@@ -274,7 +351,7 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
             vis, shift, split, touching, ambiguous = band_visibility(
                 Xc, cam, n_strands=S, spacing=hair.stripe_spacing, band_width=band_width, band_length=length,
                 dyes=dyes)
-            fr, m = f[rows], pt_idx[rows]
+            fr, m = f[rows] - first, pt_idx[rows]
             v = vis[fr, m]
             sh = np.nan_to_num(shift[fr, m])  # a point never reconstructed: nothing to predict
             dx[rows], dy[rows] = -sh[:, 0], -sh[:, 1]
@@ -298,11 +375,15 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
             dx[rows[keep]] = 0.0
             dy[rows[keep]] = 0.0
             weight[rows], flag[rows] = w, fl
-    t["dx"], t["dy"], t["weight"], t["flag"] = dx, dy, weight, flag
-    t.loc[ok & t.status.isin(_USER).to_numpy(), "flag"] = "user"
-    t.loc[~ok, "weight"] = 0.0
-    t.loc[~ok, "flag"] = np.where(t.status[~ok] == "predicted", "predicted", "lost")
-    return conform(t, {**TRACKS2D, **TRACKS2D_QUALITY})
+
+    def finish(self, t: pd.DataFrame) -> pd.DataFrame:
+        """`t` with the quality columns; the user's points flagged ``user``, what is no measurement weight 0."""
+        ok = self.ok
+        t["dx"], t["dy"], t["weight"], t["flag"] = self.dx, self.dy, self.weight, self.flag
+        t.loc[ok & t.status.isin(_USER).to_numpy(), "flag"] = "user"
+        t.loc[~ok, "weight"] = 0.0
+        t.loc[~ok, "flag"] = np.where(t.status[~ok] == "predicted", "predicted", "lost")
+        return conform(t, {**TRACKS2D, **TRACKS2D_QUALITY})
 
 
 def _points_array(pts: pd.DataFrame, points: pd.MultiIndex, n_frames: int) -> np.ndarray:

@@ -105,21 +105,17 @@ def smooth_tracks(z: np.ndarray, sigma: np.ndarray, *, q: np.ndarray, bound: flo
     first = np.argmax(has, axis=1)
     z0 = np.where(has.any(axis=1)[:, None], z[np.arange(N), first], 0.0)
     z0 = np.nan_to_num(z0)
-    best, best_ll = None, None
-    for qk in np.atleast_1d(q):
-        res = _filter(z, sigma, has, z0, A, qk * Q1)
-        if best_ll is None:
-            best, best_ll = res, res[4]
-        else:
-            better = res[4] > best_ll
-            best = tuple(np.where(better.reshape((N,) + (1,) * (b.ndim - 1)), r, b) if i < 4 else None
-                         for i, (r, b) in enumerate(zip(res, best)))
-            best_ll = np.maximum(best_ll, res[4])
-    xf, Pf, xp, Pp = best[:4]
-    xs = xf.copy()
-    for t in range(F - 2, -1, -1):
-        C = Pf[:, t] @ A.T @ np.linalg.inv(Pp[:, t + 1])  # (N, 3, 3)
-        xs[:, t] = xf[:, t] + np.einsum("nij,naj->nai", C, xs[:, t + 1] - xp[:, t + 1])
+    # each track's most likely strength first (passes that keep only the likelihood: the first of equal ones),
+    # then one pass that keeps the filtered states: two (N, F, 3, 3) arrays, not eight, for a long take
+    qs = np.atleast_1d(np.asarray(q, dtype=np.float64))
+    pick = np.argmax(np.stack([_filter(z, sigma, has, z0, A, qk * Q1, keep=False)[2] for qk in qs]), axis=0)
+    Q = qs[pick][:, None, None] * Q1  # (N, 3, 3)
+    xs, Pf = _filter(z, sigma, has, z0, A, Q)[:2]
+    for t in range(F - 2, -1, -1):  # Rauch-Tung-Striebel, in place: xs[t] needs xf[t] and xs[t + 1]
+        xp = xs[:, t] @ A.T  # the prediction of t + 1, as the forward pass made it
+        Pp = A @ Pf[:, t] @ A.T + Q
+        C = Pf[:, t] @ A.T @ np.linalg.inv(Pp)  # (N, 3, 3)
+        xs[:, t] = xs[:, t] + np.einsum("nij,naj->nai", C, xs[:, t + 1] - xp)
     out = xs[..., 0]
     if bound > 0:
         d = out - z
@@ -131,23 +127,20 @@ def smooth_tracks(z: np.ndarray, sigma: np.ndarray, *, q: np.ndarray, bound: flo
     return out
 
 
-def _filter(z, sigma, has, z0, A, Q):
-    """Forward Kalman pass: filtered and predicted states (N, F, 3 axes, 3) and covariances (N, F, 3, 3),
-    and each track's log-likelihood (N,)."""
+def _filter(z, sigma, has, z0, A, Q, keep: bool = True):
+    """Forward Kalman pass: filtered states (N, F, 3 axes, 3) and covariances (N, F, 3, 3) (None without
+    `keep`), and each track's log-likelihood (N,). `Q` is (3, 3) or one per track (N, 3, 3)."""
     N, F, _ = z.shape
     x = np.zeros((N, 3, 3))
     x[:, :, 0] = z0
     P = np.broadcast_to(np.diag([1.0, 1e-2, 1e-3]), (N, 3, 3)).copy()  # m, m/frame, m/frame^2: uninformed
-    xf = np.empty((N, F, 3, 3))
-    Pf = np.empty((N, F, 3, 3))
-    xp = np.empty((N, F, 3, 3))
-    Pp = np.empty((N, F, 3, 3))
+    xf = np.empty((N, F, 3, 3)) if keep else None
+    Pf = np.empty((N, F, 3, 3)) if keep else None
     ll = np.zeros(N)
     for t in range(F):
         if t > 0:
             x = x @ A.T
             P = A @ P @ A.T + Q
-        xp[:, t], Pp[:, t] = x, P
         m = has[:, t]
         if m.any():
             R = sigma[m, t] ** 2
@@ -157,8 +150,9 @@ def _filter(z, sigma, has, z0, A, Q):
             K = P[m, :, 0] / S[:, None]  # (M, 3)
             x[m] = x[m] + y[:, :, None] * K[:, None, :]
             P[m] = P[m] - K[:, :, None] * P[m, 0, :][:, None, :]
-        xf[:, t], Pf[:, t] = x, P
-    return xf, Pf, xp, Pp, ll
+        if keep:
+            xf[:, t], Pf[:, t] = x, P
+    return xf, Pf, ll
 
 
 def smooth_kalman(points3d: pd.DataFrame, cameras, *, fps: float, options) -> pd.DataFrame:

@@ -244,3 +244,35 @@ def test_strands_review_and_export_in_blocks_write_what_the_whole_tables_give(ra
 
     want = write_strands_csv(tmp_path / "whole.csv", strands.sort_values("frame", kind="stable"))
     assert s.output("csv").read_text() == want.read_text()
+
+
+@pytest.mark.parametrize("block_frames", [1, 3])
+def test_track_and_triangulate_in_blocks_write_what_the_whole_take_gives(ran, tmp_path, block_frames):
+    """Issue 21: the track and triangulate stages read, track and triangulate a block of frames at a time (blocks
+    of 1 and 3 of the 10 frames) and write the tables of the whole take's functions."""
+    import shutil
+
+    from hairlab.pipeline import run_track, run_triangulate
+    from hairlab.registry import method
+    from hairlab.track import track
+    from hairlab.triangulate import triangulate
+
+    dst = tmp_path / "session"
+    shutil.copytree(ran.root, dst)
+    s = Session(dst)
+    cfg = s.config
+    run_track(s, block_frames=block_frames)
+    assert not [p for p in s.output_dir.iterdir() if p.name.startswith(".track-")]  # the spilled tracks are gone
+    whole = track(read_parquet(s.output("detections")), s.labels(), hair=cfg.hair, n_frames=s.n_frames,
+                  cameras=s.calibration, options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
+                  outlier_threshold=cfg.triangulate.outlier_threshold, corrections=s.corrections(),
+                  band_width=cfg.agreement.width, band_length=cfg.agreement.band_length)
+    got = read_parquet(s.output("tracks2d"))
+    key = ["frame", "camera", "strand", "stripe"]
+    assert len(got) == 10 * len(cfg.cameras) * len(cfg.hair.points)
+    pd.testing.assert_frame_equal(got.sort_values(key).reset_index(drop=True),
+                                  whole.sort_values(key).reset_index(drop=True))
+    run_triangulate(s, block_frames=block_frames)
+    pts = triangulate(whole, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=cfg.triangulate)
+    pts = method("smoother", cfg.smooth.method).load()(pts, s.calibration, fps=cfg.capture.fps, options=cfg.smooth)
+    pd.testing.assert_frame_equal(read_parquet(s.output("points3d")), pts.reset_index(drop=True))

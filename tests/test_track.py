@@ -422,10 +422,12 @@ def tracked_with_losses(tracked_small):
 
 
 @pytest.mark.parametrize("block_frames", [1, 5])
-def test_tracks_in_blocks_are_the_whole_takes(tracked_with_losses, block_frames, tmp_path):
+def test_tracks_in_blocks_are_the_whole_takes(tracked_with_losses, block_frames, tmp_path, monkeypatch):
     """Issue 21: the tracker run block by block (its 3D state carried over each boundary, the occlusion
-    passes judged a block at a time) gives the whole take's tracks."""
-    from hairlab.track import track_blocks
+    passes judged a block at a time, the bands predicted a few frames at a time) gives the whole take's tracks."""
+    from hairlab.track import occlusion, track_blocks
+
+    monkeypatch.setattr(occlusion, "_CHUNK", 3)  # the whole take's were predicted 32 frames at a time
 
     s, det, opts, whole = tracked_with_losses
     key = ["frame", "camera", "strand", "stripe"]

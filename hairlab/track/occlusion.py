@@ -348,28 +348,26 @@ class _Rows:
 
                 # the strands where this camera saw them (at the ends, the nearest instant the others saw)
                 Xc = sample_in_time(X, np.clip(np.arange(n_frames) + off[cameras.names[ci]], 0, n_frames - 1))
-            vis, shift, split, touching, ambiguous = band_visibility(
-                Xc, cam, n_strands=S, spacing=hair.stripe_spacing, band_width=band_width, band_length=length,
-                dyes=dyes)
             fr, m = f[rows] - first, pt_idx[rows]
-            v = vis[fr, m]
-            sh = np.nan_to_num(shift[fr, m])  # a point never reconstructed: nothing to predict
+            v, sh, split, touching, ambiguous = _band_rows(Xc, fr, m, cam, n_strands=S, spacing=hair.stripe_spacing,
+                                                          band_width=band_width, band_length=length, dyes=dyes)
+            sh = np.nan_to_num(sh)  # a point never reconstructed: nothing to predict
             dx[rows], dy[rows] = -sh[:, 0], -sh[:, 1]
             w = np.ones(len(rows))
             fl = np.full(len(rows), "clean", dtype=object)
             part = v < options.partial_visible  # NaN (unknown): stays clean
             fl[part] = "partial"
             w[part] = np.clip(v[part], 0, 1) ** 2
-            fl[touching[fr, m]] = "merged"
-            w[touching[fr, m]] *= _W["merged"]
-            fl[split[fr, m]] = "split"
-            w[split[fr, m]] = _W["split"]
+            fl[touching] = "merged"
+            w[touching] *= _W["merged"]
+            fl[split] = "split"
+            w[split] = _W["split"]
             hid = v < options.min_visible
             fl[hid] = "hidden"
             w[hid] = _W["hidden"]
             # only a partial view is shifted: what a detector makes of a merged or split region is not the
             # visible part's centroid
-            amb = part & ambiguous[fr, m]
+            amb = part & ambiguous
             w[amb] *= 0.5
             keep = (fl != "partial") | amb
             dx[rows[keep]] = 0.0
@@ -384,6 +382,25 @@ class _Rows:
         t.loc[~ok, "weight"] = 0.0
         t.loc[~ok, "flag"] = np.where(t.status[~ok] == "predicted", "predicted", "lost")
         return conform(t, {**TRACKS2D, **TRACKS2D_QUALITY})
+
+
+#: frames whose bands :func:`band_visibility` predicts at a time (about 1 MB a frame at 8 cameras x 78 stripes)
+_CHUNK = 32
+
+
+def _band_rows(X, fr, m, cam, **kw):
+    """:func:`band_visibility` of frames `fr` (indices into `X`) and points `m`: seen share, shift (K, 2),
+    split, touching, ambiguous, :data:`_CHUNK` frames at a time (each frame's prediction is its own)."""
+    v, sh = np.full(len(fr), np.nan), np.zeros((len(fr), 2))
+    split, touching, ambiguous = (np.zeros(len(fr), bool) for _ in range(3))
+    for c0 in range(0, len(X), _CHUNK):
+        sel = np.flatnonzero((fr >= c0) & (fr < c0 + _CHUNK))
+        if not len(sel):
+            continue
+        vis, shift, sp, to, am = band_visibility(X[c0:c0 + _CHUNK], cam, **kw)
+        at = (fr[sel] - c0, m[sel])
+        v[sel], sh[sel], split[sel], touching[sel], ambiguous[sel] = vis[at], shift[at], sp[at], to[at], am[at]
+    return v, sh, split, touching, ambiguous
 
 
 def _points_array(pts: pd.DataFrame, points: pd.MultiIndex, n_frames: int) -> np.ndarray:

@@ -53,32 +53,74 @@ def skimage_detect(rgb: np.ndarray, *, ratio: float = 0.5, min_brightness: int =
 _DECODE = r"""
 import sys, time
 from hairlab.video import VideoReader
-t = time.perf_counter()
+t, c = time.perf_counter(), time.process_time()
 n = 0
 for path in sys.argv[1:]:
     with VideoReader(path) as v:
         for _ in v.frames(format="rgb"):
             n += 1
-print(n, time.perf_counter() - t)
+print(n, time.perf_counter() - t, time.process_time() - c)
 """
+
+#: `hairlab ...` from the source tree first on PYTHONPATH (this checkout's, or --baseline's)
+_HAIRLAB = "import sys; sys.argv[0] = 'hairlab'; from hairlab.cli import main; main()"
 
 
 def _on_core(core: int):
     return lambda: os.sched_setaffinity(0, {core})
 
 
-def end_to_end(session: Path, *, core: int, rounds: int) -> None:
-    """`hairlab detect SESSION --workers 1` against decode-only of its videos, both on one core, in one run."""
-    import shutil
+def _timed(cmd: list[str], *, core: int, env: dict) -> tuple[float, float, str]:
+    """(wall seconds, CPU seconds of the child and its threads, stdout) of one command pinned to `core`."""
+    import resource
     import subprocess
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    p = subprocess.run(cmd, preexec_fn=_on_core(core), env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # one child at a time: the difference is its own
+    if p.returncode:
+        raise SystemExit(f"{' '.join(cmd[:3])} ... failed ({p.returncode}): {p.stderr.strip()[-500:]}")
+    cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+    return wall, cpu, p.stdout
+
+
+def _compare(a, b) -> str:
+    """How two detections tables differ: rows, and the largest centroid shift of rows matched in order."""
+    keys = ["camera", "frame", "color", "y", "x"]
+    a, b = a.sort_values(keys, ignore_index=True), b.sort_values(keys, ignore_index=True)
+    if len(a) != len(b) or not (a[["camera", "frame", "color"]].values == b[["camera", "frame", "color"]].values).all():
+        return f"DIFFERENT: {len(a)} against {len(b)} rows"
+    d = float(np.abs(a[["x", "y"]].to_numpy() - b[["x", "y"]].to_numpy()).max()) if len(a) else 0.0
+    same = a.equals(b)
+    return f"{len(a)} rows, {'identical' if same else 'same rows'}, largest centroid difference {d:.2g} px"
+
+
+def end_to_end(session: Path, *, core: int, rounds: int, baseline: Path | None = None) -> None:
+    """`hairlab detect SESSION --workers 1` against decode-only of its videos, both on one core, in one run.
+
+    Each round runs, in a rotating order, a fresh process that decodes every video to RGB
+    (timed inside it, so without its start-up), this checkout's command, and with
+    `baseline` (a source tree of hairlab, e.g. ``git archive main hairlab``) that version's
+    command; the command's time is the whole process's (start-up, checks, colour models,
+    every frame, the table written). Wall time is what the goal is about; CPU time (the
+    process's own, whatever else runs on the core) is much less disturbed by a shared machine.
+    """
+    import shutil
     import sys
+
+    import pandas as pd
 
     from hairlab.session import Session
 
     s = Session(session)
     videos = [str(s.video_path(c)) for c in s.config.cameras]
-    hairlab = str(Path(sys.executable).with_name("hairlab"))
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    base = {**os.environ, "OMP_NUM_THREADS": "1"}
+    trees = {"branch": Path(__file__).resolve().parents[1]}
+    if baseline is not None:
+        trees["baseline"] = baseline.resolve()
+    keep = Path(tempfile.mkdtemp(prefix="detect_e2e_"))
 
     def fresh():
         for name in ("detections", "color_models"):
@@ -86,29 +128,47 @@ def end_to_end(session: Path, *, core: int, rounds: int) -> None:
         shutil.rmtree(s.output_dir / ".detections-parts", ignore_errors=True)
 
     def decode():
-        out = subprocess.run([sys.executable, "-c", _DECODE, *videos], capture_output=True, text=True, check=True,
-                             preexec_fn=_on_core(core), env=env).stdout.split()
-        return int(out[0]), float(out[1])
+        wall, _, out = _timed([sys.executable, "-c", _DECODE, *videos], core=core, env=base)
+        n, w, c = out.split()
+        return float(w), float(c), int(n)
 
-    def detect():
+    def detect(name):
         fresh()
-        t = time.perf_counter()
-        subprocess.run([hairlab, "-q", "detect", str(session), "--workers", "1"], check=True,
-                       preexec_fn=_on_core(core), env=env, stdout=subprocess.DEVNULL)
-        return time.perf_counter() - t
+        env = {**base, "PYTHONPATH": os.pathsep.join([str(trees[name]), base.get("PYTHONPATH", "")])}
+        wall, cpu, _ = _timed([sys.executable, "-c", _HAIRLAB, "-q", "detect", str(session), "--workers", "1"],
+                              core=core, env=env)
+        shutil.copy(s.output("detections"), keep / f"{name}.parquet")
+        return wall, cpu
 
-    detect()  # warm-up: compiled kernels' caches, the page cache
-    dec, det = [], []
-    for _ in range(rounds):
-        n, t = decode()
-        dec.append(t)
-        det.append(detect())
-    d, e = float(np.median(dec)), float(np.median(det))
+    for name in trees:  # warm-up: compiled kernels' caches, the page cache
+        detect(name)
+    runs = {"decode": [], **{name: [] for name in trees}}
+    order = list(runs)
+    for r in range(rounds):
+        for name in order[r % len(order):] + order[:r % len(order)]:  # rotated: drift hits each alike
+            runs[name].append(decode()[:2] if name == "decode" else detect(name))
+    n = decode()[2]
     w, h = s.calibration.cameras[0].size
-    print(f"session: {session}, {len(videos)} cameras x {s.n_frames} frames at {w}x{h}, core {core}, "
-          f"median of {rounds} rounds, load {os.getloadavg()[0]:.1f}")
-    print(f"{'(a) decode only, every video to RGB':<44}{d:8.2f} s   ({n / d:.1f} frames/s)")
-    print(f"{'(b) hairlab detect SESSION --workers 1':<44}{e:8.2f} s   ratio a/b {d / e:.2f}  (goal 0.5, stretch 0.8)")
+    dec = np.array(runs["decode"])
+    print(f"session: {session}, {len(videos)} cameras x {s.n_frames} frames at {w}x{h} ({n} frames), core {core}, "
+          f"{rounds} rounds, load {os.getloadavg()[0]:.1f}")
+    print(f"{'':<40}{'wall s: median [min-max]':>26}{'CPU s: median':>15}")
+
+    def line(label, a):
+        print(f"{label:<40}{np.median(a[:, 0]):>10.2f} [{a[:, 0].min():.2f}-{a[:, 0].max():.2f}]"
+              f"{'':>4}{np.median(a[:, 1]):>15.2f}")
+
+    line("(a) decode only, every video to RGB", dec)
+    for name in trees:
+        det = np.array(runs[name])
+        line(f"(b) hairlab detect --workers 1 ({name})", det)
+        wall, cpu = dec[:, 0] / det[:, 0], dec[:, 1] / det[:, 1]  # each round's own ratio
+        print(f"    ratio a/b ({name}): wall {np.median(wall):.2f} [{wall.min():.2f}-{wall.max():.2f}], "
+              f"CPU {np.median(cpu):.2f} [{cpu.min():.2f}-{cpu.max():.2f}]   (goal 0.5, stretch 0.8)")
+    if baseline is not None:
+        print("detections, branch against baseline: "
+              + _compare(pd.read_parquet(keep / "branch.parquet"), pd.read_parquet(keep / "baseline.parquet")))
+    shutil.rmtree(keep, ignore_errors=True)
 
 
 def main() -> None:
@@ -122,9 +182,16 @@ def main() -> None:
     ap.add_argument("--end-to-end", type=Path, metavar="SESSION",
                     help="Also time the whole command on this session against decode-only (one core).")
     ap.add_argument("--core", type=int, default=0, help="The core of the end-to-end timings.")
+    ap.add_argument("--baseline", type=Path, metavar="SRC",
+                    help="With --end-to-end: also time this source tree's hairlab (a folder holding hairlab/, "
+                         "e.g. from `git archive main hairlab | tar -x -C SRC`) in the same rounds, and compare "
+                         "its detections with this checkout's.")
+    ap.add_argument("--end-to-end-only", action="store_true", help="Skip the in-process timings.")
     a = ap.parse_args()
     if a.end_to_end is not None:
-        end_to_end(a.end_to_end, core=a.core, rounds=a.rounds)
+        end_to_end(a.end_to_end, core=a.core, rounds=a.rounds, baseline=a.baseline)
+        if a.end_to_end_only:
+            return
         if a.video is None:
             from hairlab.session import Session
 

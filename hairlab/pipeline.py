@@ -264,8 +264,36 @@ def _run_tasks(todo: list[tuple], done, *, workers: int, scheduler: str | None) 
     elif workers > 1 and len(todo) > 1:
         _run_in_processes(todo, done, workers)
     else:
-        for t in todo:
-            done(t, _detect_chunk(*t))
+        for run in _consecutive(todo):
+            for t, table in _detect_run(run):
+                done(t, table)
+
+
+def _consecutive(todo: list[tuple]) -> list[list[tuple]]:
+    """The tasks in runs of one camera's consecutive chunks (each run: one decoder, :func:`_detect_run`)."""
+    runs: list[list[tuple]] = []
+    for t in todo:
+        last = runs[-1][-1] if runs else None
+        if last is not None and last[:4] == t[:4] and last[6] == t[6] and last[5] == t[4]:
+            runs[-1].append(t)
+        else:
+            runs.append([t])
+    return runs
+
+
+def _detect_run(run: list[tuple]):
+    """(task, table) of consecutive chunks of one camera, decoded in one pass (what :func:`_detect_chunk` gives
+    for each)."""
+    from .config import DetectConfig
+    from .detect import ColorModel, detect_ranges
+
+    video, camera, background, options, _, _, color_model = run[0]
+    plate = _plate(background) if background else None
+    model = ColorModel.from_dict(color_model) if color_model else None
+    tables = detect_ranges(video, [(t[4], t[5]) for t in run], camera=camera, background=plate,
+                           options=DetectConfig(**options), color_model=model)
+    for t, (_, table) in zip(run, tables):
+        yield t, table
 
 
 def _run_in_processes(todo: list[tuple], done, workers: int) -> None:

@@ -19,6 +19,7 @@ duplicate numbers and sizes that differ.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import os
 import re
@@ -84,6 +85,8 @@ class VideoReader:
         self._stream.thread_type = "AUTO"
         self._frame_count: int | None = None
         self._indices: np.ndarray | None = None
+        self._packet_count: int | None = None
+        self._decoding = 0  # frames() generators under way (the container is theirs)
 
     # -- properties -------------------------------------------------------
     @property
@@ -109,13 +112,25 @@ class VideoReader:
         ``[0, 1, 2, 4, 5]`` is a video whose frame 3 was dropped.
         """
         if self._indices is None:
-            start = self._stream.start_time or 0
-            rate, tb = float(self._rate), self._stream.time_base
-            with av.open(str(self.path)) as c:
-                pts = [p.pts for p in _packets(c) if p.size and p.pts is not None]
-            t = (np.asarray(pts, dtype=np.int64) - start) * float(tb)
-            self._indices = np.unique(np.rint(t * rate).astype(np.int64))
+            self._scan_packets()
         return self._indices
+
+    def _scan_packets(self) -> None:
+        """One pass over the packets (no decoding): the frame indices and the count of packets with data."""
+        start = self._stream.start_time or 0
+        rate, tb = float(self._rate), self._stream.time_base
+        pts, n = [], 0
+        # this reader's own container unless frames() is reading it (every decode seeks first): opening
+        # another costs as much as reading the packets of a short video
+        with contextlib.nullcontext(self._container) if not self._decoding else av.open(str(self.path)) as c:
+            for p in _packets(c):
+                if p.size:
+                    n += 1
+                    if p.pts is not None:
+                        pts.append(p.pts)
+        t = (np.asarray(pts, dtype=np.int64) - start) * float(tb)
+        self._indices = np.unique(np.rint(t * rate).astype(np.int64))
+        self._packet_count = n
 
     def frame_times(self) -> np.ndarray:
         """(N,) float: the presentation time (seconds from the first frame) of every frame, in order."""
@@ -167,6 +182,7 @@ class VideoReader:
         if format == "rgb":
             format = "rgb24"
         i = None
+        self._decoding += 1
         try:
             if start > 0:
                 self._seek(start)
@@ -182,6 +198,8 @@ class VideoReader:
         except av.FFmpegError as exc:
             where = "" if i is None else f" after frame {i}"
             raise HairlabError(self.path, f"decoding failed{where} ({_reason(exc)})") from None
+        finally:
+            self._decoding -= 1
 
     def _seek(self, index: int) -> None:
         rate = self._rate
@@ -235,8 +253,9 @@ class VideoReader:
 
     def count_packets(self) -> int:
         """Video packets with data that the file holds (without decoding them)."""
-        with av.open(str(self.path)) as c:
-            return sum(bool(p.size) for p in _packets(c))
+        if self._packet_count is None:
+            self._scan_packets()
+        return self._packet_count
 
     def close(self) -> None:
         """Close the file."""

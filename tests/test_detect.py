@@ -87,25 +87,58 @@ def test_parallel_chunked_and_resumed_runs_equal_the_serial_one(session_copy, mo
     pd.testing.assert_frame_equal(serial, par)
     # interrupted half-way: the finished chunks are kept and not redone
     calls = []
-    real = pl._detect_chunk
+    real = pl._detect_run
 
-    def flaky(*task):
-        calls.append(task)
-        if len(calls) == 7:
-            raise KeyboardInterrupt
-        return real(*task)
+    def flaky(run):
+        for task, table in real(run):
+            calls.append(task)
+            if len(calls) == 7:
+                raise KeyboardInterrupt
+            yield task, table
 
-    monkeypatch.setattr(pl, "_detect_chunk", flaky)
+    monkeypatch.setattr(pl, "_detect_run", flaky)
     with pytest.raises(KeyboardInterrupt):
         pl.run_detect(session_copy, chunk_frames=4)
     parts = session_copy / "output" / ".detections-parts"
     assert len(list(parts.glob("*.parquet"))) == 6
     calls.clear()
-    monkeypatch.setattr(pl, "_detect_chunk", lambda *t: (calls.append(t), real(*t))[1])
+    # one decoder per camera for all its chunks: every frame decoded once (per chunk, a decoder would
+    # decode again the frames from the keyframe, and one past the chunk's end)
+    from hairlab.video import VideoReader
+
+    decoded, detecting = [], []
+    index_of = VideoReader._index_of
+    monkeypatch.setattr(VideoReader, "_index_of",
+                        lambda self, f: (detecting and decoded.append(1), index_of(self, f))[1])
+
+    def counted(run):  # (the colour models decode the named frame besides)
+        detecting.append(run)
+        for task, table in real(run):
+            calls.append(task)
+            yield task, table
+        detecting.clear()
+
+    monkeypatch.setattr(pl, "_detect_run", counted)
     again = pd.read_parquet(pl.run_detect(session_copy, chunk_frames=4))
     assert len(calls) == 8 * 3 - 6  # 8 cameras x 3 chunks of the 12 frames, minus the 6 done
+    assert len(decoded) == 6 * 12  # the 6 cameras not done, 12 frames each
     pd.testing.assert_frame_equal(serial, again)
     assert not parts.exists()
+
+
+def test_detect_ranges_equal_detect_video_per_range(small_capture):
+    from hairlab.detect import detect_ranges
+
+    s = Session(small_capture["session"])
+    cam = s.config.cameras[1]
+    ranges = [(0, 3), (3, 4), (4, 4), (4, 9), (9, None)]
+    got = list(detect_ranges(s.video_path(cam), ranges, camera=cam, options=PAPER))
+    assert [r for r, _ in got] == ranges
+    for (a, b), table in got:
+        pd.testing.assert_frame_equal(table, detect_video(s.video_path(cam), camera=cam, start=a, stop=b, options=PAPER))
+    assert sum(len(t) for _, t in got) == len(detect_video(s.video_path(cam), camera=cam, options=PAPER)) > 0
+    with pytest.raises(ValueError, match="ranges"):
+        next(detect_ranges(s.video_path(cam), [(0, 3), (4, 6)], camera=cam))
 
 
 def test_dask_cluster_gives_the_serial_result(session_copy):

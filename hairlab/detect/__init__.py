@@ -30,9 +30,9 @@ from __future__ import annotations
 
 from .color import ColorModel, learn_color_model
 from .default import default_regions
-from .frames import BACKGROUND_FRAMES, background_plate, detect_frame, detect_video, dye_labels
+from .frames import BACKGROUND_FRAMES, background_plate, detect_frame, detect_ranges, detect_video, dye_labels
 from .paper import paper_regions
 from .regions import Regions
 
-__all__ = ["detect_frame", "detect_video", "background_plate", "dye_labels", "ColorModel", "learn_color_model",
+__all__ = ["detect_frame", "detect_video", "detect_ranges", "background_plate", "dye_labels", "ColorModel", "learn_color_model",
            "Regions", "default_regions", "paper_regions", "BACKGROUND_FRAMES"]

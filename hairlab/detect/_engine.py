@@ -213,6 +213,83 @@ def two_means(px, py, bright, ax, ay, iters):
 
 
 @njit(cache=True, nogil=True)
+def kmeans_labels(px, py, k, start, max_iter, eps2):
+    """OpenCV's ``cv2.kmeans(pts, k, start, (EPS + MAX_ITER, max_iter, sqrt(eps2)), 1,
+    KMEANS_USE_INITIAL_LABELS)`` labels, step for step in the same float32 arithmetic (the same labels).
+
+    `px`, `py` (n,) float32 are the points, `start` (n,) int32 their first labels in [0, k).
+    Lloyd's iterations: centres from the labels (summed in float32 in point order; an empty
+    part takes the point of the largest part farthest from that part's centre), then each
+    point to its nearest centre (the first of equals), until `max_iter` centre updates or no
+    centre moving more than sqrt(`eps2`); the last centres relabel nothing (as in OpenCV).
+    Without OpenCV's call per point and centre, a third of its time on the large regions of
+    studio footage.
+    """
+    n = px.size
+    labels = start.copy()
+    cx, cy = np.zeros(k, np.float32), np.zeros(k, np.float32)
+    ox, oy = np.zeros(k, np.float32), np.zeros(k, np.float32)
+    counters = np.zeros(k, np.int64)
+    max_count = min(max(max_iter, 2), 100)
+    it = 0
+    while True:
+        shift = np.inf if it == 0 else 0.0
+        ox[:] = cx
+        oy[:] = cy
+        cx[:] = 0
+        cy[:] = 0
+        counters[:] = 0
+        for i in range(n):
+            c = labels[i]
+            cx[c] += px[i]
+            cy[c] += py[i]
+            counters[c] += 1
+        for c in range(k):
+            if counters[c] != 0:
+                continue
+            big = 0
+            for c1 in range(1, k):
+                if counters[big] < counters[c1]:
+                    big = c1
+            scale = np.float32(1.0) / np.float32(counters[big])
+            bx, by = cx[big] * scale, cy[big] * scale
+            far, far_d = -1, 0.0
+            for i in range(n):
+                if labels[i] == big:
+                    tx, ty = px[i] - bx, py[i] - by
+                    d = tx * tx + ty * ty
+                    if far_d <= d:
+                        far_d, far = d, i
+            counters[big] -= 1
+            counters[c] += 1
+            labels[far] = c
+            cx[big] -= px[far]
+            cy[big] -= py[far]
+            cx[c] += px[far]
+            cy[c] += py[far]
+        for c in range(k):
+            scale = np.float32(1.0) / np.float32(counters[c])
+            cx[c] *= scale
+            cy[c] *= scale
+            if it > 0:
+                t0, t1 = np.float64(cx[c] - ox[c]), np.float64(cy[c] - oy[c])
+                shift = max(shift, t0 * t0 + t1 * t1)
+        it += 1
+        if it == max_count or shift <= eps2:
+            return labels
+        for i in range(n):
+            x, y = px[i], py[i]
+            tx, ty = x - cx[0], y - cy[0]
+            best_d, best = tx * tx + ty * ty, np.int32(0)
+            for c in range(1, k):
+                tx, ty = x - cx[c], y - cy[c]
+                d = tx * tx + ty * ty
+                if best_d > d:
+                    best_d, best = d, np.int32(c)
+            labels[i] = best
+
+
+@njit(cache=True, nogil=True)
 def region_pixels(lab, rgb, x0, y0, x1, y1, label):
     """Pixel columns, rows (int64) and R+G+B (float64) of region `label` inside the box [x0, x1) x [y0, y1)."""
     n = 0

@@ -158,25 +158,79 @@ def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray
     pandas.DataFrame
         :data:`~hairlab.tables.DETECTIONS` (+ :data:`~hairlab.tables.DETECTION_SHAPE`) rows for all frames.
     """
-    parts = []
     with VideoReader(path) as video:
-        n = (stop if stop is not None else video.frame_count) - start
-        if n > 0 and video.frame_count < video.frame_span:  # dropped frames (gaps in the timestamps)
-            idx = video.frame_indices()
-            n = int(np.count_nonzero((idx >= start) & (idx < (stop if stop is not None else idx[-1] + 1))))
-        for i, img in tqdm(video.frames(start, stop, format="rgb"), total=n, desc=f"detect {camera}",
-                           unit="frame", disable=not progress, leave=False):
-            if background is not None and background.dtype != img.dtype:  # 16-bit or float footage: 8-bit levels
-                background = background.astype(img.dtype)
-            r = _detect_regions(img, background, options, True, color_model)
-            parts.append((i, r))
-    if len(parts) < n:
-        from ..errors import HairlabError
+        for _, table in _detect_ranges(video, camera, [(start, stop)], background, options, color_model, progress):
+            return table
 
-        raise HairlabError(path, f"decoded {len(parts)} of {n} frames from {start} on: the video ends early "
-                                 f"(hairlab check --deep tells more)")
-    if not parts:
-        return empty({**DETECTIONS, **DETECTION_SHAPE})
-    frames = np.concatenate([np.full(len(r), i, np.int64) for i, r in parts])
+
+def detect_ranges(path: str | os.PathLike, ranges: list[tuple[int, int]], *, camera: str,
+                  background: np.ndarray | None = None, options: DetectConfig = DetectConfig(),
+                  progress: bool = False, color_model: "ColorModel | None" = None):
+    """Detect stripes in consecutive frame ranges of one video with one decoder, streaming.
+
+    What :func:`detect_video` gives for each range, without opening a decoder per range and
+    decoding again the frames from the keyframe before it (a chunk of a long take starts,
+    on average, half a keyframe interval after its keyframe).
+
+    Parameters
+    ----------
+    path : path-like
+        The camera's video.
+    ranges : list of (start, stop)
+        Frame ranges, each starting where the one before stops (the last `stop` may be None: to the end).
+    camera, background, options, progress, color_model
+        As for :func:`detect_video`.
+
+    Yields
+    ------
+    ((start, stop), pandas.DataFrame)
+        Each range and its table, as soon as its last frame is detected.
+    """
+    if (any(b[0] != a[1] for a, b in zip(ranges, ranges[1:]))
+            or any(b is not None and a > b for a, b in ranges) or any(b is None for _, b in ranges[:-1])):
+        raise ValueError(f"ranges: expected consecutive (start, stop) ranges, got {ranges}")
+    with VideoReader(path) as video:
+        yield from _detect_ranges(video, camera, ranges, background, options, color_model, progress)
+
+
+def _expected(video, start: int, stop: int | None) -> int:
+    """The frames of [start, stop) the video holds (a dropped frame is not one; `stop` None: to the end)."""
+    n = (stop if stop is not None else video.frame_count) - start
+    if n > 0 and video.frame_count < video.frame_span:  # dropped frames (gaps in the timestamps)
+        idx = video.frame_indices()
+        n = int(np.count_nonzero((idx >= start) & (idx < (stop if stop is not None else idx[-1] + 1))))
+    return n
+
+
+def _detect_ranges(video, camera, ranges, background, options, color_model, progress):
+    """(range, table) of each of `ranges` (consecutive) of an open video, decoding it once from the first's start."""
+    if not ranges:
+        return
+    expected = [_expected(video, a, b) for a, b in ranges]
     fields = [f.name for f in dataclasses.fields(Regions)]
-    return _table(camera, frames, Regions(*(np.concatenate([getattr(r, f) for _, r in parts]) for f in fields)))
+    frames = video.frames(ranges[0][0], ranges[-1][1], format="rgb")
+    bar = tqdm(frames, total=sum(expected), desc=f"detect {camera}", unit="frame", disable=not progress, leave=False)
+    j, parts = 0, []
+
+    def table(j, parts):
+        a, b = ranges[j]
+        if len(parts) < expected[j]:
+            from ..errors import HairlabError
+
+            raise HairlabError(video.path, f"decoded {len(parts)} of {expected[j]} frames from {a} on: the video "
+                                           f"ends early (hairlab check --deep tells more)")
+        if not parts:
+            return empty({**DETECTIONS, **DETECTION_SHAPE})
+        frame = np.concatenate([np.full(len(r), i, np.int64) for i, r in parts])
+        return _table(camera, frame, Regions(*(np.concatenate([getattr(r, f) for _, r in parts]) for f in fields)))
+
+    for i, img in bar:
+        while ranges[j][1] is not None and i >= ranges[j][1]:  # the ranges before this frame are done
+            yield ranges[j], table(j, parts)
+            j, parts = j + 1, []
+        if background is not None and background.dtype != img.dtype:  # 16-bit or float footage: 8-bit levels
+            background = background.astype(img.dtype)
+        parts.append((i, _detect_regions(img, background, options, True, color_model)))
+    for k in range(j, len(ranges)):
+        yield ranges[k], table(k, parts)
+        parts = []

@@ -167,7 +167,8 @@ def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tup
     than wide. Two strands lie at two angles to the light, so their stripes differ in
     brightness, and one stripe's halves do not. The contrast is the variance of the parts' mean
     brightness over that within them (NaN where it is not measured). The starts are
-    deterministic (the same in every worker process).
+    deterministic (the same in every worker process); more than two parts are OpenCV's k-means
+    (:func:`_engine.kmeans_labels`, its labels compiled).
     """
     if k == 2 and bright is not None:
         cxx, cyy, cxy = cov
@@ -180,13 +181,18 @@ def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tup
                 best, best_score = part, score
         return best, best_score
     pts = pts.astype(np.float32)  # OpenCV's k-means takes float32 (the pixel centres are exact in it)
-    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
     axis = np.linalg.eigh(np.cov(pts.T))[1][:, -1]
     rank = np.empty(len(pts), np.int64)
     rank[np.argsort(pts @ axis.astype(np.float32))] = np.arange(len(pts))
     start = np.minimum((rank * k) // len(pts), k - 1).astype(np.int32)
-    _, part, _ = cv2.kmeans(pts, k, start.reshape(-1, 1), crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
-    return part.ravel(), float("nan")
+    # cv2.kmeans(pts, k, start, (EPS + MAX_ITER, 20, 0.1), 1, KMEANS_USE_INITIAL_LABELS), compiled
+    part = _engine.kmeans_labels(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), k, start,
+                                 _KMEANS_ITERATIONS, _KMEANS_EPS ** 2)
+    return part, float("nan")
+
+
+#: OpenCV's k-means criteria the parts of a region of several stripes were chosen with (20 iterations, 0.1 px)
+_KMEANS_ITERATIONS, _KMEANS_EPS = 20, 0.1
 
 
 def _all_subject(rgb, background, options, p, q, n: int = 12) -> bool:

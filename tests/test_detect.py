@@ -135,7 +135,8 @@ def test_detect_ranges_equal_detect_video_per_range(small_capture):
     got = list(detect_ranges(s.video_path(cam), ranges, camera=cam, options=PAPER))
     assert [r for r, _ in got] == ranges
     for (a, b), table in got:
-        pd.testing.assert_frame_equal(table, detect_video(s.video_path(cam), camera=cam, start=a, stop=b, options=PAPER))
+        alone = detect_video(s.video_path(cam), camera=cam, start=a, stop=b, options=PAPER)
+        pd.testing.assert_frame_equal(table, alone)
     assert sum(len(t) for _, t in got) == len(detect_video(s.video_path(cam), camera=cam, options=PAPER)) > 0
     with pytest.raises(ValueError, match="ranges"):
         next(detect_ranges(s.video_path(cam), [(0, 3), (4, 6)], camera=cam))

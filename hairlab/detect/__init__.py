@@ -34,5 +34,5 @@ from .frames import BACKGROUND_FRAMES, background_plate, detect_frame, detect_ra
 from .paper import paper_regions
 from .regions import Regions
 
-__all__ = ["detect_frame", "detect_video", "detect_ranges", "background_plate", "dye_labels", "ColorModel", "learn_color_model",
-           "Regions", "default_regions", "paper_regions", "BACKGROUND_FRAMES"]
+__all__ = ["detect_frame", "detect_video", "detect_ranges", "background_plate", "dye_labels", "ColorModel",
+           "learn_color_model", "Regions", "default_regions", "paper_regions", "BACKGROUND_FRAMES"]

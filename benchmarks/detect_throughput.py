@@ -14,8 +14,14 @@ Without ``--video`` it renders a 1920x1080 capture of two cameras first (about a
 ``--end-to-end SESSION`` times, on one core (``--core``, by CPU affinity), the whole command
 ``hairlab detect SESSION --workers 1`` (start-up, checks, colour models, background plates,
 every camera's frames, the table written) against decoding the same videos to RGB, each in a
-fresh process, interleaved over ``--rounds`` rounds, and prints that ratio beside the
-in-process one of its first camera's video (the goal: at least 0.5, stretch 0.8).
+fresh process, interleaved over ``--rounds`` rounds (in a rotating order), and prints that ratio,
+wall and CPU time, median and range over the rounds, beside the in-process one of its first
+camera's video (the goal: at least 0.5, stretch 0.8). ``--baseline SRC`` times another version's
+command in the same rounds and compares its detections with this one's::
+
+    git archive main hairlab | tar -x -C /tmp/main_src
+    .venv/bin/python benchmarks/detect_throughput.py --end-to-end SESSION --baseline /tmp/main_src \
+        --end-to-end-only --rounds 5 [--chunk 20]
 """
 
 from __future__ import annotations
@@ -97,7 +103,7 @@ def _compare(a, b) -> str:
     return f"{len(a)} rows, {'identical' if same else 'same rows'}, largest centroid difference {d:.2g} px"
 
 
-def end_to_end(session: Path, *, core: int, rounds: int, baseline: Path | None = None) -> None:
+def end_to_end(session: Path, *, core: int, rounds: int, baseline: Path | None = None, chunk: int = 100) -> None:
     """`hairlab detect SESSION --workers 1` against decode-only of its videos, both on one core, in one run.
 
     Each round runs, in a rotating order, a fresh process that decodes every video to RGB
@@ -135,8 +141,8 @@ def end_to_end(session: Path, *, core: int, rounds: int, baseline: Path | None =
     def detect(name):
         fresh()
         env = {**base, "PYTHONPATH": os.pathsep.join([str(trees[name]), base.get("PYTHONPATH", "")])}
-        wall, cpu, _ = _timed([sys.executable, "-c", _HAIRLAB, "-q", "detect", str(session), "--workers", "1"],
-                              core=core, env=env)
+        wall, cpu, _ = _timed([sys.executable, "-c", _HAIRLAB, "-q", "detect", str(session), "--workers", "1",
+                               "--chunk", str(chunk)], core=core, env=env)
         shutil.copy(s.output("detections"), keep / f"{name}.parquet")
         return wall, cpu
 
@@ -151,7 +157,7 @@ def end_to_end(session: Path, *, core: int, rounds: int, baseline: Path | None =
     w, h = s.calibration.cameras[0].size
     dec = np.array(runs["decode"])
     print(f"session: {session}, {len(videos)} cameras x {s.n_frames} frames at {w}x{h} ({n} frames), core {core}, "
-          f"{rounds} rounds, load {os.getloadavg()[0]:.1f}")
+          f"{rounds} rounds, chunks of {chunk} frames, load {os.getloadavg()[0]:.1f}")
     print(f"{'':<40}{'wall s: median [min-max]':>26}{'CPU s: median':>15}")
 
     def line(label, a):
@@ -187,9 +193,11 @@ def main() -> None:
                          "e.g. from `git archive main hairlab | tar -x -C SRC`) in the same rounds, and compare "
                          "its detections with this checkout's.")
     ap.add_argument("--end-to-end-only", action="store_true", help="Skip the in-process timings.")
+    ap.add_argument("--chunk", type=int, default=100, help="With --end-to-end: the command's --chunk (frames per "
+                                                           "task; a long take has many).")
     a = ap.parse_args()
     if a.end_to_end is not None:
-        end_to_end(a.end_to_end, core=a.core, rounds=a.rounds, baseline=a.baseline)
+        end_to_end(a.end_to_end, core=a.core, rounds=a.rounds, baseline=a.baseline, chunk=a.chunk)
         if a.end_to_end_only:
             return
         if a.video is None:

@@ -267,6 +267,7 @@ class Session:
             try:
                 with VideoReader(path) as v:
                     counts[cam], sizes[cam] = v.frame_span, tuple(v.size)
+                    self._indices.setdefault(cam, v.frame_indices())  # read with the span: not again by detect
                     out += _prefixed(path, video_problems(v, deep=deep, decode=decode))
             except HairlabError as exc:
                 out.append(str(exc))

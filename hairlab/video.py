@@ -195,6 +195,8 @@ class VideoReader:
                 if stop is not None and i >= stop:
                     break
                 yield i, (frame if format is None else frame.to_ndarray(format=format))
+                if stop is not None and i == stop - 1:  # the range's last frame: decode no frame past it
+                    break
         except av.FFmpegError as exc:
             where = "" if i is None else f" after frame {i}"
             raise HairlabError(self.path, f"decoding failed{where} ({_reason(exc)})") from None

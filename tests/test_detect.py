@@ -404,3 +404,30 @@ def test_background_median_kernel_is_numpys():
     for n in (1, 4, 15):
         stack = rng.integers(0, 256, (n, 7, 9, 3)).astype(np.uint8)
         np.testing.assert_array_equal(_engine.median_u8(stack), np.median(stack, axis=0).astype(np.uint8))
+
+
+def test_compiled_kmeans_gives_opencvs_labels():
+    import cv2
+
+    from hairlab.detect import _engine
+
+    rng = np.random.default_rng(3)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
+    cases = 0
+    for n, k in ((40, 2), (500, 3), (3000, 4), (20000, 4), (7, 3)):
+        for shape in ("blobs", "grid", "empty part"):
+            if shape == "grid":  # pixel centres, many points equally far from two centres
+                side = int(np.ceil(np.sqrt(n)))
+                pts = np.stack(np.divmod(np.arange(n), side), axis=1)[:, ::-1].astype(np.float32) + 700
+            else:
+                centres = rng.uniform(0, 1900, (k, 2))
+                pts = (centres[rng.integers(0, k, n)] + rng.normal(0, 15, (n, 2))).astype(np.float32)
+            start = np.minimum(np.argsort(np.argsort(pts[:, 0])) * k // n, k - 1).astype(np.int32)
+            if shape == "empty part":
+                start[start == k - 1] = 0  # OpenCV's rule for an empty part: the farthest point of the largest
+            _, want, _ = cv2.kmeans(pts, k, start.reshape(-1, 1).copy(), crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
+            got = _engine.kmeans_labels(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), k, start,
+                                        20, 0.1 ** 2)
+            assert np.array_equal(got, want.ravel()), (n, k, shape, int((got != want.ravel()).sum()))
+            cases += 1
+    assert cases == 15

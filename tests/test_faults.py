@@ -461,14 +461,15 @@ def test_failed_detection_leaves_output_as_it_was(session, monkeypatch):
     from hairlab import pipeline
     from hairlab.errors import HairlabError
 
-    real = pipeline._detect_chunk
+    real = pipeline._detect_run  # one camera's chunks, one decoder (--workers 1)
 
-    def damaged(video, camera, *args):
+    def damaged(run):
+        video, camera = run[0][:2]
         if camera == "cam2":
             raise HairlabError(video, "decoding failed after frame 3 (Invalid data found when processing input)")
-        return real(video, camera, *args)
+        yield from real(run)
 
-    monkeypatch.setattr(pipeline, "_detect_chunk", damaged)
+    monkeypatch.setattr(pipeline, "_detect_run", damaged)
     (session / "output" / "color_models.json").write_text("{}")  # anything detection would rewrite
     before = snapshot(session)
     assert_refused(invoke("detect", session, "-q"), "cam2.mp4", "decoding failed after frame 3")

@@ -76,14 +76,15 @@ def _on_core(core: int):
     return lambda: os.sched_setaffinity(0, {core})
 
 
-def _timed(cmd: list[str], *, core: int, env: dict) -> tuple[float, float, str]:
+def _timed(cmd: list[str], *, core: int, env: dict, cwd: Path) -> tuple[float, float, str]:
     """(wall seconds, CPU seconds of the child and its threads, stdout) of one command pinned to `core`."""
     import resource
     import subprocess
 
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t = time.perf_counter()
-    p = subprocess.run(cmd, preexec_fn=_on_core(core), env=env, capture_output=True, text=True)
+    # `cwd`: not a source tree (``python -c`` puts the working folder first on the path)
+    p = subprocess.run(cmd, preexec_fn=_on_core(core), env=env, capture_output=True, text=True, cwd=cwd)
     wall = time.perf_counter() - t
     after = resource.getrusage(resource.RUSAGE_CHILDREN)  # one child at a time: the difference is its own
     if p.returncode:
@@ -133,19 +134,26 @@ def end_to_end(session: Path, *, core: int, rounds: int, baseline: Path | None =
             s.output(name).unlink(missing_ok=True)
         shutil.rmtree(s.output_dir / ".detections-parts", ignore_errors=True)
 
+    def tree_env(name):
+        return {**base, "PYTHONPATH": os.pathsep.join([str(trees[name]), base.get("PYTHONPATH", "")])}
+
     def decode():
-        wall, _, out = _timed([sys.executable, "-c", _DECODE, *videos], core=core, env=base)
+        wall, _, out = _timed([sys.executable, "-c", _DECODE, *videos], core=core, env=tree_env("branch"), cwd=keep)
         n, w, c = out.split()
         return float(w), float(c), int(n)
 
     def detect(name):
         fresh()
-        env = {**base, "PYTHONPATH": os.pathsep.join([str(trees[name]), base.get("PYTHONPATH", "")])}
         wall, cpu, _ = _timed([sys.executable, "-c", _HAIRLAB, "-q", "detect", str(session), "--workers", "1",
-                               "--chunk", str(chunk)], core=core, env=env)
+                               "--chunk", str(chunk)], core=core, env=tree_env(name), cwd=keep)
         shutil.copy(s.output("detections"), keep / f"{name}.parquet")
         return wall, cpu
 
+    for name in trees:  # each tree's hairlab is the one its commands import
+        _, _, where = _timed([sys.executable, "-c", "import hairlab; print(hairlab.__file__)"], core=core,
+                             env=tree_env(name), cwd=keep)
+        if not Path(where.strip()).is_relative_to(trees[name]):
+            raise SystemExit(f"{name}: imports {where.strip()}, not {trees[name]}'s hairlab")
     for name in trees:  # warm-up: compiled kernels' caches, the page cache
         detect(name)
     runs = {"decode": [], **{name: [] for name in trees}}

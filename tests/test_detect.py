@@ -87,25 +87,59 @@ def test_parallel_chunked_and_resumed_runs_equal_the_serial_one(session_copy, mo
     pd.testing.assert_frame_equal(serial, par)
     # interrupted half-way: the finished chunks are kept and not redone
     calls = []
-    real = pl._detect_chunk
+    real = pl._detect_run
 
-    def flaky(*task):
-        calls.append(task)
-        if len(calls) == 7:
-            raise KeyboardInterrupt
-        return real(*task)
+    def flaky(run):
+        for task, table in real(run):
+            calls.append(task)
+            if len(calls) == 7:
+                raise KeyboardInterrupt
+            yield task, table
 
-    monkeypatch.setattr(pl, "_detect_chunk", flaky)
+    monkeypatch.setattr(pl, "_detect_run", flaky)
     with pytest.raises(KeyboardInterrupt):
         pl.run_detect(session_copy, chunk_frames=4)
     parts = session_copy / "output" / ".detections-parts"
     assert len(list(parts.glob("*.parquet"))) == 6
     calls.clear()
-    monkeypatch.setattr(pl, "_detect_chunk", lambda *t: (calls.append(t), real(*t))[1])
+    # one decoder per camera for all its chunks: every frame decoded once (per chunk, a decoder would
+    # decode again the frames from the keyframe, and one past the chunk's end)
+    from hairlab.video import VideoReader
+
+    decoded, detecting = [], []
+    index_of = VideoReader._index_of
+    monkeypatch.setattr(VideoReader, "_index_of",
+                        lambda self, f: (detecting and decoded.append(1), index_of(self, f))[1])
+
+    def counted(run):  # (the colour models decode the named frame besides)
+        detecting.append(run)
+        for task, table in real(run):
+            calls.append(task)
+            yield task, table
+        detecting.clear()
+
+    monkeypatch.setattr(pl, "_detect_run", counted)
     again = pd.read_parquet(pl.run_detect(session_copy, chunk_frames=4))
     assert len(calls) == 8 * 3 - 6  # 8 cameras x 3 chunks of the 12 frames, minus the 6 done
+    assert len(decoded) == 6 * 12  # the 6 cameras not done, 12 frames each
     pd.testing.assert_frame_equal(serial, again)
     assert not parts.exists()
+
+
+def test_detect_ranges_equal_detect_video_per_range(small_capture):
+    from hairlab.detect import detect_ranges
+
+    s = Session(small_capture["session"])
+    cam = s.config.cameras[1]
+    ranges = [(0, 3), (3, 4), (4, 4), (4, 9), (9, None)]
+    got = list(detect_ranges(s.video_path(cam), ranges, camera=cam, options=PAPER))
+    assert [r for r, _ in got] == ranges
+    for (a, b), table in got:
+        alone = detect_video(s.video_path(cam), camera=cam, start=a, stop=b, options=PAPER)
+        pd.testing.assert_frame_equal(table, alone)
+    assert sum(len(t) for _, t in got) == len(detect_video(s.video_path(cam), camera=cam, options=PAPER)) > 0
+    with pytest.raises(ValueError, match="ranges"):
+        next(detect_ranges(s.video_path(cam), [(0, 3), (4, 6)], camera=cam))
 
 
 def test_dask_cluster_gives_the_serial_result(session_copy):
@@ -370,3 +404,30 @@ def test_background_median_kernel_is_numpys():
     for n in (1, 4, 15):
         stack = rng.integers(0, 256, (n, 7, 9, 3)).astype(np.uint8)
         np.testing.assert_array_equal(_engine.median_u8(stack), np.median(stack, axis=0).astype(np.uint8))
+
+
+def test_compiled_kmeans_gives_opencvs_labels():
+    import cv2
+
+    from hairlab.detect import _engine
+
+    rng = np.random.default_rng(3)
+    crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 20, 0.1)
+    cases = 0
+    for n, k in ((40, 2), (500, 3), (3000, 4), (20000, 4), (7, 3)):
+        for shape in ("blobs", "grid", "empty part"):
+            if shape == "grid":  # pixel centres, many points equally far from two centres
+                side = int(np.ceil(np.sqrt(n)))
+                pts = np.stack(np.divmod(np.arange(n), side), axis=1)[:, ::-1].astype(np.float32) + 700
+            else:
+                centres = rng.uniform(0, 1900, (k, 2))
+                pts = (centres[rng.integers(0, k, n)] + rng.normal(0, 15, (n, 2))).astype(np.float32)
+            start = np.minimum(np.argsort(np.argsort(pts[:, 0])) * k // n, k - 1).astype(np.int32)
+            if shape == "empty part":
+                start[start == k - 1] = 0  # OpenCV's rule for an empty part: the farthest point of the largest
+            _, want, _ = cv2.kmeans(pts, k, start.reshape(-1, 1).copy(), crit, 1, cv2.KMEANS_USE_INITIAL_LABELS)
+            got = _engine.kmeans_labels(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), k, start,
+                                        20, 0.1 ** 2)
+            assert np.array_equal(got, want.ravel()), (n, k, shape, int((got != want.ravel()).sum()))
+            cases += 1
+    assert cases == 15

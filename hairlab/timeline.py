@@ -78,7 +78,7 @@ def _runs(values) -> str:
     return ", ".join(out[:8]) + (f" and {len(out) - 8} more" if len(out) > 8 else "")
 
 
-def sample_in_time(series: np.ndarray, times: np.ndarray) -> np.ndarray:
+def sample_in_time(series: np.ndarray, times: np.ndarray, *, one_sided: bool = False) -> np.ndarray:
     """`series` (K, ...) sampled at fractional frame `times` (T,): a Catmull-Rom cubic, exact at whole frames.
 
     The cubic runs through the two frames either side of each time, its slopes from their
@@ -90,6 +90,12 @@ def sample_in_time(series: np.ndarray, times: np.ndarray) -> np.ndarray:
     series : (K, ...) float array
         Samples at frames 0 .. K-1, NaN where missing.
     times : (T,) float array
+    one_sided : bool
+        Where the frame on one side of a time is missing but the nearer one (within half a
+        frame) is there, extrapolate from the nearer frame along its motion over the frames on
+        its own side (a quadratic through three frames, else a line through two) instead of
+        giving NaN: a time is then missing only where its nearest frame is, as a camera in sync
+        misses only the frames it did not see. Also up to half a frame past either end.
 
     Returns
     -------
@@ -123,15 +129,38 @@ def sample_in_time(series: np.ndarray, times: np.ndarray) -> np.ndarray:
         val = 0.5 * ((2 * p1) + (-p0 + p2) * uu + (2 * p0 - 5 * p1 + 4 * p2 - p3) * uu ** 2
                      + (-p0 + 3 * p1 - 3 * p2 + p3) * uu ** 3)
         out[frac] = val[frac]
+    if one_sided:
+        out = _one_sided(series, times, out, at, K)
     return out
+
+
+def _one_sided(series, times, out, at, K):
+    """`out` with its missing times filled from the nearest frame, where that frame is there, along the
+    motion of the frames on its own side (the far side is missing: a lost point, a dropped frame, an end)."""
+    near = np.rint(times).astype(np.int64)
+    d = times - near  # -0.5 .. 0.5: the way to the far side
+    side = np.where(d >= 0, -1, 1)  # towards the frames on the near frame's own side
+    q0, q1, q2 = at(near), at(near + side), at(near + 2 * side)
+    dd = np.abs(d).reshape((-1,) + (1,) * (series.ndim - 1))
+    # Newton form at near + |d| away from the own side: q0 + s (q0 - q1) + s (s + 1) / 2 (q0 - 2 q1 + q2)
+    lin = q0 + dd * (q0 - q1)
+    quad = lin + 0.5 * dd * (dd + 1) * (q0 - 2 * q1 + q2)
+    est = np.where(np.isfinite(quad), quad, lin)
+    est = np.where(np.abs(d).reshape(dd.shape) < 1e-9, q0, est)
+    fill = ~np.isfinite(out) & np.isfinite(est) & ((near >= 0) & (near < K)).reshape(
+        (-1,) + (1,) * (series.ndim - 1))
+    return np.where(fill, est, out)
 
 
 def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: int) -> pd.DataFrame:
     """Each camera's 2D tracks interpolated in time to the reference camera's frames 0 .. `n_frames`-1.
 
     Camera c's position at reference frame f is its track at its own instant ``f - offset[c]``
-    (:func:`sample_in_time`: a cubic through the neighbouring frames; beside a lost or predicted
-    point, or a dropped frame, it is missing). Cameras in sync are passed through unchanged.
+    (:func:`sample_in_time`: a cubic through the neighbouring frames). Where its nearest own frame
+    is lost, predicted or dropped, it is missing, as it would be in sync; beside such a frame it is
+    extrapolated from the nearer frame along the motion on that frame's own side
+    (``one_sided=True``), with that frame's confidence and weight. Cameras in sync are passed
+    through unchanged.
 
     Parameters
     ----------
@@ -173,13 +202,15 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
         row[fr[ok], m[ok]] = np.flatnonzero(ok)
         ref = np.arange(n_frames)
         t = ref - off
-        val = sample_in_time(xy, t)  # (F, M, 2)
+        val = sample_in_time(xy, t, one_sided=True)  # (F, M, 2)
+        # beside a missing frame, from the nearest frame alone: its confidence and weight alone
+        edge = (np.isfinite(val) & ~np.isfinite(sample_in_time(xy, t))).any(axis=-1)
         i = np.clip(np.floor(t).astype(int), 0, K - 1)
         # the frame after, where the cubic reaches it (at a whole frame only that frame counts)
         j = np.where(np.abs(t - np.rint(t)) < 1e-9, np.clip(np.rint(t).astype(int), 0, K - 1), np.clip(i + 1, 0, K - 1))
         i = np.where(np.abs(t - np.rint(t)) < 1e-9, j, i)
-        c = np.fmin(conf[i], conf[j])
         near = np.clip(np.rint(t).astype(int), 0, K - 1)
+        c = np.where(edge, conf[near], np.fmin(conf[i], conf[j]))
         src = row[near]  # (F, M) the nearest own frame's row, -1 if none
         fi, mi = np.meshgrid(ref, np.arange(len(keys)), indexing="ij")
         have = src >= 0
@@ -200,7 +231,7 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
             base["dx"], base["dy"] = dv[..., 0].ravel(), dv[..., 1].ravel()
             w = np.zeros((K, len(keys)))
             w[fr[ok], m[ok]] = g.weight.to_numpy(dtype=np.float64)[ok]
-            base["weight"] = np.where(found, np.fmin(w[i], w[j]).ravel(), 0.0)
+            base["weight"] = np.where(found, np.where(edge, w[near], np.fmin(w[i], w[j])).ravel(), 0.0)
         base["status"] = np.where(found & have.ravel(), base["status"].to_numpy(dtype=object), "lost")
         parts.append(base)
     out = pd.concat(parts, ignore_index=True).sort_values(["camera", "frame", "strand", "stripe"], kind="stable")

@@ -111,6 +111,16 @@ def test_sample_in_time_is_exact_on_cubics_and_keeps_gaps():
     assert np.isnan(g[:3]).all()  # beside the missing frame, on it
     assert np.allclose(g[3], [10.0, 15.1875])  # 5..6 known: the slope at 5 from 5..6 (its other neighbour missing)
     assert np.isfinite(g[4]).all() and np.isnan(g[5:]).all()  # outside the frames
+    # one-sided: a time is missing only where its nearest frame is; beside it, the nearer frame's own side
+    # extrapolated (a quadratic through three frames: exact on the parabola, a line through two: on the line)
+    t = np.array([3.5, 3.4, 4.0, 4.4, 4.6, 5.5, -0.4, -0.6, 7.4, 7.6, 2.0])
+    o = sample_in_time(gap, t, one_sided=True)
+    assert np.isnan(o[[2, 3, 7, 9]]).all()  # nearest frame missing (4) or beyond half a frame past an end
+    inner = [1, 4, 6, 8]
+    assert np.allclose(o[inner, 0], 2 * t[inner] - 1) and np.allclose(o[inner, 1], 0.5 * t[inner] ** 2)
+    assert np.allclose(o[[0, 5, 10]], g[[0, 3, 4]], equal_nan=True)  # elsewhere as before (3.5: a tie, missing)
+    short = gap[3:6].copy()  # frames 3, 4 (missing), 5 only: 5.4 from 5 alone is 5's value plus nothing to go on
+    assert np.isnan(sample_in_time(short, np.array([1.6]), one_sided=True)).all()
 
 
 def test_align_tracks_moves_a_camera_to_the_reference_instants():
@@ -127,7 +137,9 @@ def test_align_tracks_moves_a_camera_to_the_reference_instants():
     b = out[out.camera == "b"].set_index("frame")
     ok = b.x.notna()
     assert np.allclose(b.x[ok], 100 + 3.0 * b.index[ok])  # every instant where b sees it is the reference's
-    assert not ok[[0, 5, 6]].any() and ok[[1, 2, 3, 4, 7, 8, 9]].all()  # a gap stays a gap (b's 5: refs 5, 6)
+    # a gap stays a gap: b's frame 5 is missing where it is the nearest (reference 5), as it would be in sync;
+    # beside it (reference 6 is b's 5.6) and half a frame before b's first frame, the nearer frames' motion
+    assert not ok[5] and ok.drop(5).all()
     assert (b.status[~ok] == "lost").all()
     pd.testing.assert_frame_equal(out[out.camera == "a"].reset_index(drop=True),
                                   tracks[tracks.camera == "a"].reset_index(drop=True))

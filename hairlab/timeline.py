@@ -134,6 +134,11 @@ def sample_in_time(series: np.ndarray, times: np.ndarray, *, one_sided: bool = F
     return out
 
 
+#: frames: how far from a lone frame (no neighbour on either side) its value still stands for the time
+#: (the accuracy offsets are recovered to; a camera in sync is estimated within a few thousandths)
+_HOLD = 0.05
+
+
 def _one_sided(series, times, out, at, K):
     """`out` with its missing times filled from the nearest frame, where that frame is there, along the
     motion of the frames on its own side (the far side is missing: a lost point, a dropped frame, an end)."""
@@ -146,7 +151,8 @@ def _one_sided(series, times, out, at, K):
     lin = q0 + dd * (q0 - q1)
     quad = lin + 0.5 * dd * (dd + 1) * (q0 - 2 * q1 + q2)
     est = np.where(np.isfinite(quad), quad, lin)
-    est = np.where(np.abs(d).reshape(dd.shape) < 1e-9, q0, est)
+    # a frame seen alone (no motion to go on) still stands for a time within the offsets' own tolerance of it
+    est = np.where(np.abs(d).reshape(dd.shape) <= _HOLD, np.where(np.isfinite(est), est, q0), est)
     fill = ~np.isfinite(out) & np.isfinite(est) & ((near >= 0) & (near < K)).reshape(
         (-1,) + (1,) * (series.ndim - 1))
     return np.where(fill, est, out)
@@ -159,7 +165,7 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
     (:func:`sample_in_time`: a cubic through the neighbouring frames). Where its nearest own frame
     is lost, predicted or dropped, it is missing, as it would be in sync; beside such a frame it is
     extrapolated from the nearer frame along the motion on that frame's own side
-    (``one_sided=True``), with that frame's confidence and weight. Cameras in sync are passed
+    (``one_sided=True``), with that frame's confidence. Cameras in sync are passed
     through unchanged.
 
     Parameters
@@ -174,8 +180,8 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
     Returns
     -------
     pandas.DataFrame
-        :data:`~hairlab.tables.TRACKS2D` at the reference frames (status and any further columns
-        from the nearest own frame, confidence the lower of the two frames', status ``"lost"``
+        :data:`~hairlab.tables.TRACKS2D` at the reference frames (status, weight and any further
+        columns from the nearest own frame, confidence the lower of the two frames', status ``"lost"``
         where the interpolated point is missing).
     """
     if not len(tracks2d) or not any(offsets.get(c, 0.0) for c in pd.unique(tracks2d.camera)):
@@ -224,14 +230,15 @@ def align_tracks(tracks2d: pd.DataFrame, offsets: dict[str, float], n_frames: in
         base["confidence"] = np.where(found, np.nan_to_num(c.ravel()), 0.0)
         if {"dx", "dy", "weight"} <= set(g.columns):
             # the observations' quality (:func:`hairlab.track.observation_quality`) moves in time with them:
-            # the shift to the band's centre interpolated, the weight the lower of the two frames'
+            # the shift to the band's centre interpolated, the weight the nearest frame's (as its status and
+            # flag: the lower of the two frames' dropped views that a camera in sync keeps)
             d = np.zeros((K, len(keys), 2))
             d[fr[measured], m[measured]] = np.nan_to_num(g[["dx", "dy"]].to_numpy(dtype=np.float64)[measured])
             dv = np.nan_to_num(sample_in_time(d, np.clip(t, 0, K - 1)))
             base["dx"], base["dy"] = dv[..., 0].ravel(), dv[..., 1].ravel()
             w = np.zeros((K, len(keys)))
             w[fr[ok], m[ok]] = g.weight.to_numpy(dtype=np.float64)[ok]
-            base["weight"] = np.where(found, np.where(edge, w[near], np.fmin(w[i], w[j])).ravel(), 0.0)
+            base["weight"] = np.where(found, w[near].ravel(), 0.0)
         base["status"] = np.where(found & have.ravel(), base["status"].to_numpy(dtype=object), "lost")
         parts.append(base)
     out = pd.concat(parts, ignore_index=True).sort_values(["camera", "frame", "strand", "stripe"], kind="stable")

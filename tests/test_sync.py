@@ -121,6 +121,8 @@ def test_sample_in_time_is_exact_on_cubics_and_keeps_gaps():
     assert np.allclose(o[[0, 5, 10]], g[[0, 3, 4]], equal_nan=True)  # elsewhere as before (3.5: a tie, missing)
     short = gap[3:6].copy()  # frames 3, 4 (missing), 5 only: 5.4 from 5 alone is 5's value plus nothing to go on
     assert np.isnan(sample_in_time(short, np.array([1.6]), one_sided=True)).all()
+    # ... but within 0.05 frame (a camera in sync, its offset estimated within a few thousandths), it stands
+    assert np.allclose(sample_in_time(short, np.array([1.96, 2.03]), one_sided=True), short[[2, 2]])
 
 
 def test_align_tracks_moves_a_camera_to_the_reference_instants():

@@ -118,7 +118,7 @@ def test_a_dropped_frame_changes_nothing_after_its_gap(dropped):
 
 
 def test_aligned_quality_columns_move_in_time():
-    """align_tracks interpolates each view's shift to the band's centre, and takes the lower weight."""
+    """align_tracks interpolates each view's shift to the band's centre, and takes the nearest frame's weight."""
     from hairlab.timeline import align_tracks
 
     f = np.arange(6)
@@ -129,6 +129,8 @@ def test_aligned_quality_columns_move_in_time():
     # reference frame 3 is c1's instant 2.5: between its frames 2 and 3
     assert a.loc[3, "x"] == pytest.approx(25.0)
     assert a.loc[3, "dx"] == pytest.approx(0.25)
-    assert a.loc[3, "weight"] == pytest.approx(0.5) and a.loc[4, "weight"] == pytest.approx(1.0)
+    assert a.loc[3, "weight"] == pytest.approx(0.5) and a.loc[4, "weight"] == pytest.approx(1.0)  # 2.5: 2; 3.5: 4
+    c = align_tracks(t, {"c1": 0.3}, 6).set_index("frame")  # 2.7 and 1.7: frame 3's weight, 2's
+    assert c.loc[3, "weight"] == pytest.approx(1.0) and c.loc[2, "weight"] == pytest.approx(0.5)
     b = align_tracks(t, {"c1": 1.0}, 6).set_index("frame")  # a whole frame: that frame's weight alone
     assert b.loc[3, "weight"] == pytest.approx(0.5) and b.loc[4, "weight"] == pytest.approx(1.0)

@@ -9,8 +9,8 @@ indexed by the reference camera's frames:
   and corrections placed on the common timeline at the nearest whole reference frame (the
   tracker associates in 3D there), and gives the tracks back in each camera's own frames;
 * :func:`align_tracks` interpolates each camera's 2D tracks in time to the reference instants
-  (a cubic through the neighbouring frames; a gap stays a gap) before triangulation, so a
-  sub-frame offset costs no accuracy;
+  (a cubic through the neighbouring frames; missing where the camera's nearest frame is missing)
+  before triangulation, so a sub-frame offset costs no accuracy;
 * :func:`coverage` tells what each camera covers and where they overlap (``hairlab check``).
 
 Example

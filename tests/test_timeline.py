@@ -134,3 +134,47 @@ def test_aligned_quality_columns_move_in_time():
     assert c.loc[3, "weight"] == pytest.approx(1.0) and c.loc[2, "weight"] == pytest.approx(0.5)
     b = align_tracks(t, {"c1": 1.0}, 6).set_index("frame")  # a whole frame: that frame's weight alone
     assert b.loc[3, "weight"] == pytest.approx(0.5) and b.loc[4, "weight"] == pytest.approx(1.0)
+
+
+def test_with_every_identity_right_a_dropped_frame_changes_no_view_or_3d_point_outside_its_gap(leaning):
+    """The time alignment and the triangulation on the common timeline: with the tracker's part taken out
+    (every identity right), cam2's dropped frame 9 changes no aligned view and no triangulated point at the
+    reference frames its cubic does not reach, and costs only the one instant whose nearest frame it is.
+    (The two-view check and the fills compare with a gap's far side, which can lie across the drop.)"""
+    from hairlab.evaluate import oracle_tracks
+    from hairlab.timeline import align_tracks
+    from hairlab.triangulate import reject_chain_outliers, triangulate_tracks
+
+    s, _, truth = leaning
+    sess = Session(s)
+    det = read_parquet(sess.output("detections"), list(DETECTIONS))
+    cam, f = DROPPED
+    gone = ((det.camera == cam) & (det.frame == f)).to_numpy()
+    n, opts, hair = sess.n_frames, sess.config.triangulate, sess.config.hair
+    out = {}
+    for label, d in (("all", det), ("dropped", det[~gone])):
+        aligned = align_tracks(oracle_tracks(d, truth, stripe_colors=hair.stripe_colors), sess.offsets, n)
+        pts = triangulate_tracks(aligned, sess.calibration, hair=hair, n_frames=n, options=opts)
+        out[label] = aligned, reject_chain_outliers(pts, tolerance=opts.chain_tolerance, spacing=hair.stripe_spacing)
+    inst = f + OFFSETS[cam]  # 10.45: reference frame 10 is its nearest; 8 .. 12 reach it
+    key = ["camera", "frame", "strand", "stripe"]
+    v = out["all"][0].merge(out["dropped"][0], on=key, suffixes=("", "_b"))
+    assert len(v) == len(out["all"][0])
+    lost = v[v.x.notna() & v.x_b.isna()]
+    assert set(lost.camera) == {cam}
+    # at reference frame 10 the views go (as in sync); beside it, only a point whose other side was missing too
+    # (carried from cam2's frames 9 .. 11 or 7 .. 9, not from a lone frame)
+    assert set(lost.frame) <= {9, 10, 11} and (lost.frame == 10).sum() > 20 and (lost.frame != 10).sum() < 0.35 * len(
+        lost), lost.frame.value_counts()
+    far = (np.abs(v.frame - inst) > 3).to_numpy()
+    assert far.sum() > 0.6 * len(v)
+    for c in ("x", "y", "confidence"):
+        assert np.allclose(v[c].to_numpy()[far], v[c + "_b"].to_numpy()[far], equal_nan=True, rtol=0, atol=1e-9), c
+    assert (v.status == v.status_b).to_numpy()[far].all()
+    m = out["all"][1].merge(out["dropped"][1], on=["frame", "strand", "stripe"], suffixes=("", "_b"))
+    far = (np.abs(m.frame - inst) > 3).to_numpy()
+    assert (m.status == m.status_b).to_numpy()[far].all()
+    meas = far & (m.status == "measured").to_numpy()
+    assert meas.sum() > 0.4 * len(m)
+    d = np.linalg.norm(m[["x", "y", "z"]].to_numpy() - m[["x_b", "y_b", "z_b"]].to_numpy(), axis=1)
+    assert np.nanmax(d[meas]) < 1e-9, np.nanmax(d[meas])

@@ -111,7 +111,9 @@ def test_a_dropped_frame_is_a_gap_and_changes_nothing_before_it(dropped):
 
 
 @pytest.mark.xfail(strict=True, reason="issue 19, not met: on this 4-camera capture a dropped view changes the "
-                                        "tracker's matches after the gap (identity is fragile here even in sync)")
+                                        "tracker's matches after the gap (the frame after it, cam2 takes same-dye "
+                                        "neighbours' detections and keeps them); with every identity right nothing "
+                                        "changes (test below)")
 def test_a_dropped_frame_changes_nothing_after_its_gap(dropped):
     _, _, m, since = dropped
     _unchanged(m, since >= 3)

@@ -481,7 +481,7 @@ def _fill(points3d, *, hermite: bool, pattern: bool, max_interpolated_gap: int, 
     if pattern and todo.any():
         strands = df.strand.to_numpy()[:M]
         stripes = df.stripe.to_numpy()[:M]
-        filled = _pattern_fill(out, todo, strands, stripes, spacing)
+        filled = _pattern_fill(out, todo, strands, stripes, spacing, valid=valid)
         status[filled] = "pattern"
         todo &= ~filled
     hold_prev = todo & (prev >= 0)
@@ -541,8 +541,43 @@ def _nearest_strands(xyz: np.ndarray, strands: np.ndarray, stripes: np.ndarray, 
     return {n: [names[j] for j in np.argsort(d[i])[:k] if np.isfinite(d[i, j])] for i, n in enumerate(names)}
 
 
-def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2):
-    """Fill `todo` points of `out` (F, M, 3) in place from their neighbours' motion; returns what was filled."""
+def _end_rotation(out, base, b, ok_b, chain, beyond, e):
+    """`e` (F, M, 3) with each point that has one chain neighbour known (and the one beyond it) moved rigidly
+    with that neighbour's segment: its offset from the neighbour at frame `b` turned as the segment turned
+    since (a tip swings further than the stripe above it)."""
+    F = ok_b.shape[0]
+    known = np.isfinite(out).all(axis=-1)
+    for k in (0, 1):
+        n, n2 = chain[:, k], beyond[:, k]
+        other = chain[:, 1 - k]
+        nn, nn2, oo = np.where(n >= 0, n, 0), np.where(n2 >= 0, n2, 0), np.where(other >= 0, other, 0)
+        alone = (other < 0)[None] | ~known[:, oo]
+        ok = ((n >= 0) & (n2 >= 0))[None] & ok_b & alone & known[:, nn] & known[:, nn2]
+        ok &= known[b, nn[None].repeat(F, 0)] & known[b, nn2[None].repeat(F, 0)]
+        if not ok.any():
+            continue
+        u0 = out[b, nn[None].repeat(F, 0)] - out[b, nn2[None].repeat(F, 0)]
+        u1 = out[:, nn] - out[:, nn2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            u0 = u0 / np.linalg.norm(u0, axis=-1, keepdims=True)
+            u1 = u1 / np.linalg.norm(u1, axis=-1, keepdims=True)
+        r = base - out[b, nn[None].repeat(F, 0)]
+        v, c = np.cross(u0, u1), (u0 * u1).sum(-1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            turned = r * c + np.cross(v, r) + v * (v * r).sum(-1, keepdims=True) / (1 + c)
+        rot = out[:, nn] + turned
+        ok &= np.isfinite(rot).all(-1) & (c[..., 0] > -0.9) & np.isfinite(base).all(-1)
+        e = np.where(ok[..., None], rot, e)
+    return e
+
+
+def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2, valid=None):
+    """Fill `todo` points of `out` (F, M, 3) in place from their neighbours' motion; returns what was filled.
+
+    The point moves as the adjacent stripes of its own strand moved where they are known (they move with
+    it), else as the same stripe of the nearest strands; each filled stripe is then put back from its
+    root-side neighbour at its segment's measured length (median over the frames `valid` (F, M) at both
+    ends; `spacing` where never measured): hand-dyed bands are not exactly `spacing` apart."""
     F, M = todo.shape
     col = {(s, j): m for m, (s, j) in enumerate(zip(strands, stripes))}
     near = _nearest_strands(out, strands, stripes)
@@ -551,6 +586,7 @@ def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2):
     for m, (s, j) in enumerate(zip(strands, stripes)):
         cand = [col.get((s, j - 1), -1), col.get((s, j + 1), -1)] + [col.get((n, j), -1) for n in near[s]]
         nb[m, :len(cand)] = cand[:4]
+    beyond = np.array([[col.get((s, j - 2), -1), col.get((s, j + 2), -1)] for s, j in zip(strands, stripes)])
     filled = np.zeros_like(todo)
     fr = np.arange(F)[:, None]
     for _ in range(passes):
@@ -563,19 +599,26 @@ def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2):
         for side, bound in ((0, prev), (1, nxt)):
             ok_b = (bound >= 0) & (bound < F)
             b = np.clip(bound, 0, F - 1)
-            disp, cnt = np.zeros((F, M, 3)), np.zeros((F, M))
-            for k in range(nb.shape[1]):
-                n = nb[:, k]
-                has = (n >= 0)[None] & ok_b
-                nn = np.where(n >= 0, n, 0)
-                q_now = out[:, nn]  # (F, M, 3)
-                q_then = out[b, nn[None].repeat(F, 0)]
-                d = q_now - q_then
-                good = has & np.isfinite(d).all(axis=-1)
-                disp += np.where(good[..., None], d, 0.0)
-                cnt += good
+            sums = []
+            for ks in ((0, 1), (2, 3)):  # the strand's own neighbours, then the nearest strands'
+                disp, cnt = np.zeros((F, M, 3)), np.zeros((F, M))
+                for k in ks:
+                    n = nb[:, k]
+                    has = (n >= 0)[None] & ok_b
+                    nn = np.where(n >= 0, n, 0)
+                    q_now = out[:, nn]  # (F, M, 3)
+                    q_then = out[b, nn[None].repeat(F, 0)]
+                    d = q_now - q_then
+                    good = has & np.isfinite(d).all(axis=-1)
+                    disp += np.where(good[..., None], d, 0.0)
+                    cnt += good
+                sums.append((disp, cnt))
+            own = sums[0][1] > 0
+            disp = np.where(own[..., None], sums[0][0], sums[1][0])
+            cnt = np.where(own, sums[0][1], sums[1][1])
             base = out[b, np.broadcast_to(np.arange(M), (F, M))]
             e = base + disp / np.maximum(cnt, 1)[..., None]
+            e = _end_rotation(out, base, b, ok_b, nb[:, :2], beyond, e)
             usable = (cnt > 0) & ok_b & np.isfinite(base).all(axis=-1)
             # weight each side by the other side's distance: the nearer bound counts more
             w = np.where(usable, np.where(side == 0, nxt - fr, fr - prev).astype(np.float64), 0.0)
@@ -588,11 +631,20 @@ def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2):
     if spacing is not None and filled.any():
         # held to the stripe spacing from the root side outwards
         inner = np.array([col.get((s, j - 1), -1) for s, j in zip(strands, stripes)])
+        length = np.full(M, float(spacing))
+        if valid is not None:
+            has = inner >= 0
+            both = valid[:, has] & valid[:, inner[has]]
+            seg = np.linalg.norm(out[:, has] - out[:, inner[has]], axis=-1)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # a segment never measured
+                med = np.nanmedian(np.where(both, seg, np.nan), axis=0)
+            length[has] = np.where(np.isfinite(med), med, spacing)
         for j in np.unique(stripes):  # stripe by stripe: the inner one is final before the next
             cols_j = np.flatnonzero((stripes == j) & (inner >= 0))
             v = out[:, cols_j] - out[:, inner[cols_j]]
             L = np.linalg.norm(v, axis=-1, keepdims=True)
             fix = filled[:, cols_j] & np.isfinite(L[..., 0]) & (L[..., 0] > 1e-9)
-            held = out[:, inner[cols_j]] + spacing * v / np.where(L > 1e-9, L, 1.0)
+            held = out[:, inner[cols_j]] + length[cols_j][:, None] * v / np.where(L > 1e-9, L, 1.0)
             out[:, cols_j] = np.where(fix[..., None], held, out[:, cols_j])
     return filled

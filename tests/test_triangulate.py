@@ -173,11 +173,35 @@ def test_pattern_fill_follows_neighbours_and_holds_spacing():
     assert set(paper.loc[sel, "status"]) == {"held"}
     e_ours, e_paper = _error_mm(ours, truth, sel), _error_mm(paper, truth, sel)
     assert np.median(e_ours) < 0.5 * np.median(e_paper), (np.median(e_ours), np.median(e_paper))
-    # pattern-filled stripes sit one spacing from their root-side neighbour
+    # pattern-filled stripes sit from their root-side neighbour at that segment's measured length
     o = ours.set_index(["frame", "strand", "stripe"])[["x", "y", "z"]]
+    h = holed[holed.status == "measured"].set_index(["frame", "strand", "stripe"])[["x", "y", "z"]]
     for (f, s, j) in ours.loc[sel, ["frame", "strand", "stripe"]].itertuples(index=False):
         if j > 0:
-            assert abs(np.linalg.norm(o.loc[(f, s, j)] - o.loc[(f, s, j - 1)]) - spacing) < 1e-9
+            a, b = h.xs((s, j), level=(1, 2)), h.xs((s, j - 1), level=(1, 2))
+            both = a.index.intersection(b.index)
+            measured = np.median(np.linalg.norm(a.loc[both].to_numpy() - b.loc[both].to_numpy(), axis=1))
+            assert abs(np.linalg.norm(o.loc[(f, s, j)] - o.loc[(f, s, j - 1)]) - measured) < 1e-9
+
+
+def test_pattern_fill_keeps_uneven_band_spacing():
+    # hand-dyed bands: one strand's stripes 4.6 cm apart, not the nominal 4; a lost tip keeps the measured
+    # length, not the nominal one
+    truth, P, spacing = _truth_points3d()
+    t = truth.copy()
+    s04 = t.strand == "s04"
+    root = t[s04 & (t.stripe == 0)].set_index("frame")[["x", "y", "z"]]
+    rel = t.loc[s04, ["x", "y", "z"]].to_numpy() - root.loc[t.loc[s04, "frame"]].to_numpy()
+    t.loc[s04, ["x", "y", "z"]] = root.loc[t.loc[s04, "frame"]].to_numpy() + 1.15 * rel
+    holed, sel = _knock_out(t, "s04", [5], range(15, 40))
+    out = fill_gaps(holed, hair=_hair(6, spacing), options=TriangulateConfig(fill="spline"))
+    o = out.set_index(["frame", "strand", "stripe"])[["x", "y", "z"]]
+    seg = [np.linalg.norm(o.loc[(f, "s04", 5)] - o.loc[(f, "s04", 4)]) for f in range(15, 40)]
+    true = [np.linalg.norm(t.set_index(["frame", "strand", "stripe"]).loc[(f, "s04", 5), ["x", "y", "z"]]
+                           - t.set_index(["frame", "strand", "stripe"]).loc[(f, "s04", 4), ["x", "y", "z"]])
+            for f in range(15, 40)]
+    assert abs(np.median(seg) - np.median(true)) < 0.2e-3, (np.median(seg), np.median(true))
+    assert np.median(_error_mm(out, t, sel)) < 5.0  # the tip turns with the segment above it
 
 
 def test_robust_triangulation_rejects_wrong_views():

@@ -162,6 +162,8 @@ class MultiviewTracker:
         self.corr: dict[int, list[tuple[int, int, np.ndarray]]] = {}
         self._start_X: np.ndarray | None = None   # where tracking starts (:meth:`_start_positions`)
         self._found: dict | None = None           # strands found unlabelled in the first frame
+        self._debug = None
+        self.jump_options = {}
         if corrections is not None and len(corrections):
             self._add_corrections(corrections)
 
@@ -206,8 +208,11 @@ class MultiviewTracker:
         out of sync sees it elsewhere, :mod:`hairlab.timeline`)."""
         return np.zeros((len(X), 2))
 
-    def _match(self, Xp, f, g):
-        """Match projections of Xp into every camera: pixels (C, M, 2), status and confidence (C, M)."""
+    def _match(self, Xp, f, g, *, only=None, taken=None):
+        """Match projections of Xp into every camera: pixels (C, M, 2), status and confidence (C, M).
+
+        With `only` (M,) bool, just those points are matched, to detections no other point holds in
+        `taken` (C, M, 2 pixels)."""
         C, M = self.C, self.M
         out_xy = np.full((C, M, 2), np.nan)
         out_status = np.full((C, M), "lost", dtype=object)
@@ -218,11 +223,14 @@ class MultiviewTracker:
             pred = cam.project(Xp) + shift  # where the camera saw it
             depth = cam.world_to_camera(Xp)[:, 2]
             scale = self.f_px[ci] / np.where(depth > 0, depth, np.nan)
-            for d in np.unique(self.dye):
-                sel = np.flatnonzero(self.dye == d)
+            for d in np.unique(self.dye if only is None else self.dye[only]):
+                sel = np.flatnonzero((self.dye == d) if only is None else (self.dye == d) & only)
                 dets = self.by_key.get((self.names[ci], f, d))
                 if dets is None:
                     continue
+                if taken is not None:
+                    held = taken[ci, (self.dye == d) & ~only]
+                    dets = dets[min_distance(dets, held[np.isfinite(held).all(axis=1)]) >= 0.5]
                 ok = np.isfinite(pred[sel]).all(axis=1) & np.isfinite(scale[sel])
                 r, c, conf = _assign(pred[sel][ok], scale[sel][ok], dets, g[sel][ok], with_confidence=True)
                 idx = sel[ok][r]
@@ -238,6 +246,10 @@ class MultiviewTracker:
 
         def triangulate(views):
             return self._triangulate(self.cameras, views, threshold=self.threshold)[0]
+
+        def triangulate_used(views):
+            X, used = self._triangulate(self.cameras, views, threshold=self.threshold)
+            return X, used.sum(axis=0)
 
         if f == self.start:
             predicted = self._start_positions()
@@ -285,7 +297,7 @@ class MultiviewTracker:
         wide = gate if spacing is None else max(gate, self.search_factor * spacing)
         obs, status, conf = self._match(target, f, np.where(lost | stray, wide, self.refine_gate))
         self._hold(obs, status, conf, f)
-        refined = triangulate(obs)
+        refined, n_used = triangulate_used(obs)
         good = np.isfinite(refined).all(axis=1)
         estimate = np.where(good[:, None], refined, target)
         if spacing is not None and f > self.start:
@@ -295,6 +307,32 @@ class MultiviewTracker:
                 for arr in (obs, status, conf):
                     arr[:, [i, k]] = arr[:, [k, i]]
                 good[[i, k]] = good[[k, i]]
+                n_used[[i, k]] = n_used[[k, i]]
+            if self._debug is not None:
+                d_own = np.linalg.norm(estimate - predicted, axis=1)
+                d_chain = np.linalg.norm(estimate - by_chain, axis=1)
+                self._debug.append((f, d_own, d_chain, n_used.copy(), good.copy(), lost_for.copy(), estimate.copy()))
+            # a motion model per stripe: a measured point must stay near where its own constant velocity or
+            # its neighbours' motion along the strand put it
+            d = np.fmin(np.linalg.norm(estimate - predicted, axis=1), np.linalg.norm(estimate - by_chain, axis=1))
+            check = good & ~fixed & np.isfinite(d)
+            jumped = check & (d > _leap_gates(d, n_used, lost_for, spacing, check, **self.jump_options))
+            if jumped.any():
+                # a weakly supported point that leapt away from where its own motion and its strand's put it
+                # took wrong detections: it is looked for again, with the narrow gate, where they put it, and
+                # kept only if found there; else it is lost this frame (searched for with the wide gate the
+                # next), rather than carrying the wrong association into the following frames
+                ref = np.where(np.isfinite(by_chain).all(axis=1)[:, None], by_chain, predicted)
+                obs[:, jumped], status[:, jumped], conf[:, jumped] = np.nan, "lost", 0.0
+                o2, s2, c2 = self._match(ref, f, self.refine_gate, only=jumped, taken=obs)
+                X2, n2 = triangulate_used(o2)
+                d2 = np.fmin(np.linalg.norm(X2 - predicted, axis=1), np.linalg.norm(X2 - by_chain, axis=1))
+                back = jumped & np.isfinite(d2)
+                back &= d2 <= _leap_gates(d, n2, lost_for, spacing, check, **self.jump_options)
+                obs[:, back], status[:, back], conf[:, back] = o2[:, back], s2[:, back], c2[:, back]
+                estimate[jumped] = np.where(back[jumped, None], X2[jumped], ref[jumped])
+                good[jumped] = back[jumped]
+                n_used[jumped] = np.where(back[jumped], n2[jumped], 0)
         if f == self.start and self._found is None:
             self._found = self._discover(obs, estimate, good, f) if spacing is not None else {}
             if self._found:  # strands nobody labelled, found from the other cameras: the frame again
@@ -453,6 +491,21 @@ class MultiviewTracker:
             "status": self.status[frames].ravel(), "confidence": self.conf[frames].ravel(),
         })
         return conform(out.sort_values(["camera", "frame", "strand", "stripe"]), TRACKS2D)
+
+
+def _leap_gates(d, n_used, lost_for, spacing, reference, *, floor: float = 0.2, k: float = 5.0, strong: int = 4,
+                strong_factor: float = 2.5) -> np.ndarray:
+    """(M,) how far (metres) each measured point may be from where its own motion and its strand's put it.
+
+    `d` (M,) is that distance for this frame's points and `reference` (M,) bool the points to scale the
+    gate by: `k` times the median of `d` over those seen by at least `strong` cameras and not lost the
+    frame before (it widens with the frame's motion: gusts), at least `floor` spacings. A point seen by
+    `strong` or more cameras has `strong_factor` times more room (several views seldom agree on wrong
+    detections); one lost the frame before (its prediction is weak) as many times more as it was lost for.
+    """
+    ref = reference & (n_used >= strong) & (lost_for == 0) & np.isfinite(d)
+    scale = float(np.median(d[ref])) if ref.sum() >= 5 else 0.0
+    return max(floor * spacing, k * scale) * np.where(n_used >= strong, strong_factor, 1.0) * (1 + lost_for)
 
 
 def _same_state(a, b) -> bool:

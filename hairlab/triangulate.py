@@ -547,7 +547,7 @@ def _end_rotation(out, base, b, ok_b, chain, beyond, e):
     since (a tip swings further than the stripe above it)."""
     F = ok_b.shape[0]
     known = np.isfinite(out).all(axis=-1)
-    for k in (0, 1):
+    for k in (0,):  # a tip-side end turns with the segment above it (a root-side end moves with the head)
         n, n2 = chain[:, k], beyond[:, k]
         other = chain[:, 1 - k]
         nn, nn2, oo = np.where(n >= 0, n, 0), np.where(n2 >= 0, n2, 0), np.where(other >= 0, other, 0)
@@ -589,13 +589,15 @@ def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2, valid=N
     beyond = np.array([[col.get((s, j - 2), -1), col.get((s, j + 2), -1)] for s, j in zip(strands, stripes)])
     filled = np.zeros_like(todo)
     fr = np.arange(F)[:, None]
-    for _ in range(passes):
+    passes = max(passes, int(stripes.max()) + 2 if len(stripes) else passes)
+    for p in range(passes):
         known = np.isfinite(out).all(axis=-1)
         target = todo & ~filled
         if not target.any():
             break
         prev, nxt = _gap_bounds(known)
         est, wsum = np.zeros((F, M, 3)), np.zeros((F, M))
+        by_own = np.zeros((F, M), bool)
         for side, bound in ((0, prev), (1, nxt)):
             ok_b = (bound >= 0) & (bound < F)
             b = np.clip(bound, 0, F - 1)
@@ -613,9 +615,15 @@ def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2, valid=N
                     disp += np.where(good[..., None], d, 0.0)
                     cnt += good
                 sums.append((disp, cnt))
-            own = sums[0][1] > 0
-            disp = np.where(own[..., None], sums[0][0], sums[1][0])
-            cnt = np.where(own, sums[0][1], sums[1][1])
+            # between two known neighbours, or below a known root-side one: the strand's own; a root-side end
+            # (only the stripe below it known, which swings about it) moves with that and with the nearest
+            # strands' same stripes
+            n0 = nb[:, 0]
+            above = (n0 >= 0)[None] & known[:, np.where(n0 >= 0, n0, 0)]
+            own = (sums[0][1] > 0) & above
+            by_own |= own & ok_b
+            disp = np.where(own[..., None], sums[0][0], sums[1][0] + sums[0][0])
+            cnt = np.where(own, sums[0][1], sums[1][1] + sums[0][1])
             base = out[b, np.broadcast_to(np.arange(M), (F, M))]
             e = base + disp / np.maximum(cnt, 1)[..., None]
             e = _end_rotation(out, base, b, ok_b, nb[:, :2], beyond, e)
@@ -625,7 +633,13 @@ def _pattern_fill(out, todo, strands, stripes, spacing, passes: int = 2, valid=N
             w = np.where(usable & (w <= 0), 1.0, w)
             est += np.where(usable[..., None], e * w[..., None], 0.0)
             wsum += w
-        new = target & (wsum > 0)
+        # a point whose own strand neighbour is still to be filled waits for it (root side first), until the
+        # last pass
+        waiting = np.zeros((F, M), bool)
+        for k in (0, 1):
+            n = nb[:, k]
+            waiting |= (n >= 0)[None] & (todo & ~filled)[:, np.where(n >= 0, n, 0)]
+        new = target & (wsum > 0) & (by_own | ~waiting | (p == passes - 1))
         out[new] = (est / np.maximum(wsum, 1e-12)[..., None])[new]
         filled |= new
     if spacing is not None and filled.any():

@@ -333,6 +333,8 @@ class MultiviewTracker:
                 estimate[jumped] = np.where(back[jumped, None], X2[jumped], ref[jumped])
                 good[jumped] = back[jumped]
                 n_used[jumped] = np.where(back[jumped], n2[jumped], 0)
+                if self._debug is not None:
+                    self._debug.append(("jump", f, np.flatnonzero(jumped), np.flatnonzero(back), d[jumped], d2[jumped], n2[jumped]))
         if f == self.start and self._found is None:
             self._found = self._discover(obs, estimate, good, f) if spacing is not None else {}
             if self._found:  # strands nobody labelled, found from the other cameras: the frame again

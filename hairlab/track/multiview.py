@@ -164,6 +164,7 @@ class MultiviewTracker:
         self._found: dict | None = None           # strands found unlabelled in the first frame
         self._debug = None
         self.jump_options = {}
+        self.doubt_factor = 0.1
         if corrections is not None and len(corrections):
             self._add_corrections(corrections)
 
@@ -316,25 +317,35 @@ class MultiviewTracker:
             # its neighbours' motion along the strand put it
             d = np.fmin(np.linalg.norm(estimate - predicted, axis=1), np.linalg.norm(estimate - by_chain, axis=1))
             check = good & ~fixed & np.isfinite(d)
-            jumped = check & (d > _leap_gates(d, n_used, lost_for, spacing, check, **self.jump_options))
-            if jumped.any():
-                # a weakly supported point that leapt away from where its own motion and its strand's put it
-                # took wrong detections: it is looked for again, with the narrow gate, where they put it, and
-                # kept only if found there; else it is lost this frame (searched for with the wide gate the
-                # next), rather than carrying the wrong association into the following frames
+            gates = _leap_gates(d, n_used, lost_for, spacing, check, **self.jump_options)
+            jumped = check & (d > gates)
+            # a point seen by few cameras away from where its motion puts it may have taken a wrong view
+            # (two views always agree): where more cameras see it at the prediction, that is where it is
+            doubt = check & ~jumped & (n_used <= 3) & (d > self.doubt_factor * spacing)
+            again = jumped | doubt
+            if again.any():
+                # a point that leapt away from where its own motion and its strand's put it took wrong
+                # detections: it is looked for again, with the narrow gate, where they put it, and kept only if
+                # found there; else it is lost this frame (searched for with the wide gate the next), rather
+                # than carrying the wrong association into the following frames
                 ref = np.where(np.isfinite(by_chain).all(axis=1)[:, None], by_chain, predicted)
-                obs[:, jumped], status[:, jumped], conf[:, jumped] = np.nan, "lost", 0.0
-                o2, s2, c2 = self._match(ref, f, self.refine_gate, only=jumped, taken=obs)
+                keep_obs = obs[:, again].copy(), status[:, again].copy(), conf[:, again].copy()
+                obs[:, again], status[:, again], conf[:, again] = np.nan, "lost", 0.0
+                o2, s2, c2 = self._match(ref, f, self.refine_gate, only=again, taken=obs)
                 X2, n2 = triangulate_used(o2)
                 d2 = np.fmin(np.linalg.norm(X2 - predicted, axis=1), np.linalg.norm(X2 - by_chain, axis=1))
-                back = jumped & np.isfinite(d2)
-                back &= d2 <= _leap_gates(d, n2, lost_for, spacing, check, **self.jump_options)
+                found = again & np.isfinite(d2)
+                found &= d2 <= _leap_gates(d, n2, lost_for, spacing, check, **self.jump_options)
+                back = found & (jumped | (n2 > n_used))
+                obs[:, again], status[:, again], conf[:, again] = keep_obs  # a doubtful point not found keeps its own
+                obs[:, jumped], status[:, jumped], conf[:, jumped] = np.nan, "lost", 0.0
                 obs[:, back], status[:, back], conf[:, back] = o2[:, back], s2[:, back], c2[:, back]
-                estimate[jumped] = np.where(back[jumped, None], X2[jumped], ref[jumped])
-                good[jumped] = back[jumped]
-                n_used[jumped] = np.where(back[jumped], n2[jumped], 0)
-                if self._debug is not None:
-                    self._debug.append(("jump", f, np.flatnonzero(jumped), np.flatnonzero(back), d[jumped], d2[jumped], n2[jumped]))
+                estimate[back] = X2[back]
+                lose = jumped & ~back
+                estimate[lose] = ref[lose]
+                good[lose] = False
+                n_used[back] = n2[back]
+                n_used[lose] = 0
         if f == self.start and self._found is None:
             self._found = self._discover(obs, estimate, good, f) if spacing is not None else {}
             if self._found:  # strands nobody labelled, found from the other cameras: the frame again

@@ -131,13 +131,15 @@ class MultiviewTracker:
                  gate: float = TrackConfig.gate, refine_gate: float = TrackConfig.refine_gate,
                  threshold: float = TriangulateConfig.outlier_threshold,
                  spacing: float | None = None, corrections: pd.DataFrame | None = None,
-                 chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1):
+                 chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1,
+                 leap: dict | None = None, doubt_factor: float = 0.1):
         from ..triangulate import tracks_to_array, triangulate_points
 
         self._triangulate = triangulate_points
         self.cameras, self.points, self.n_frames = cameras, points, n_frames
         self.gate, self.refine_gate, self.threshold, self.spacing = gate, refine_gate, threshold, spacing
         self.chain_tolerance, self.search_factor, self.stale_after = chain_tolerance, search_factor, stale_after
+        self.leap_options, self.doubt_factor = dict(leap or {}), doubt_factor
         C, M = len(cameras), len(points)
         self.C, self.M = C, M
         self.names = cameras.names
@@ -162,8 +164,6 @@ class MultiviewTracker:
         self.corr: dict[int, list[tuple[int, int, np.ndarray]]] = {}
         self._start_X: np.ndarray | None = None   # where tracking starts (:meth:`_start_positions`)
         self._found: dict | None = None           # strands found unlabelled in the first frame
-        self._debug = None
-        self.jump_options = {}
         self.doubt_factor = 0.1
         if corrections is not None and len(corrections):
             self._add_corrections(corrections)
@@ -309,19 +309,31 @@ class MultiviewTracker:
                     arr[:, [i, k]] = arr[:, [k, i]]
                 good[[i, k]] = good[[k, i]]
                 n_used[[i, k]] = n_used[[k, i]]
-            if self._debug is not None:
-                d_own = np.linalg.norm(estimate - predicted, axis=1)
-                d_chain = np.linalg.norm(estimate - by_chain, axis=1)
-                self._debug.append((f, d_own, d_chain, n_used.copy(), good.copy(), lost_for.copy(), estimate.copy()))
-            # a motion model per stripe: a measured point must stay near where its own constant velocity or
-            # its neighbours' motion along the strand put it
-            d = np.fmin(np.linalg.norm(estimate - predicted, axis=1), np.linalg.norm(estimate - by_chain, axis=1))
+            # a motion model per stripe: a measured point must stay near where its own constant velocity or its
+            # neighbours' motion along the strand put it. Each prediction counts where it knows something: the
+            # point's own velocity once it has one (not in its first frame tracked, nor right after it was lost),
+            # its neighbours' motion where they were measured in both frames
+            has_vel = np.isfinite(prev2).all(axis=1) if prev2 is not None else np.zeros(n_points, bool)
+            own_ok = has_vel & (lost_for == 0)
+            chain_ok = np.isfinite(follow).all(axis=1) & np.isfinite(previous).all(axis=1)
+            fixed = self._corrected(f)
+
+            def leap(X):
+                return np.fmin(np.where(own_ok, np.linalg.norm(X - predicted, axis=1), np.nan),
+                               np.where(chain_ok, np.linalg.norm(X - by_chain, axis=1), np.nan))
+
+            d = leap(estimate)
             check = good & ~fixed & np.isfinite(d)
-            gates = _leap_gates(d, n_used, lost_for, spacing, check, **self.jump_options)
-            jumped = check & (d > gates)
+
+            def fits(X, n):
+                """(M,) True where X stands: within the leap gate (wider the longer the point was lost)."""
+                with np.errstate(invalid="ignore"):
+                    return leap(X) <= _leap_gates(d, n, lost_for, spacing, check, **self.leap_options)
+
+            jumped = check & ~fits(estimate, n_used)
             # a point seen by few cameras away from where its motion puts it may have taken a wrong view
             # (two views always agree): where more cameras see it at the prediction, that is where it is
-            doubt = check & ~jumped & (n_used <= 3) & (d > self.doubt_factor * spacing)
+            doubt = check & ~jumped & (n_used <= 3) & (lost_for == 0) & (d > self.doubt_factor * spacing)
             again = jumped | doubt
             if again.any():
                 # a point that leapt away from where its own motion and its strand's put it took wrong
@@ -333,10 +345,7 @@ class MultiviewTracker:
                 obs[:, again], status[:, again], conf[:, again] = np.nan, "lost", 0.0
                 o2, s2, c2 = self._match(ref, f, self.refine_gate, only=again, taken=obs)
                 X2, n2 = triangulate_used(o2)
-                d2 = np.fmin(np.linalg.norm(X2 - predicted, axis=1), np.linalg.norm(X2 - by_chain, axis=1))
-                found = again & np.isfinite(d2)
-                found &= d2 <= _leap_gates(d, n2, lost_for, spacing, check, **self.jump_options)
-                back = found & (jumped | (n2 > n_used))
+                back = again & fits(X2, n2) & (jumped | (n2 > n_used))
                 obs[:, again], status[:, again], conf[:, again] = keep_obs  # a doubtful point not found keeps its own
                 obs[:, jumped], status[:, jumped], conf[:, jumped] = np.nan, "lost", 0.0
                 obs[:, back], status[:, back], conf[:, back] = o2[:, back], s2[:, back], c2[:, back]
@@ -344,8 +353,6 @@ class MultiviewTracker:
                 lose = jumped & ~back
                 estimate[lose] = ref[lose]
                 good[lose] = False
-                n_used[back] = n2[back]
-                n_used[lose] = 0
         if f == self.start and self._found is None:
             self._found = self._discover(obs, estimate, good, f) if spacing is not None else {}
             if self._found:  # strands nobody labelled, found from the other cameras: the frame again

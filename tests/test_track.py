@@ -405,3 +405,56 @@ def test_band_visibility_of_a_band_behind_another_strand(occluder_y, split):
         assert abs(shift[0, 1, 1] - f * (hidden_from - 0.01) / 2) < 0.3 * f * 0.0042 and abs(shift[0, 1, 0]) < 0.1
     else:
         assert vis[0, 1] < 0.6
+
+
+def _lure(det, truth2d, truth3d, cameras, hair, point, frames, views, offset):
+    """Detections where `point` is seen only as a same-dye distractor `offset` (metres, world) from it, in
+    `views` (camera indices) over `frames`: two views that agree on a wrong place."""
+    strand, stripe = point
+    dye = hair.stripe_colors[strand][stripe]
+    det = det.copy()
+    t2 = truth2d[(truth2d.strand == strand) & (truth2d.stripe == stripe) & truth2d.frame.isin(frames)]
+    drop = np.zeros(len(det), bool)
+    for r in t2.itertuples():  # the stripe's own detections go
+        drop |= ((det.camera == r.camera) & (det.frame == r.frame) & (det.color == dye)
+                 & (np.hypot(det.x - r.x, det.y - r.y) < 4)).to_numpy()
+    det = det[~drop]
+    t3 = truth3d[(truth3d.strand == strand) & (truth3d.stripe == stripe)].set_index("frame")
+    add = []
+    for f in frames:
+        X = t3.loc[f, ["x", "y", "z"]].to_numpy(float)[None] + offset
+        for ci in views:
+            u, v = cameras.cameras[ci].project(X)[0]
+            add.append({"camera": cameras.names[ci], "frame": f, "x": u, "y": v, "area": 60, "color": dye})
+    return pd.concat([det, pd.DataFrame(add)], ignore_index=True).astype({c: det[c].dtype for c in det.columns})
+
+
+def test_a_two_view_lure_does_not_carry_into_later_frames(tracked_small, small_capture):
+    # frames 5-7: a stripe's own detections are gone and two cameras see a same-dye distractor 2 cm away (the
+    # two views agree with each other). The per-stripe leap gate refuses the leap onto the lure where it starts
+    # (measured: 1.1 mm in frame 5 against 20 mm without the gate); a lure that stays is taken later, once the
+    # gate of a point lost for frames has widened (measured: 3 lure views against 6), and the point is back on
+    # its stripe a frame after its detections return
+    from hairlab.track.multiview import make_tracker
+
+    s, det, kw = tracked_small
+    truth2d = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth3d = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    point, lure, after = ("s04", 3), range(5, 8), list(range(8, s.n_frames))
+    lured = _lure(det, truth2d, truth3d, s.calibration, kw["hair"], point, lure, views=(0, 1),
+                  offset=np.array([0.02, 0.0, 0.0]))
+    t3 = truth3d[(truth3d.strand == point[0]) & (truth3d.stripe == point[1])].set_index("frame")
+    out = {}
+    for name, leap, doubt in (("gated", {}, 0.1), ("ungated", {"floor": 100.0}, 100.0)):
+        trk = make_tracker(lured, s.labels(), **kw)
+        trk.leap_options, trk.doubt_factor = leap, doubt
+        trk.run()
+        m = trk._pos[point]
+        e = 1000 * np.linalg.norm(trk.X[:, m] - t3[["x", "y", "z"]].to_numpy(float), axis=1)
+        tr = trk.tracks()
+        taken = tr[(tr.strand == point[0]) & (tr.stripe == point[1]) & tr.frame.isin(lure) & (tr.status == "tracked")]
+        out[name] = {"lure_views": len(taken), "during_mm": e[list(lure)].round(1), "after_mm": e[after].round(1)}
+    assert out["ungated"]["lure_views"] >= 5 and out["ungated"]["during_mm"][0] > 15, out  # the test can fail
+    assert out["gated"]["during_mm"][0] < 3, out  # the leap onto the lure is refused where it starts
+    assert out["gated"]["lure_views"] < out["ungated"]["lure_views"], out
+    assert np.max(out["gated"]["after_mm"][1:]) < 3, out  # and nothing is carried once the stripe is seen again

@@ -408,8 +408,8 @@ def fill_gaps(points3d: pd.DataFrame, *, hair: HairConfig | None = None,
     points3d : pandas.DataFrame
         :data:`~hairlab.tables.POINTS3D`, one row per frame x strand x stripe.
     hair : HairConfig, optional
-        ``[hair]``: with ``"spline"``, a pattern-filled stripe is put back at
-        ``stripe_spacing`` from its root-side neighbour, as the strand holds it.
+        ``[hair]``: with ``"spline"``, a pattern-filled stripe is put back from its root-side
+        neighbour at that segment's measured length (``stripe_spacing`` where never measured).
     options : TriangulateConfig
         ``[triangulate]``: ``fill`` (:func:`fill_spline`, :func:`fill_paper` or one registered
         in :mod:`hairlab.registry`) and ``max_interpolated_gap``.
@@ -438,12 +438,15 @@ def fill_spline(points3d: pd.DataFrame, *, max_interpolated_gap: int = Triangula
                 spacing: float | None = None) -> pd.DataFrame:
     """``fill = "spline"``: a gap of at most `max_interpolated_gap` frames is bridged by a cubic
     (Hermite) curve that matches the position and velocity of the measurements on either side
-    (``"interpolated"``); a long or end gap follows the motion of the point's neighbours, the
-    adjacent stripes of its strand and the same stripe of the two nearest strands
-    (``"pattern"``): from each side of the gap the point moves as its known neighbours moved
-    since that side, and the two estimates are blended across the gap, each stripe put back
-    at `spacing` (metres) from its root-side neighbour; where no neighbour is known, the
-    nearest value is held (``"held"``). A point never measured stays ``"missing"``."""
+    (``"interpolated"``); a long or end gap follows the motion of the point's neighbours
+    (``"pattern"``): from each side of the gap the point moves as the adjacent stripes of its
+    strand moved since that side where its root-side one is known (a tip turning with the
+    segment above it), else as those and the same stripe of the two nearest strands (a root
+    moves with the head), stripes filled root side first; the two estimates are blended across
+    the gap, each stripe put back from its root-side neighbour at that segment's measured length
+    (median over the frames both were measured; `spacing`, metres, where never); where no
+    neighbour is known, the nearest value is held (``"held"``). A point never measured stays
+    ``"missing"``."""
     return _fill(points3d, hermite=True, pattern=True, max_interpolated_gap=max_interpolated_gap, spacing=spacing)
 
 

@@ -100,6 +100,16 @@ class MultiviewTracker:
     of two strands lying against each other are swapped back when the swap straightens
     both chains (:func:`_chain_swaps`).
 
+    Each stripe has a motion model in 3D: after the matching, a point farther from both its
+    own constant-velocity prediction and where its neighbours' motion puts it than the frame's
+    gate (:func:`_leap_gates`: a multiple of the frame's typical distance, wider for points seen
+    by four cameras or more and for points lost the frame before) took wrong detections. It is
+    looked for again where its motion puts it, with the narrow gate, and is kept there if found;
+    else it is lost this frame rather than carrying the wrong association into the next. A
+    point seen by three cameras or fewer and more than `doubt_factor` spacings from its
+    prediction is looked for there too, and moves there if more cameras see it there. `leap`
+    holds :func:`_leap_gates`' options.
+
     In the first frame, a point labelled in one camera is found on its label's ray by
     the other cameras' detections of its dye, chosen along its strand
     (:func:`hairlab.track.first_frame.place_single_labels`); a point labelled nowhere on a

@@ -142,14 +142,14 @@ class MultiviewTracker:
                  threshold: float = TriangulateConfig.outlier_threshold,
                  spacing: float | None = None, corrections: pd.DataFrame | None = None,
                  chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1,
-                 leap: dict | None = None, doubt_factor: float = 0.1):
+                 leap: dict | None = None, doubt_factor: float = 0.1, refuse_views: int = 2):
         from ..triangulate import tracks_to_array, triangulate_points
 
         self._triangulate = triangulate_points
         self.cameras, self.points, self.n_frames = cameras, points, n_frames
         self.gate, self.refine_gate, self.threshold, self.spacing = gate, refine_gate, threshold, spacing
         self.chain_tolerance, self.search_factor, self.stale_after = chain_tolerance, search_factor, stale_after
-        self.leap_options, self.doubt_factor = dict(leap or {}), doubt_factor
+        self.leap_options, self.doubt_factor, self.refuse_views = dict(leap or {}), doubt_factor, refuse_views
         C, M = len(cameras), len(points)
         self.C, self.M = C, M
         self.names = cameras.names
@@ -174,7 +174,6 @@ class MultiviewTracker:
         self.corr: dict[int, list[tuple[int, int, np.ndarray]]] = {}
         self._start_X: np.ndarray | None = None   # where tracking starts (:meth:`_start_positions`)
         self._found: dict | None = None           # strands found unlabelled in the first frame
-        self.doubt_factor = 0.1
         if corrections is not None and len(corrections):
             self._add_corrections(corrections)
 
@@ -356,6 +355,12 @@ class MultiviewTracker:
                 o2, s2, c2 = self._match(ref, f, self.refine_gate, only=again, taken=obs)
                 X2, n2 = triangulate_used(o2)
                 back = again & fits(X2, n2) & (jumped | (n2 > n_used))
+                # a leap is refused outright only when few cameras measured it; a point that more cameras
+                # agree on stays where they see it unless as many see it where its motion puts it (a wrong
+                # prediction, from a noisy velocity, must not throw a good measurement away)
+                weak = n_used <= self.refuse_views
+                back &= weak | (n2 >= n_used)
+                jumped &= weak | back
                 obs[:, again], status[:, again], conf[:, again] = keep_obs  # a doubtful point not found keeps its own
                 obs[:, jumped], status[:, jumped], conf[:, jumped] = np.nan, "lost", 0.0
                 obs[:, back], status[:, back], conf[:, back] = o2[:, back], s2[:, back], c2[:, back]

@@ -109,10 +109,8 @@ def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, s
         if method == "multiview":  # names points in every camera (nearest: in the labelled ones only)
             assert set(t.camera) == set(cfg.cameras)
             assert set(t.status) <= {"labelled", "tracked", "predicted", "lost"}
-    # measured: 1.000 and 0.979 (multiview) against 0.29 and 0.34 (nearest). 0.979 with cam2, cam3: two
-    # strands wrong from the start frame are put right after frame 4; before the leap gate (which holds a
-    # point to its motion) after frame 2, 0.991
-    assert out["multiview"] >= 0.975 and out["nearest"] < 0.5, out
+    # measured: 1.000 and 0.992 (multiview) against 0.29 and 0.33 (nearest)
+    assert out["multiview"] >= 0.985 and out["nearest"] < 0.5, out
 
 
 def test_a_point_labelled_in_one_camera_is_found_on_its_ray():

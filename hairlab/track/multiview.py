@@ -142,7 +142,8 @@ class MultiviewTracker:
                  threshold: float = TriangulateConfig.outlier_threshold,
                  spacing: float | None = None, corrections: pd.DataFrame | None = None,
                  chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1,
-                 leap: dict | None = None, doubt_factor: float = 0.1, refuse_views: int = 2):
+                 leap: dict | None = None, doubt_factor: float = 0.1, refuse_views: int = 2,
+                 firm_views: int = 3, trust_views: int = 4):
         from ..triangulate import tracks_to_array, triangulate_points
 
         self._triangulate = triangulate_points
@@ -150,6 +151,7 @@ class MultiviewTracker:
         self.gate, self.refine_gate, self.threshold, self.spacing = gate, refine_gate, threshold, spacing
         self.chain_tolerance, self.search_factor, self.stale_after = chain_tolerance, search_factor, stale_after
         self.leap_options, self.doubt_factor, self.refuse_views = dict(leap or {}), doubt_factor, refuse_views
+        self.firm_views, self.trust_views = firm_views, trust_views
         C, M = len(cameras), len(points)
         self.C, self.M = C, M
         self.names = cameras.names
@@ -171,6 +173,7 @@ class MultiviewTracker:
         self.X = np.full((F, M, 3), np.nan)        # 3D state after each frame
         self.P2 = np.full((F, M, 3), np.nan)       # the "previous" position carried into the next frame
         self.lost_for = np.zeros((F, M), int)
+        self.n_used = np.zeros((F, M), int)         # cameras that measured each point (0: not measured)
         self.corr: dict[int, list[tuple[int, int, np.ndarray]]] = {}
         self._start_X: np.ndarray | None = None   # where tracking starts (:meth:`_start_positions`)
         self._found: dict | None = None           # strands found unlabelled in the first frame
@@ -339,7 +342,13 @@ class MultiviewTracker:
                 with np.errstate(invalid="ignore"):
                     return leap(X) <= _leap_gates(d, n, lost_for, spacing, check, **self.leap_options)
 
-            jumped = check & ~fits(estimate, n_used)
+            # a prediction is firm when the point's last two positions were measured by `firm_views` cameras or
+            # more; one from two-view points (noisy, their velocity more so) is not
+            recent = [self.n_used[g] if g >= self.start else np.zeros(n_points, int) for g in (f - 1, f - 2)]
+            firm = np.minimum(*recent) >= self.firm_views
+            # a point that `trust_views` cameras or more agree on stands wherever its motion put it: so many
+            # views seldom agree on a wrong place, while a prediction from a wrong start or a gust often errs
+            jumped = check & ~fits(estimate, n_used) & (n_used < self.trust_views)
             # a point seen by few cameras away from where its motion puts it may have taken a wrong view
             # (two views always agree): where more cameras see it at the prediction, that is where it is
             doubt = check & ~jumped & (n_used <= 3) & (lost_for == 0) & (d > self.doubt_factor * spacing)
@@ -355,16 +364,17 @@ class MultiviewTracker:
                 o2, s2, c2 = self._match(ref, f, self.refine_gate, only=again, taken=obs)
                 X2, n2 = triangulate_used(o2)
                 back = again & fits(X2, n2) & (jumped | (n2 > n_used))
-                # a leap is refused outright only when few cameras measured it; a point that more cameras
-                # agree on stays where they see it unless as many see it where its motion puts it (a wrong
-                # prediction, from a noisy velocity, must not throw a good measurement away)
-                weak = n_used <= self.refuse_views
+                # a leap is refused outright when two cameras measured it, or more and its prediction is firm;
+                # else the point stays where they see it unless as many see it where its motion puts it (a
+                # wrong prediction, from a noisy velocity, must not throw a good measurement away)
+                weak = (n_used <= self.refuse_views) | firm
                 back &= weak | (n2 >= n_used)
                 jumped &= weak | back
                 obs[:, again], status[:, again], conf[:, again] = keep_obs  # a doubtful point not found keeps its own
                 obs[:, jumped], status[:, jumped], conf[:, jumped] = np.nan, "lost", 0.0
                 obs[:, back], status[:, back], conf[:, back] = o2[:, back], s2[:, back], c2[:, back]
                 estimate[back] = X2[back]
+                n_used[back] = n2[back]
                 lose = jumped & ~back
                 estimate[lose] = ref[lose]
                 good[lose] = False
@@ -378,6 +388,7 @@ class MultiviewTracker:
         prev2_new = np.where(good[:, None], previous, estimate)
         self.xs[f], self.status[f], self.conf[f] = obs, status, conf
         self.X[f], self.P2[f], self.lost_for[f] = estimate, prev2_new, lost_for
+        self.n_used[f] = np.where(good, n_used, 0)
         return estimate, prev2_new, lost_for
 
     def _frame_dets(self, f) -> dict:

@@ -422,7 +422,7 @@ def _lure(det, truth2d, truth3d, cameras, hair, point, frames, views, offset):
     t3 = truth3d[(truth3d.strand == strand) & (truth3d.stripe == stripe)].set_index("frame")
     add = []
     for f in frames:
-        X = t3.loc[f, ["x", "y", "z"]].to_numpy(float)[None] + offset
+        X = t3.loc[f, ["x", "y", "z"]].to_numpy(float)[None] + (offset[f] if isinstance(offset, dict) else offset)
         for ci in views:
             u, v = cameras.cameras[ci].project(X)[0]
             add.append({"camera": cameras.names[ci], "frame": f, "x": u, "y": v, "area": 60, "color": dye})
@@ -458,3 +458,34 @@ def test_a_two_view_lure_does_not_carry_into_later_frames(tracked_small, small_c
     assert out["gated"]["during_mm"][0] < 3, out  # the leap onto the lure is refused where it starts
     assert out["gated"]["lure_views"] < out["ungated"]["lure_views"], out
     assert np.max(out["gated"]["after_mm"][1:]) < 3, out  # and nothing is carried once the stripe is seen again
+
+
+def test_many_views_stand_against_a_wrong_prediction(tracked_small, small_capture):
+    # frames 3-5: a stripe's own detections are gone and two cameras see a same-dye distractor drifting away
+    # from it (5, 12, 20 mm: each step within the gate, so the point follows it and takes its velocity). In
+    # frame 6 the stripe is back in every camera that sees it, ~28 mm from where that velocity puts it. Those
+    # views stand (measured: 0.2 mm, 5 views); refusing every leap, as a gate that trusts its prediction
+    # would, loses the point there (measured: lost in frame 6, held 20 mm off; back the frame after)
+    from hairlab.track.multiview import make_tracker
+
+    s, det, kw = tracked_small
+    truth2d = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth3d = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    point, lure = ("s04", 3), range(3, 6)
+    drift = {3: np.array([0.005, 0, 0]), 4: np.array([0.012, 0, 0]), 5: np.array([0.020, 0, 0])}
+    lured = _lure(det, truth2d, truth3d, s.calibration, kw["hair"], point, lure, views=(0, 1), offset=drift)
+    t3 = truth3d[(truth3d.strand == point[0]) & (truth3d.stripe == point[1])].set_index("frame")
+    out = {}
+    for name, refuse in (("ours", 2), ("refuse every leap", 100)):
+        trk = make_tracker(lured, s.labels(), **kw)
+        trk.refuse_views, trk.trust_views = refuse, (4 if refuse == 2 else 100)
+        trk.run()
+        m = trk._pos[point]
+        e = 1000 * np.linalg.norm(trk.X[:, m] - t3[["x", "y", "z"]].to_numpy(float), axis=1)
+        out[name] = {"lured_mm": e[5].round(1), "back_mm": e[6].round(1), "views": int(trk.n_used[6, m]),
+                     "after_mm": e[7:].round(1)}
+    assert out["ours"]["lured_mm"] > 10, out  # the lure was followed: the prediction into frame 6 is wrong
+    assert out["ours"]["back_mm"] < 3 and out["ours"]["views"] >= 4, out
+    assert np.max(out["ours"]["after_mm"]) < 5, out  # measured: 2.5 mm at most
+    # the test can fail: a gate that trusts its prediction loses the point
+    assert out["refuse every leap"]["views"] == 0 and out["refuse every leap"]["back_mm"] > 10, out

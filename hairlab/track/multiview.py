@@ -103,12 +103,18 @@ class MultiviewTracker:
     Each stripe has a motion model in 3D: after the matching, a point farther from both its
     own constant-velocity prediction and where its neighbours' motion puts it than the frame's
     gate (:func:`_leap_gates`: a multiple of the frame's typical distance, wider for points seen
-    by four cameras or more and for points lost the frame before) took wrong detections. It is
-    looked for again where its motion puts it, with the narrow gate, and is kept there if found;
-    else it is lost this frame rather than carrying the wrong association into the next. A
-    point seen by three cameras or fewer and more than `doubt_factor` spacings from its
-    prediction is looked for there too, and moves there if more cameras see it there. `leap`
-    holds :func:`_leap_gates`' options.
+    by four cameras or more and for points lost the frame before) may have taken wrong
+    detections. It is looked for again where its motion puts it, with the narrow gate, and is
+    kept there if found by as many cameras. Else the measurement is refused (the point is lost
+    this frame rather than carrying a wrong association into the next) only when it is weak:
+    measured by `refuse_views` cameras or fewer, or with a firm prediction (the point's last two
+    positions measured by `firm_views` cameras or more); a point measured by `trust_views`
+    cameras or more always stands. Predictions err too (a gust, a velocity from two-view points,
+    a wrong start), and throwing a good measurement away lets the point drift onto wrong
+    detections later. A point seen by three cameras or fewer and more than `doubt_factor`
+    spacings from its prediction is looked for there too, and moves there if more cameras see
+    it there. `leap` holds :func:`_leap_gates`' options; :attr:`n_used` (frames x points) the
+    cameras that measured each point.
 
     In the first frame, a point labelled in one camera is found on its label's ray by
     the other cameras' detections of its dye, chosen along its strand

@@ -108,10 +108,12 @@ class MultiviewTracker:
     kept there if found by as many cameras. Else the measurement is refused (the point is lost
     this frame rather than carrying a wrong association into the next) only when it is weak:
     measured by `refuse_views` cameras or fewer, or with a firm prediction (the point's last two
-    positions measured by `firm_views` cameras or more); a point measured by `trust_views`
-    cameras or more always stands. Predictions err too (a gust, a velocity from two-view points,
-    a wrong start), and throwing a good measurement away lets the point drift onto wrong
-    detections later. A point seen by three cameras or fewer and more than `doubt_factor`
+    positions measured by `firm_views` cameras or more) and segments to this frame's measured
+    strand neighbours off their measured lengths (:attr:`seg_len`, a running mean over the frames
+    both ends were measured by `firm_views` cameras) by more than `seg_tolerance` spacings; a
+    point measured by `trust_views` cameras or more always stands. Predictions err too (a gust,
+    a velocity from two-view points, a wrong start), and throwing a good measurement away lets
+    the point drift onto wrong detections later. A point seen by three cameras or fewer and more than `doubt_factor`
     spacings from its prediction is looked for there too, and moves there if more cameras see
     it there. `leap` holds :func:`_leap_gates`' options; :attr:`n_used` (frames x points) the
     cameras that measured each point.
@@ -149,7 +151,8 @@ class MultiviewTracker:
                  spacing: float | None = None, corrections: pd.DataFrame | None = None,
                  chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1,
                  leap: dict | None = None, doubt_factor: float = 0.1, refuse_views: int = 2,
-                 firm_views: int = 3, trust_views: int = 4):
+                 firm_views: int = 3, trust_views: int = 4,
+                 seg_tolerance: float = 0.075):
         from ..triangulate import tracks_to_array, triangulate_points
 
         self._triangulate = triangulate_points
@@ -157,7 +160,7 @@ class MultiviewTracker:
         self.gate, self.refine_gate, self.threshold, self.spacing = gate, refine_gate, threshold, spacing
         self.chain_tolerance, self.search_factor, self.stale_after = chain_tolerance, search_factor, stale_after
         self.leap_options, self.doubt_factor, self.refuse_views = dict(leap or {}), doubt_factor, refuse_views
-        self.firm_views, self.trust_views = firm_views, trust_views
+        self.firm_views, self.trust_views, self.seg_tolerance = firm_views, trust_views, seg_tolerance
         C, M = len(cameras), len(points)
         self.C, self.M = C, M
         self.names = cameras.names
@@ -180,6 +183,9 @@ class MultiviewTracker:
         self.P2 = np.full((F, M, 3), np.nan)       # the "previous" position carried into the next frame
         self.lost_for = np.zeros((F, M), int)
         self.n_used = np.zeros((F, M), int)         # cameras that measured each point (0: not measured)
+        # each point's segment lengths to its root- and tip-side neighbours as measured (by `firm_views` cameras
+        # or more at both ends) up to each frame: hand-dyed bands are not exactly `spacing` apart
+        self.seg_len = np.full((F, M, 2), np.nan)
         self.corr: dict[int, list[tuple[int, int, np.ndarray]]] = {}
         self._start_X: np.ndarray | None = None   # where tracking starts (:meth:`_start_positions`)
         self._found: dict | None = None           # strands found unlabelled in the first frame
@@ -352,6 +358,14 @@ class MultiviewTracker:
             # more; one from two-view points (noisy, their velocity more so) is not
             recent = [self.n_used[g] if g >= self.start else np.zeros(n_points, int) for g in (f - 1, f - 2)]
             firm = np.minimum(*recent) >= self.firm_views
+            seg_len, ends = self.seg_len[f - 1], np.stack([chain_prev, chain_next], axis=1)
+
+            def seg_off(X):
+                """(M,) metres: how far X's segments to this frame's measured neighbours are off their lengths."""
+                nb = np.where(ends >= 0, ends, 0)
+                ok = (ends >= 0) & good[nb] & np.isfinite(seg_len)
+                off = np.abs(np.linalg.norm(X[:, None] - estimate[nb], axis=-1) - seg_len)
+                return np.fmax(*np.where(ok, off, np.nan).T)
             # a point that `trust_views` cameras or more agree on stands wherever its motion put it: so many
             # views seldom agree on a wrong place, while a prediction from a wrong start or a gust often errs
             jumped = check & ~fits(estimate, n_used) & (n_used < self.trust_views)
@@ -370,10 +384,14 @@ class MultiviewTracker:
                 o2, s2, c2 = self._match(ref, f, self.refine_gate, only=again, taken=obs)
                 X2, n2 = triangulate_used(o2)
                 back = again & fits(X2, n2) & (jumped | (n2 > n_used))
-                # a leap is refused outright when two cameras measured it, or more and its prediction is firm;
-                # else the point stays where they see it unless as many see it where its motion puts it (a
-                # wrong prediction, from a noisy velocity, must not throw a good measurement away)
-                weak = (n_used <= self.refuse_views) | firm
+                # a leap is refused outright when two cameras measured it, or three against a firm prediction
+                # unless the strand vouches for it (its segments to this frame's measured neighbours keep their
+                # measured lengths: in a gust the tip outruns its prediction, not its strand); else the point
+                # stays where they see it unless as many see it where its motion puts it (a wrong prediction,
+                # from a noisy velocity, must not throw a good measurement away)
+                with np.errstate(invalid="ignore"):
+                    strand_agrees = seg_off(estimate) <= self.seg_tolerance * spacing
+                weak = (n_used <= self.refuse_views) | (firm & ~strand_agrees)
                 back &= weak | (n2 >= n_used)
                 jumped &= weak | back
                 obs[:, again], status[:, again], conf[:, again] = keep_obs  # a doubtful point not found keeps its own
@@ -395,7 +413,18 @@ class MultiviewTracker:
         self.xs[f], self.status[f], self.conf[f] = obs, status, conf
         self.X[f], self.P2[f], self.lost_for[f] = estimate, prev2_new, lost_for
         self.n_used[f] = np.where(good, n_used, 0)
+        self.seg_len[f] = self._segment_lengths(f, estimate, self.n_used[f] >= self.firm_views)
         return estimate, prev2_new, lost_for
+
+    def _segment_lengths(self, f, X, sure) -> np.ndarray:
+        """(M, 2) the segment lengths known after frame `f`: those before, moved a fifth of the way towards
+        this frame's where both ends are `sure` (M,) (a running mean: one frame's error moves it little)."""
+        before = self.seg_len[f - 1] if f > self.start else np.full((self.M, 2), np.nan)
+        ends = np.stack([self.chain_prev, self.chain_next], axis=1)
+        nb = np.where(ends >= 0, ends, 0)
+        now = np.linalg.norm(X[:, None] - X[nb], axis=-1)
+        both = (ends >= 0) & sure[:, None] & sure[nb] & np.isfinite(now)
+        return np.where(both, np.where(np.isfinite(before), 0.8 * before + 0.2 * now, now), before)
 
     def _frame_dets(self, f) -> dict:
         """(camera index, dye) -> (K, 2) detections of frame `f`."""

@@ -113,10 +113,10 @@ class MultiviewTracker:
     both ends were measured by `firm_views` cameras) by more than `seg_tolerance` spacings; a
     point measured by `trust_views` cameras or more always stands. Predictions err too (a gust,
     a velocity from two-view points, a wrong start), and throwing a good measurement away lets
-    the point drift onto wrong detections later. A point seen by three cameras or fewer and more than `doubt_factor`
-    spacings from its prediction is looked for there too, and moves there if more cameras see
-    it there. `leap` holds :func:`_leap_gates`' options; :attr:`n_used` (frames x points) the
-    cameras that measured each point.
+    the point drift onto wrong detections later. A point seen by three cameras or fewer and
+    more than `doubt_factor` spacings from its prediction is looked for there too, and moves
+    there if more cameras see it there. `leap` holds :func:`_leap_gates`' options;
+    :attr:`n_used` (frames x points) the cameras that measured each point.
 
     In the first frame, a point labelled in one camera is found on its label's ray by
     the other cameras' detections of its dye, chosen along its strand

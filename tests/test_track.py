@@ -489,3 +489,40 @@ def test_many_views_stand_against_a_wrong_prediction(tracked_small, small_captur
     assert np.max(out["ours"]["after_mm"]) < 5, out  # measured: 2.5 mm at most
     # the test can fail: a gate that trusts its prediction loses the point
     assert out["refuse every leap"]["views"] == 0 and out["refuse every leap"]["back_mm"] > 10, out
+
+
+def test_three_views_stand_where_the_strand_vouches_for_them(tracked_small, small_capture):
+    # frame 6: a well-measured stripe is seen by three cameras only, and its state going in is 15 mm off
+    # (a gust the prediction missed): the three views leap beyond the gate of a firm prediction. Their
+    # segments to the stripe's neighbours keep their measured lengths, so they stand (measured: 0.2 mm);
+    # without that check the leap is refused and the point lost there (measured: 15.8 mm off)
+    from hairlab.track.multiview import make_tracker
+
+    s, det, kw = tracked_small
+    truth2d = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth3d = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    point, f = ("s04", 2), 6
+    dye = kw["hair"].stripe_colors[point[0]][point[1]]
+    seen = truth2d[(truth2d.strand == point[0]) & (truth2d.stripe == point[1]) & (truth2d.frame == f)
+                   & truth2d.in_frame & (truth2d.visible >= 0.9)].sort_values("camera")
+    drop = np.zeros(len(det), bool)
+    for r in seen.iloc[3:].itertuples():  # all but three cameras lose the stripe in frame f
+        drop |= ((det.camera == r.camera) & (det.frame == f) & (det.color == dye)
+                 & (np.hypot(det.x - r.x, det.y - r.y) < 4)).to_numpy()
+    t3 = truth3d[(truth3d.strand == point[0]) & (truth3d.stripe == point[1])].set_index("frame")
+    out = {}
+    for name, tolerance in (("ours", None), ("no strand check", 0.0)):
+        trk = make_tracker(det[~drop], s.labels(), **kw)
+        if tolerance is not None:
+            trk.seg_tolerance = tolerance
+        trk.run()
+        m = trk._pos[point]
+        firm = bool(min(trk.n_used[f - 1, m], trk.n_used[f - 2, m]) >= trk.firm_views)
+        trk.X[f - 1, m] += np.array([0.0, 0.015, 0.0])  # the state going into frame f is off: no velocity either
+        trk.P2[f - 1, m] = trk.X[f - 1, m]
+        trk._run_from(f)
+        e = 1000 * np.linalg.norm(trk.X[f, m] - t3.loc[f, ["x", "y", "z"]].to_numpy(float))
+        out[name] = {"firm": firm, "views": int(trk.n_used[f, m]), "err_mm": round(float(e), 1)}
+    assert out["ours"]["firm"] and out["ours"]["views"] == 3, out  # the case is the one meant
+    assert out["ours"]["err_mm"] < 3, out
+    assert out["no strand check"]["views"] == 0 and out["no strand check"]["err_mm"] > 10, out  # it can fail

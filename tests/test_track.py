@@ -109,7 +109,7 @@ def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, s
         if method == "multiview":  # names points in every camera (nearest: in the labelled ones only)
             assert set(t.camera) == set(cfg.cameras)
             assert set(t.status) <= {"labelled", "tracked", "predicted", "lost"}
-    # measured: 1.000 and 0.992 (multiview) against 0.29 and 0.33 (nearest)
+    # measured: 0.999 and 0.990 (multiview; 1.000 and 0.992 before the leap gate) against 0.29 and 0.33 (nearest)
     assert out["multiview"] >= 0.985 and out["nearest"] < 0.5, out
 
 

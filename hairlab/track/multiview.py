@@ -152,7 +152,7 @@ class MultiviewTracker:
                  chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1,
                  leap: dict | None = None, doubt_factor: float = 0.1, refuse_views: int = 2,
                  firm_views: int = 3, trust_views: int = 4,
-                 seg_tolerance: float = 0.075):
+                 seg_tolerance: float = 0.075, few_cameras: int = 4):
         from ..triangulate import tracks_to_array, triangulate_points
 
         self._triangulate = triangulate_points
@@ -161,6 +161,7 @@ class MultiviewTracker:
         self.chain_tolerance, self.search_factor, self.stale_after = chain_tolerance, search_factor, stale_after
         self.leap_options, self.doubt_factor, self.refuse_views = dict(leap or {}), doubt_factor, refuse_views
         self.firm_views, self.trust_views, self.seg_tolerance = firm_views, trust_views, seg_tolerance
+        self.few_cameras = few_cameras
         C, M = len(cameras), len(points)
         self.C, self.M = C, M
         self.names = cameras.names
@@ -391,7 +392,9 @@ class MultiviewTracker:
                 # from a noisy velocity, must not throw a good measurement away)
                 with np.errstate(invalid="ignore"):
                     strand_agrees = seg_off(estimate) <= self.seg_tolerance * spacing
-                weak = (n_used <= self.refuse_views) | (firm & ~strand_agrees)
+                # on a rig of `few_cameras` or fewer, two views are the usual measurement, not a weak one (and
+                # cameras not yet in sync, :mod:`hairlab.sync`, make most points leap): refused only as three are
+                weak = ((n_used <= self.refuse_views) & (self.C > self.few_cameras)) | (firm & ~strand_agrees)
                 back &= weak | (n2 >= n_used)
                 jumped &= weak | back
                 obs[:, again], status[:, again], conf[:, again] = keep_obs  # a doubtful point not found keeps its own

@@ -109,7 +109,7 @@ def test_labels_in_two_adjacent_cameras_name_every_camera_in_3d(tracked_small, s
         if method == "multiview":  # names points in every camera (nearest: in the labelled ones only)
             assert set(t.camera) == set(cfg.cameras)
             assert set(t.status) <= {"labelled", "tracked", "predicted", "lost"}
-    # measured: 1.000 and 0.992 (multiview) against 0.29 and 0.33 (nearest)
+    # measured: 0.999 and 0.990 (multiview; 1.000 and 0.992 before the leap gate) against 0.29 and 0.33 (nearest)
     assert out["multiview"] >= 0.985 and out["nearest"] < 0.5, out
 
 
@@ -445,3 +445,123 @@ def test_tracks_in_blocks_are_the_whole_takes(tracked_with_losses, block_frames,
     got = pd.concat(parts, ignore_index=True)
     pd.testing.assert_frame_equal(got.sort_values(key).reset_index(drop=True),
                                   whole.sort_values(key).reset_index(drop=True))
+
+def _lure(det, truth2d, truth3d, cameras, hair, point, frames, views, offset):
+    """Detections where `point` is seen only as a same-dye distractor `offset` (metres, world) from it, in
+    `views` (camera indices) over `frames`: two views that agree on a wrong place."""
+    strand, stripe = point
+    dye = hair.stripe_colors[strand][stripe]
+    det = det.copy()
+    t2 = truth2d[(truth2d.strand == strand) & (truth2d.stripe == stripe) & truth2d.frame.isin(frames)]
+    drop = np.zeros(len(det), bool)
+    for r in t2.itertuples():  # the stripe's own detections go
+        drop |= ((det.camera == r.camera) & (det.frame == r.frame) & (det.color == dye)
+                 & (np.hypot(det.x - r.x, det.y - r.y) < 4)).to_numpy()
+    det = det[~drop]
+    t3 = truth3d[(truth3d.strand == strand) & (truth3d.stripe == stripe)].set_index("frame")
+    add = []
+    for f in frames:
+        X = t3.loc[f, ["x", "y", "z"]].to_numpy(float)[None] + (offset[f] if isinstance(offset, dict) else offset)
+        for ci in views:
+            u, v = cameras.cameras[ci].project(X)[0]
+            add.append({"camera": cameras.names[ci], "frame": f, "x": u, "y": v, "area": 60, "color": dye})
+    return pd.concat([det, pd.DataFrame(add)], ignore_index=True).astype({c: det[c].dtype for c in det.columns})
+
+
+def test_a_two_view_lure_does_not_carry_into_later_frames(tracked_small, small_capture):
+    # frames 5-7: a stripe's own detections are gone and two cameras see a same-dye distractor 2 cm away (the
+    # two views agree with each other). The per-stripe leap gate refuses the leap onto the lure where it starts
+    # (measured: 1.1 mm in frame 5 against 20 mm without the gate); a lure that stays is taken later, once the
+    # gate of a point lost for frames has widened (measured: 3 lure views against 6), and the point is back on
+    # its stripe a frame after its detections return
+    from hairlab.track.multiview import make_tracker
+
+    s, det, kw = tracked_small
+    truth2d = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth3d = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    point, lure, after = ("s04", 3), range(5, 8), list(range(8, s.n_frames))
+    lured = _lure(det, truth2d, truth3d, s.calibration, kw["hair"], point, lure, views=(0, 1),
+                  offset=np.array([0.02, 0.0, 0.0]))
+    t3 = truth3d[(truth3d.strand == point[0]) & (truth3d.stripe == point[1])].set_index("frame")
+    out = {}
+    for name, leap, doubt in (("gated", {}, 0.1), ("ungated", {"floor": 100.0}, 100.0)):
+        trk = make_tracker(lured, s.labels(), **kw)
+        trk.leap_options, trk.doubt_factor = leap, doubt
+        trk.run()
+        m = trk._pos[point]
+        e = 1000 * np.linalg.norm(trk.X[:, m] - t3[["x", "y", "z"]].to_numpy(float), axis=1)
+        tr = trk.tracks()
+        taken = tr[(tr.strand == point[0]) & (tr.stripe == point[1]) & tr.frame.isin(lure) & (tr.status == "tracked")]
+        out[name] = {"lure_views": len(taken), "during_mm": e[list(lure)].round(1), "after_mm": e[after].round(1)}
+    assert out["ungated"]["lure_views"] >= 5 and out["ungated"]["during_mm"][0] > 15, out  # the test can fail
+    assert out["gated"]["during_mm"][0] < 3, out  # the leap onto the lure is refused where it starts
+    assert out["gated"]["lure_views"] < out["ungated"]["lure_views"], out
+    assert np.max(out["gated"]["after_mm"][1:]) < 3, out  # and nothing is carried once the stripe is seen again
+
+
+def test_many_views_stand_against_a_wrong_prediction(tracked_small, small_capture):
+    # frames 3-5: a stripe's own detections are gone and two cameras see a same-dye distractor drifting away
+    # from it (5, 12, 20 mm: each step within the gate, so the point follows it and takes its velocity). In
+    # frame 6 the stripe is back in every camera that sees it, ~28 mm from where that velocity puts it. Those
+    # views stand (measured: 0.2 mm, 5 views); refusing every leap, as a gate that trusts its prediction
+    # would, loses the point there (measured: lost in frame 6, held 20 mm off; back the frame after)
+    from hairlab.track.multiview import make_tracker
+
+    s, det, kw = tracked_small
+    truth2d = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth3d = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    point, lure = ("s04", 3), range(3, 6)
+    drift = {3: np.array([0.005, 0, 0]), 4: np.array([0.012, 0, 0]), 5: np.array([0.020, 0, 0])}
+    lured = _lure(det, truth2d, truth3d, s.calibration, kw["hair"], point, lure, views=(0, 1), offset=drift)
+    t3 = truth3d[(truth3d.strand == point[0]) & (truth3d.stripe == point[1])].set_index("frame")
+    out = {}
+    for name, refuse in (("ours", 2), ("refuse every leap", 100)):
+        trk = make_tracker(lured, s.labels(), **kw)
+        trk.refuse_views, trk.trust_views = refuse, (4 if refuse == 2 else 100)
+        trk.run()
+        m = trk._pos[point]
+        e = 1000 * np.linalg.norm(trk.X[:, m] - t3[["x", "y", "z"]].to_numpy(float), axis=1)
+        out[name] = {"lured_mm": e[5].round(1), "back_mm": e[6].round(1), "views": int(trk.n_used[6, m]),
+                     "after_mm": e[7:].round(1)}
+    assert out["ours"]["lured_mm"] > 10, out  # the lure was followed: the prediction into frame 6 is wrong
+    assert out["ours"]["back_mm"] < 3 and out["ours"]["views"] >= 4, out
+    assert np.max(out["ours"]["after_mm"]) < 5, out  # measured: 2.5 mm at most
+    # the test can fail: a gate that trusts its prediction loses the point
+    assert out["refuse every leap"]["views"] == 0 and out["refuse every leap"]["back_mm"] > 10, out
+
+
+def test_three_views_stand_where_the_strand_vouches_for_them(tracked_small, small_capture):
+    # frame 6: a well-measured stripe is seen by three cameras only, and its state going in is 15 mm off
+    # (a gust the prediction missed): the three views leap beyond the gate of a firm prediction. Their
+    # segments to the stripe's neighbours keep their measured lengths, so they stand (measured: 0.2 mm);
+    # without that check the leap is refused and the point lost there (measured: 15.8 mm off)
+    from hairlab.track.multiview import make_tracker
+
+    s, det, kw = tracked_small
+    truth2d = pd.read_parquet(small_capture["truth"] / "points2d.parquet")
+    truth3d = pd.read_parquet(small_capture["truth"] / "points3d.parquet")
+    point, f = ("s04", 2), 6
+    dye = kw["hair"].stripe_colors[point[0]][point[1]]
+    seen = truth2d[(truth2d.strand == point[0]) & (truth2d.stripe == point[1]) & (truth2d.frame == f)
+                   & truth2d.in_frame & (truth2d.visible >= 0.9)].sort_values("camera")
+    drop = np.zeros(len(det), bool)
+    for r in seen.iloc[3:].itertuples():  # all but three cameras lose the stripe in frame f
+        drop |= ((det.camera == r.camera) & (det.frame == f) & (det.color == dye)
+                 & (np.hypot(det.x - r.x, det.y - r.y) < 4)).to_numpy()
+    t3 = truth3d[(truth3d.strand == point[0]) & (truth3d.stripe == point[1])].set_index("frame")
+    out = {}
+    for name, tolerance in (("ours", None), ("no strand check", 0.0)):
+        trk = make_tracker(det[~drop], s.labels(), **kw)
+        if tolerance is not None:
+            trk.seg_tolerance = tolerance
+        trk.run()
+        m = trk._pos[point]
+        firm = bool(min(trk.n_used[f - 1, m], trk.n_used[f - 2, m]) >= trk.firm_views)
+        trk.X[f - 1, m] += np.array([0.0, 0.015, 0.0])  # the state going into frame f is off: no velocity either
+        trk.P2[f - 1, m] = trk.X[f - 1, m]
+        trk._run_from(f)
+        e = 1000 * np.linalg.norm(trk.X[f, m] - t3.loc[f, ["x", "y", "z"]].to_numpy(float))
+        out[name] = {"firm": firm, "views": int(trk.n_used[f, m]), "err_mm": round(float(e), 1)}
+    assert out["ours"]["firm"] and out["ours"]["views"] == 3, out  # the case is the one meant
+    assert out["ours"]["err_mm"] < 3, out
+    assert out["no strand check"]["views"] == 0 and out["no strand check"]["err_mm"] > 10, out  # it can fail

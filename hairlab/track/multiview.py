@@ -100,6 +100,24 @@ class MultiviewTracker:
     of two strands lying against each other are swapped back when the swap straightens
     both chains (:func:`_chain_swaps`).
 
+    Each stripe has a motion model in 3D: after the matching, a point farther from both its
+    own constant-velocity prediction and where its neighbours' motion puts it than the frame's
+    gate (:func:`_leap_gates`: a multiple of the frame's typical distance, wider for points seen
+    by four cameras or more and for points lost the frame before) may have taken wrong
+    detections. It is looked for again where its motion puts it, with the narrow gate, and is
+    kept there if found by as many cameras. Else the measurement is refused (the point is lost
+    this frame rather than carrying a wrong association into the next) only when it is weak:
+    measured by `refuse_views` cameras or fewer, or with a firm prediction (the point's last two
+    positions measured by `firm_views` cameras or more) and segments to this frame's measured
+    strand neighbours off their measured lengths (:attr:`seg_len`, a running mean over the frames
+    both ends were measured by `firm_views` cameras) by more than `seg_tolerance` spacings; a
+    point measured by `trust_views` cameras or more always stands. Predictions err too (a gust,
+    a velocity from two-view points, a wrong start), and throwing a good measurement away lets
+    the point drift onto wrong detections later. A point seen by three cameras or fewer and
+    more than `doubt_factor` spacings from its prediction is looked for there too, and moves
+    there if more cameras see it there. `leap` holds :func:`_leap_gates`' options;
+    :attr:`n_used` (frames x points) the cameras that measured each point.
+
     In the first frame, a point labelled in one camera is found on its label's ray by
     the other cameras' detections of its dye, chosen along its strand
     (:func:`hairlab.track.first_frame.place_single_labels`); a point labelled nowhere on a
@@ -131,13 +149,19 @@ class MultiviewTracker:
                  gate: float = TrackConfig.gate, refine_gate: float = TrackConfig.refine_gate,
                  threshold: float = TriangulateConfig.outlier_threshold,
                  spacing: float | None = None, corrections: pd.DataFrame | None = None,
-                 chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1):
+                 chain_tolerance: float = 0.25, search_factor: float = 0.6, stale_after: int = 1,
+                 leap: dict | None = None, doubt_factor: float = 0.1, refuse_views: int = 2,
+                 firm_views: int = 3, trust_views: int = 4,
+                 seg_tolerance: float = 0.075, few_cameras: int = 4):
         from ..triangulate import tracks_to_array, triangulate_points
 
         self._triangulate = triangulate_points
         self.cameras, self.points, self.n_frames = cameras, points, n_frames
         self.gate, self.refine_gate, self.threshold, self.spacing = gate, refine_gate, threshold, spacing
         self.chain_tolerance, self.search_factor, self.stale_after = chain_tolerance, search_factor, stale_after
+        self.leap_options, self.doubt_factor, self.refuse_views = dict(leap or {}), doubt_factor, refuse_views
+        self.firm_views, self.trust_views, self.seg_tolerance = firm_views, trust_views, seg_tolerance
+        self.few_cameras = few_cameras
         C, M = len(cameras), len(points)
         self.C, self.M = C, M
         self.names = cameras.names
@@ -159,6 +183,10 @@ class MultiviewTracker:
         self.X = np.full((F, M, 3), np.nan)        # 3D state after each frame
         self.P2 = np.full((F, M, 3), np.nan)       # the "previous" position carried into the next frame
         self.lost_for = np.zeros((F, M), int)
+        self.n_used = np.zeros((F, M), int)         # cameras that measured each point (0: not measured)
+        # each point's segment lengths to its root- and tip-side neighbours as measured (by `firm_views` cameras
+        # or more at both ends) up to each frame: hand-dyed bands are not exactly `spacing` apart
+        self.seg_len = np.full((F, M, 2), np.nan)
         self.corr: dict[int, list[tuple[int, int, np.ndarray]]] = {}
         self._start_X: np.ndarray | None = None   # where tracking starts (:meth:`_start_positions`)
         self._found: dict | None = None           # strands found unlabelled in the first frame
@@ -206,8 +234,11 @@ class MultiviewTracker:
         out of sync sees it elsewhere, :mod:`hairlab.timeline`)."""
         return np.zeros((len(X), 2))
 
-    def _match(self, Xp, f, g):
-        """Match projections of Xp into every camera: pixels (C, M, 2), status and confidence (C, M)."""
+    def _match(self, Xp, f, g, *, only=None, taken=None):
+        """Match projections of Xp into every camera: pixels (C, M, 2), status and confidence (C, M).
+
+        With `only` (M,) bool, just those points are matched, to detections no other point holds in
+        `taken` (C, M, 2 pixels)."""
         C, M = self.C, self.M
         out_xy = np.full((C, M, 2), np.nan)
         out_status = np.full((C, M), "lost", dtype=object)
@@ -218,11 +249,14 @@ class MultiviewTracker:
             pred = cam.project(Xp) + shift  # where the camera saw it
             depth = cam.world_to_camera(Xp)[:, 2]
             scale = self.f_px[ci] / np.where(depth > 0, depth, np.nan)
-            for d in np.unique(self.dye):
-                sel = np.flatnonzero(self.dye == d)
+            for d in np.unique(self.dye if only is None else self.dye[only]):
+                sel = np.flatnonzero((self.dye == d) if only is None else (self.dye == d) & only)
                 dets = self.by_key.get((self.names[ci], f, d))
                 if dets is None:
                     continue
+                if taken is not None:
+                    held = taken[ci, (self.dye == d) & ~only]
+                    dets = dets[min_distance(dets, held[np.isfinite(held).all(axis=1)]) >= 0.5]
                 ok = np.isfinite(pred[sel]).all(axis=1) & np.isfinite(scale[sel])
                 r, c, conf = _assign(pred[sel][ok], scale[sel][ok], dets, g[sel][ok], with_confidence=True)
                 idx = sel[ok][r]
@@ -238,6 +272,10 @@ class MultiviewTracker:
 
         def triangulate(views):
             return self._triangulate(self.cameras, views, threshold=self.threshold)[0]
+
+        def triangulate_used(views):
+            X, used = self._triangulate(self.cameras, views, threshold=self.threshold)
+            return X, used.sum(axis=0)
 
         if f == self.start:
             predicted = self._start_positions()
@@ -285,7 +323,7 @@ class MultiviewTracker:
         wide = gate if spacing is None else max(gate, self.search_factor * spacing)
         obs, status, conf = self._match(target, f, np.where(lost | stray, wide, self.refine_gate))
         self._hold(obs, status, conf, f)
-        refined = triangulate(obs)
+        refined, n_used = triangulate_used(obs)
         good = np.isfinite(refined).all(axis=1)
         estimate = np.where(good[:, None], refined, target)
         if spacing is not None and f > self.start:
@@ -295,6 +333,78 @@ class MultiviewTracker:
                 for arr in (obs, status, conf):
                     arr[:, [i, k]] = arr[:, [k, i]]
                 good[[i, k]] = good[[k, i]]
+                n_used[[i, k]] = n_used[[k, i]]
+            # a motion model per stripe: a measured point must stay near where its own constant velocity or its
+            # neighbours' motion along the strand put it. Each prediction counts where it knows something: the
+            # point's own velocity once it has one (not in its first frame tracked, nor right after it was lost),
+            # its neighbours' motion where they were measured in both frames
+            has_vel = np.isfinite(prev2).all(axis=1) if prev2 is not None else np.zeros(n_points, bool)
+            own_ok = has_vel & (lost_for == 0)
+            chain_ok = np.isfinite(follow).all(axis=1) & np.isfinite(previous).all(axis=1)
+            fixed = self._corrected(f)
+
+            def leap(X):
+                return np.fmin(np.where(own_ok, np.linalg.norm(X - predicted, axis=1), np.nan),
+                               np.where(chain_ok, np.linalg.norm(X - by_chain, axis=1), np.nan))
+
+            d = leap(estimate)
+            check = good & ~fixed & np.isfinite(d)
+
+            def fits(X, n):
+                """(M,) True where X stands: within the leap gate (wider the longer the point was lost)."""
+                with np.errstate(invalid="ignore"):
+                    return leap(X) <= _leap_gates(d, n, lost_for, spacing, check, **self.leap_options)
+
+            # a prediction is firm when the point's last two positions were measured by `firm_views` cameras or
+            # more; one from two-view points (noisy, their velocity more so) is not
+            recent = [self.n_used[g] if g >= self.start else np.zeros(n_points, int) for g in (f - 1, f - 2)]
+            firm = np.minimum(*recent) >= self.firm_views
+            seg_len, ends = self.seg_len[f - 1], np.stack([chain_prev, chain_next], axis=1)
+
+            def seg_off(X):
+                """(M,) metres: how far X's segments to this frame's measured neighbours are off their lengths."""
+                nb = np.where(ends >= 0, ends, 0)
+                ok = (ends >= 0) & good[nb] & np.isfinite(seg_len)
+                off = np.abs(np.linalg.norm(X[:, None] - estimate[nb], axis=-1) - seg_len)
+                return np.fmax(*np.where(ok, off, np.nan).T)
+            # a point that `trust_views` cameras or more agree on stands wherever its motion put it: so many
+            # views seldom agree on a wrong place, while a prediction from a wrong start or a gust often errs
+            jumped = check & ~fits(estimate, n_used) & (n_used < self.trust_views)
+            # a point seen by few cameras away from where its motion puts it may have taken a wrong view
+            # (two views always agree): where more cameras see it at the prediction, that is where it is
+            doubt = check & ~jumped & (n_used <= 3) & (lost_for == 0) & (d > self.doubt_factor * spacing)
+            again = jumped | doubt
+            if again.any():
+                # a point that leapt away from where its own motion and its strand's put it took wrong
+                # detections: it is looked for again, with the narrow gate, where they put it, and kept only if
+                # found there; else it is lost this frame (searched for with the wide gate the next), rather
+                # than carrying the wrong association into the following frames
+                ref = np.where(np.isfinite(by_chain).all(axis=1)[:, None], by_chain, predicted)
+                keep_obs = obs[:, again].copy(), status[:, again].copy(), conf[:, again].copy()
+                obs[:, again], status[:, again], conf[:, again] = np.nan, "lost", 0.0
+                o2, s2, c2 = self._match(ref, f, self.refine_gate, only=again, taken=obs)
+                X2, n2 = triangulate_used(o2)
+                back = again & fits(X2, n2) & (jumped | (n2 > n_used))
+                # a leap is refused outright when two cameras measured it, or three against a firm prediction
+                # unless the strand vouches for it (its segments to this frame's measured neighbours keep their
+                # measured lengths: in a gust the tip outruns its prediction, not its strand); else the point
+                # stays where they see it unless as many see it where its motion puts it (a wrong prediction,
+                # from a noisy velocity, must not throw a good measurement away)
+                with np.errstate(invalid="ignore"):
+                    strand_agrees = seg_off(estimate) <= self.seg_tolerance * spacing
+                # on a rig of `few_cameras` or fewer, two views are the usual measurement, not a weak one (and
+                # cameras not yet in sync, :mod:`hairlab.sync`, make most points leap): refused only as three are
+                weak = ((n_used <= self.refuse_views) & (self.C > self.few_cameras)) | (firm & ~strand_agrees)
+                back &= weak | (n2 >= n_used)
+                jumped &= weak | back
+                obs[:, again], status[:, again], conf[:, again] = keep_obs  # a doubtful point not found keeps its own
+                obs[:, jumped], status[:, jumped], conf[:, jumped] = np.nan, "lost", 0.0
+                obs[:, back], status[:, back], conf[:, back] = o2[:, back], s2[:, back], c2[:, back]
+                estimate[back] = X2[back]
+                n_used[back] = n2[back]
+                lose = jumped & ~back
+                estimate[lose] = ref[lose]
+                good[lose] = False
         if f == self.start and self._found is None:
             self._found = self._discover(obs, estimate, good, f) if spacing is not None else {}
             if self._found:  # strands nobody labelled, found from the other cameras: the frame again
@@ -305,7 +415,19 @@ class MultiviewTracker:
         prev2_new = np.where(good[:, None], previous, estimate)
         self.xs[f], self.status[f], self.conf[f] = obs, status, conf
         self.X[f], self.P2[f], self.lost_for[f] = estimate, prev2_new, lost_for
+        self.n_used[f] = np.where(good, n_used, 0)
+        self.seg_len[f] = self._segment_lengths(f, estimate, self.n_used[f] >= self.firm_views)
         return estimate, prev2_new, lost_for
+
+    def _segment_lengths(self, f, X, sure) -> np.ndarray:
+        """(M, 2) the segment lengths known after frame `f`: those before, moved a fifth of the way towards
+        this frame's where both ends are `sure` (M,) (a running mean: one frame's error moves it little)."""
+        before = self.seg_len[f - 1] if f > self.start else np.full((self.M, 2), np.nan)
+        ends = np.stack([self.chain_prev, self.chain_next], axis=1)
+        nb = np.where(ends >= 0, ends, 0)
+        now = np.linalg.norm(X[:, None] - X[nb], axis=-1)
+        both = (ends >= 0) & sure[:, None] & sure[nb] & np.isfinite(now)
+        return np.where(both, np.where(np.isfinite(before), 0.8 * before + 0.2 * now, now), before)
 
     def _frame_dets(self, f) -> dict:
         """(camera index, dye) -> (K, 2) detections of frame `f`."""
@@ -454,7 +576,6 @@ class MultiviewTracker:
         })
         return conform(out.sort_values(["camera", "frame", "strand", "stripe"]), TRACKS2D)
 
-
     def run_blocks(self, blocks, *, progress: bool = False):
         """Track a take given in blocks of frames, holding one block's detections and history at a time.
 
@@ -516,6 +637,21 @@ class _Window:
 
     def __setitem__(self, f, value):
         self.data[self._at(f)] = value
+
+
+def _leap_gates(d, n_used, lost_for, spacing, reference, *, floor: float = 0.2, k: float = 5.0, strong: int = 4,
+                strong_factor: float = 2.5) -> np.ndarray:
+    """(M,) how far (metres) each measured point may be from where its own motion and its strand's put it.
+
+    `d` (M,) is that distance for this frame's points and `reference` (M,) bool the points to scale the
+    gate by: `k` times the median of `d` over those seen by at least `strong` cameras and not lost the
+    frame before (it widens with the frame's motion: gusts), at least `floor` spacings. A point seen by
+    `strong` or more cameras has `strong_factor` times more room (several views seldom agree on wrong
+    detections); one lost the frame before (its prediction is weak) as many times more as it was lost for.
+    """
+    ref = reference & (n_used >= strong) & (lost_for == 0) & np.isfinite(d)
+    scale = float(np.median(d[ref])) if ref.sum() >= 5 else 0.0
+    return max(floor * spacing, k * scale) * np.where(n_used >= strong, strong_factor, 1.0) * (1 + lost_for)
 
 
 def _same_state(a, b) -> bool:

@@ -3,11 +3,28 @@
 import shutil
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 
 from hairlab.synth import SynthOptions, synthesize
 
 SMALL = SynthOptions(frames=12, size=(640, 360), cameras=8, seed=3)
+
+
+def exact_tracks(cap) -> pd.DataFrame:
+    """TRACKS2D-like rows of a simulated capture's (:func:`hairlab.synth.simulate`) stripe centres projected
+    into every camera: each point tracked, exactly where it is."""
+    P = cap.stripe_points
+    F, S, J, _ = P.shape
+    rows = []
+    for cam in cap.cameras.cameras:
+        uv = cam.project(P.reshape(-1, 3)).reshape(F, S, J, 2)
+        rows.append(pd.DataFrame({
+            "camera": cam.name, "frame": np.repeat(np.arange(F), S * J),
+            "strand": np.tile(np.repeat(cap.strand_names, J), F), "stripe": np.tile(np.arange(J), F * S),
+            "x": uv[..., 0].ravel(), "y": uv[..., 1].ravel(), "status": "tracked"}))
+    return pd.concat(rows, ignore_index=True)
 
 
 @pytest.fixture(scope="session")

@@ -1,5 +1,6 @@
 import numpy as np
 import pandas as pd
+from conftest import exact_tracks
 
 from hairlab.config import HairConfig, TriangulateConfig
 from hairlab.review import review_list
@@ -8,22 +9,9 @@ from hairlab.tables import REVIEW
 from hairlab.triangulate import triangulate_tracks
 
 
-def _exact_tracks(cap):
-    P = cap.stripe_points
-    F, S, J, _ = P.shape
-    rows = []
-    for cam in cap.cameras.cameras:
-        uv = cam.project(P.reshape(-1, 3)).reshape(F, S, J, 2)
-        rows.append(pd.DataFrame({
-            "camera": cam.name, "frame": np.repeat(np.arange(F), S * J),
-            "strand": np.tile(np.repeat(cap.strand_names, J), F), "stripe": np.tile(np.arange(J), F * S),
-            "x": uv[..., 0].ravel(), "y": uv[..., 1].ravel(), "status": "tracked"}))
-    return pd.concat(rows, ignore_index=True)
-
-
 def test_a_swap_in_one_camera_tops_the_list():
     cap = simulate(SynthOptions(frames=20, size=(960, 540), cameras=6, seed=4))
-    tracks = _exact_tracks(cap)
+    tracks = exact_tracks(cap)
     # cam2 swaps s03:2 and s07:2 from frame 12 on (a crossing the tracker got wrong)
     a = (tracks.camera == "cam2") & (tracks.strand == "s03") & (tracks.stripe == 2) & (tracks.frame >= 12)
     b = (tracks.camera == "cam2") & (tracks.strand == "s07") & (tracks.stripe == 2) & (tracks.frame >= 12)
@@ -35,7 +23,7 @@ def test_a_swap_in_one_camera_tops_the_list():
     pts = triangulate_tracks(tracks, cap.cameras, hair=hair, n_frames=20, options=TriangulateConfig(method="robust"))
     # the detections: every true point, so the lost one in cam5 was visible and missed
     det = tracks.assign(area=50, color=[cap.stripe_colors[s][j] for s, j in zip(tracks.strand, tracks.stripe)])
-    exact = _exact_tracks(cap)
+    exact = exact_tracks(cap)
     det[["x", "y"]] = exact[["x", "y"]].to_numpy()
     det = det[["camera", "frame", "x", "y", "area", "color"]]
     rev = review_list(tracks, pts, cap.cameras, hair=hair, detections=det)
@@ -64,7 +52,7 @@ def test_the_list_in_blocks_is_the_whole_takes_list():
     from hairlab.review import HALO, review_blocks
 
     cap = simulate(SynthOptions(frames=12, size=(640, 360), cameras=4, seed=5))
-    tracks = _exact_tracks(cap)
+    tracks = exact_tracks(cap)
     rng = np.random.default_rng(0)
     tracks[["x", "y"]] += rng.normal(0, 0.8, (len(tracks), 2))
     swap = (tracks.camera == "cam1") & (tracks.strand == "s02") & (tracks.frame >= 5)

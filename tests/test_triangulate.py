@@ -337,20 +337,14 @@ def test_triangulation_in_blocks_is_the_whole_takes():
     """Issue 21: the tracks triangulated a block at a time (blocks of 1, 4 and 7 frames), then checked over time
     and filled over the whole take, give the whole take's points: gaps across boundaries, short (interpolated)
     and long (the pattern, at either end), a wrong view, two-view points and a point off its strand."""
+    from conftest import exact_tracks
+
     from hairlab.synth import SynthOptions, simulate
     from hairlab.triangulate import triangulate, triangulate_blocks
 
     cap = simulate(SynthOptions(frames=16, size=(640, 360), cameras=4, seed=2))
-    P = cap.stripe_points
-    F, S, J, _ = P.shape
-    rows = []
-    for cam in cap.cameras.cameras:
-        uv = cam.project(P.reshape(-1, 3)).reshape(F, S, J, 2)
-        rows.append(pd.DataFrame({
-            "camera": cam.name, "frame": np.repeat(np.arange(F), S * J),
-            "strand": np.tile(np.repeat(cap.strand_names, J), F), "stripe": np.tile(np.arange(J), F * S),
-            "x": uv[..., 0].ravel(), "y": uv[..., 1].ravel(), "status": "tracked", "confidence": 1.0}))
-    tracks = pd.concat(rows, ignore_index=True)
+    F, _, J, _ = cap.stripe_points.shape
+    tracks = exact_tracks(cap).assign(confidence=1.0)
     tracks[["x", "y"]] += np.random.default_rng(1).normal(0, 0.5, (len(tracks), 2))
     s0, s1, s2 = cap.strand_names[:3]
     gone = ((tracks.strand == s0) & (tracks.stripe == 2) & tracks.frame.between(3, 5)   # short, across 4

@@ -528,8 +528,8 @@ def follow_state(viewer, state, later=lambda fn, **_: fn()) -> None:
         # soon (a wheel's zoom steps, a hover): once however often asked, unless drawn since the ask
         if ref() is not None:
             asked = next(_TEXTS)
-            later(lambda: update_text(ref()) if ref() is not None and ui(ref())["texts_drawn"] < asked else None,
-                  key="texts")
+            later(lambda: update_text(ref()) if ref() is not None and ui(ref()).get("texts_drawn", -1) < asked
+                  else None, key="texts")
 
     def on(fn):
         def run(*a):

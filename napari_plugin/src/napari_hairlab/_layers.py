@@ -204,9 +204,8 @@ def refresh_tracks(viewer, state, payload: dict | None = None, *, later=lambda f
         t = _add(viewer, tdata, tracks_layer(state.root, lay, tfeats, state.colors), "tracks")
         if ui(viewer).get("color_by", "dye") != "dye":
             _color_tracks(t, state.colors, ui(viewer)["color_by"])
-        if "points_whole" in ui(viewer):  # with the dock, the layer holds the frames round the current one
-            later(lambda: _take_tracks(viewer, state, payload["tracks"]), key="trajectories", after_draw=True)
-        return
+        if "points_whole" not in ui(viewer):  # with the dock, the layer holds the frames round the current one
+            return
     later(lambda: _take_tracks(viewer, state, payload["tracks"]), key="trajectories", after_draw=True)
 
 
@@ -539,7 +538,6 @@ def follow_state(viewer, state, later=lambda fn, **_: fn()) -> None:
         return run
 
     ensure_marks(viewer)
-    ui(viewer)["redraw_texts"] = texts
     for layer in layers_of(viewer).values():
         _no_thumbnail(layer)
     if state.tracks is not None:  # from now on the points and tracks layers hold the current frame's

@@ -13,6 +13,9 @@ shown), and the time to open and to move the time slider:
 - drag (a correction, retracked in a worker and written to disk), L (lost), Ctrl+Z;
 - the end of a Run (track), when every layer takes the new tracks.
 
+Retracks and the Run go to hairlab's worker process (``napari_hairlab._worker``);
+``--in-thread`` runs them in a thread of napari's process instead, to compare.
+
 Goals (issue 16): no stall over 100 ms, a naming click answered within 100 ms, cached
 moves within 50 ms, uncached within 150 ms. The last line gives this machine's floor:
 one draw of an unchanged canvas at this window size (software OpenGL here).
@@ -198,7 +201,14 @@ def main() -> None:
     ap.add_argument("--session", type=Path)
     ap.add_argument("--frames", type=int, default=20, help="frames of the capture made without --session")
     ap.add_argument("--moves", type=int, default=6, help="slider moves of each kind")
+    ap.add_argument("--in-thread", action="store_true",
+                    help="retrack and Run in a thread of napari's process, not in hairlab's worker process "
+                         "(to compare)")
     args = ap.parse_args()
+    if args.in_thread:
+        from napari_hairlab import _worker
+
+        _worker.enabled = False
     tmp = tempfile.TemporaryDirectory(prefix="hairlab-ux-")
     session = args.session or make_session(Path(tmp.name), args.frames)
     truth = session.parent / "truth" / "points2d.parquet"
@@ -223,7 +233,9 @@ def main() -> None:
         ts = np.asarray(ts, float) * 1000
         return f"{name:<38} median {np.nanmedian(ts):7.1f} ms   worst {np.nanmax(ts):7.1f} ms   {goal}"
 
-    print(f"session {session}: {n_cams} cameras at 1920x1080, {layers} layers, window 1600x1000")
+    where = "a thread of napari's process" if args.in_thread else "hairlab's worker process"
+    print(f"session {session}: {n_cams} cameras at 1920x1080, {layers} layers, window 1600x1000; "
+          f"retrack and Run in {where}")
     print(f"open (reader + layers + first draw)    {opened:7.2f} s")
     print(line("uncached move, all cameras", uncached, "(goal 150 ms)"))
     print(line("cached move, all cameras", cached, "(goal 50 ms)"))

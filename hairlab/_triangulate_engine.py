@@ -135,7 +135,7 @@ def _gauss_newton(X, un, use, wt, P, f, iterations, H, g, step):
         X[2] -= step[2]
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def triangulate_kernel(p, weights, K, dist, P, f, robust, threshold, refine, undistort_iterations, min_weight, X_out,
                        used_out):
     """p (C, N, 2) distorted pixels, weights (C, N) -> X_out (N, 3), used_out (C, N); see triangulate_points."""

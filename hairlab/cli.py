@@ -105,7 +105,38 @@ def _os_error(exc: OSError) -> str:
     return " ".join(f"{where}{what}{code}".split())
 
 
-@click.group(context_settings=CONTEXT)
+class _OneLineError(click.ClickException):
+    """A bad option or argument, reported as every other error: one line, exit status 2."""
+
+    exit_code = 2
+
+    def show(self, file=None) -> None:
+        click.echo(f"hairlab: error: {self.format_message()}", err=True)
+
+
+def _one_line_usage(exc: click.UsageError) -> _OneLineError:
+    sub = exc.ctx.command_path.split(" ", 1)[1:] if exc.ctx is not None else []  # "detect", not "hairlab detect"
+    where = f"{sub[0]}: " if sub else ""
+    return _OneLineError(f"{where}{' '.join(exc.format_message().split())} (--help lists the options)")
+
+
+class _Group(click.Group):
+    """hairlab's command group: usage errors in one line (not Click's usage block)."""
+
+    def make_context(self, *args, **kwargs):
+        try:
+            return super().make_context(*args, **kwargs)
+        except click.UsageError as exc:
+            raise _one_line_usage(exc) from None
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except click.UsageError as exc:
+            raise _one_line_usage(exc) from None
+
+
+@click.group(cls=_Group, context_settings=CONTEXT)
 @click.option("-q", "--quiet", is_flag=True, help="No progress bars.")
 @click.version_option(package_name="hairlab")
 @click.pass_context

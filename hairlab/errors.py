@@ -29,9 +29,11 @@ class HairlabError(ValueError):
         self.problem = " ".join(str(problem).split())  # one line, always
         super().__init__(self.problem if self.path is None else f"{self.path}: {self.problem}")
 
+    def __reduce__(self):  # pickled as it was made (a worker process's error reaches the caller whole)
+        return type(self), (self.path, self.problem)
+
     @property
     def lines(self) -> list[str]:
-        """Every problem, each one line naming the file."""
         """Every problem, one line each (here just this one)."""
         return [str(self)]
 
@@ -52,6 +54,9 @@ class HairlabErrors(HairlabError):
             raise ValueError("problems: expected at least one")
         super().__init__(path, problems[0])
         self.problems = [" ".join(str(p).split()) for p in problems]
+
+    def __reduce__(self):
+        return type(self), (self.path, self.problems)
 
     @property
     def lines(self) -> list[str]:

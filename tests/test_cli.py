@@ -3,6 +3,7 @@ import sys
 
 import numpy as np
 import pandas as pd
+import pytest
 
 HAIRLAB = [sys.executable, "-m", "hairlab.cli"]
 
@@ -136,3 +137,16 @@ def test_an_error_of_the_environment_without_a_file_has_one_prefix():
         "Timed out trying to connect to tcp://127.0.0.1:1 after 30 s"
     assert _os_error(FileNotFoundError(2, "No such file or directory", "/x/y")) == \
         "/x/y: No such file or directory (errno 2)"
+
+
+@pytest.mark.parametrize("args, says", [
+    (["detect", "SESSION", "--workers", "zero"], "detect: Invalid value for '--workers'"),
+    (["synth", "OUT", "--size", "960x"], "synth: Invalid value: expected WIDTHxHEIGHT"),
+    (["trak"], "No such command 'trak'. Did you mean 'track'?"),
+    (["export", "SESSION", "--format", "fbx"], "export: Invalid value for '--format': 'fbx' is not one of"),
+    (["track"], "track: Missing argument 'SESSION'"),
+])
+def test_a_bad_option_is_one_line_with_exit_status_2(tmp_path, args, says):
+    r = hairlab(*[str(tmp_path / a) if a in ("SESSION", "OUT") else a for a in args])
+    assert r.returncode == 2 and r.stderr.startswith("hairlab: error: ") and says in r.stderr, r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not r.stdout

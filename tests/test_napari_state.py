@@ -7,6 +7,7 @@ import pandas as pd
 import pytest
 
 from hairlab.tables import DETECTIONS, conform
+from napari_hairlab import _worker
 from napari_hairlab._state import History, SessionState, drop_position
 
 
@@ -101,9 +102,12 @@ def test_a_short_drag_is_kept_a_long_one_snaps_and_shift_places_exactly():
     assert (x, y) == (128.0, 50.0) and "no red stripe within 12.0 px" in how  # the green one is not its dye
 
 
-def test_retracking_writes_the_tracks_and_an_undone_correction_is_taken_back(ran_capture, tmp_path):
+@pytest.mark.parametrize("in_process", [True, False], ids=["worker process", "this thread"])
+def test_retracking_writes_the_tracks_and_an_undone_correction_is_taken_back(ran_capture, tmp_path, monkeypatch,
+                                                                            in_process):
     root = tmp_path / "session"
     shutil.copytree(ran_capture["session"], root)
+    monkeypatch.setattr(_worker, "enabled", in_process)
     st = SessionState(root)
     before = st.tracks.set_index(["camera", "frame", "strand", "stripe"]).sort_index()
     st.retrack()  # builds the tracker from the names: the same tracks as the pipeline's
@@ -112,15 +116,79 @@ def test_retracking_writes_the_tracks_and_an_undone_correction_is_taken_back(ran
     old = before.loc[key]
     st.correct([{"camera": "cam3", "frame": 5, "strand": "s04", "stripe": 2, "x": old.x + 5.0, "y": old.y,
                  "lost": False}])
-    tracks, frames = st.retrack()
+    tracks, frames, _ = st.retrack()
     assert frames.start == 5 and frames.stop > 5
     disk = pd.read_parquet(root / "output" / "tracks2d.parquet").set_index(["camera", "frame", "strand", "stripe"])
     assert disk.loc[key, "status"] == "corrected" and disk.loc[key, "x"] == pytest.approx(old.x + 5.0)
     st.set_tracks(tracks, frames)
     assert st.tracks_outdated() is False
     st.undo()
-    tracks, frames = st.retrack()
+    tracks, frames, _ = st.retrack()
     back = tracks.set_index(["camera", "frame", "strand", "stripe"]).sort_index()
     pd.testing.assert_frame_equal(back, before)  # exactly as before the correction
     disk = pd.read_parquet(root / "output" / "tracks2d.parquet").set_index(["camera", "frame", "strand", "stripe"])
     pd.testing.assert_frame_equal(disk.sort_index(), before)
+
+
+def test_the_worker_process_retracks_as_this_thread_does_through_renames_and_a_lost_worker(ran_capture, tmp_path,
+                                                                                           monkeypatch):
+    """The worker holds each session's tracker: new names and a lost worker still give this thread's tables."""
+    from napari_hairlab.convert import Layout
+
+    states = {}
+    for mode in ("process", "thread"):
+        root = tmp_path / mode
+        shutil.copytree(ran_capture["session"], root)
+        states[mode] = SessionState(root)
+    cams = states["thread"].cameras
+    lay = Layout.grid(cams, [(540, 960)] * len(cams))
+
+    def both(edit, *, fresh=None):
+        out = {}
+        for mode, st in states.items():
+            monkeypatch.setattr(_worker, "enabled", mode == "process")
+            edit(st)
+            tracks, frames, payload = st.retrack(layout=lay)
+            st.set_tracks(tracks, frames, payload)
+            out[mode] = tracks, frames, payload
+        (a, fa, pa), (b, fb, pb) = out["process"], out["thread"]
+        pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True))
+        if fresh is None:
+            assert fa == fb
+        else:  # one of them built its tracker now: every frame
+            built, kept = (fa, fb) if fresh == "process" else (fb, fa)
+            assert built is None and kept is not None and len(kept)  # the other retracked only what changed
+        np.testing.assert_array_equal(pa["points"][0], pb["points"][0])
+        np.testing.assert_array_equal(pa["tracks"][0], pb["tracks"][0])
+        return a.set_index(["camera", "frame", "strand", "stripe"])
+
+    t0 = states["thread"].tracks
+    r = t0[(t0.camera == "cam3") & (t0.frame == 5)].iloc[2]
+    key = ("cam3", 5, r.strand, int(r.stripe))
+    move = {"camera": "cam3", "frame": 5, "strand": r.strand, "stripe": int(r.stripe), "x": r.x + 5.0, "y": r.y,
+            "lost": False}
+    _worker.prepare(states["process"])  # as the plugin does on opening: the worker builds the tracker now
+    got = both(lambda st: st.correct([move]), fresh="thread")  # only the thread builds one at the first retrack
+    assert got.loc[key, "status"] == "corrected" and got.loc[key, "x"] == pytest.approx(r.x + 5.0)
+    got = both(lambda st: st.correct([dict(move, x=r.x + 7.0)]))  # incremental in both
+    assert got.loc[key, "x"] == pytest.approx(r.x + 7.0)
+    n = states["thread"].labels.iloc[0]
+    both(lambda st: st.unname(n.camera, n.strand, int(n.stripe)))  # new names: new trackers
+    both(lambda st: st.undo())
+    _worker.restart()  # a lost worker: the next call sends the names and tracks again
+    got = both(lambda st: st.correct([dict(move, frame=7, lost=True)]), fresh="process")
+    lost = got.loc[("cam3", 7, r.strand, int(r.stripe))]
+    assert lost.status == "corrected" and np.isnan(lost.x)  # the user's "lost": no position
+    assert states["process"].tracker is None and states["thread"].tracker is not None  # where each tracker lives
+
+
+def test_an_error_in_the_worker_process_reaches_the_caller_as_a_one_line_error(ran_capture, tmp_path):
+    from hairlab.errors import HairlabError
+
+    root = tmp_path / "session"
+    shutil.copytree(ran_capture["session"], root)
+    st = SessionState(root)
+    assert _worker.enabled and st.detections() is not None  # read here once, and kept
+    (root / "output" / "detections.parquet").write_bytes(b"not parquet")  # the worker reads its own copy
+    with pytest.raises(HairlabError, match=r"detections\.parquet: not a readable Parquet file"):
+        st.retrack()

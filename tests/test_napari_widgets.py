@@ -226,6 +226,42 @@ def test_a_reopen_after_a_crash_shows_the_retracked_state(make_napari_viewer, tr
     assert pts.features.status.iloc[i] == "corrected"  # the screen shows the user's edit at once
 
 
+def test_a_session_closed_and_opened_again_in_the_same_window_starts_afresh(make_napari_viewer, tracked, tmp_path):
+    from napari_hairlab import _testing as T
+    from napari_hairlab._layers import layers_of, zoom_to_camera
+
+    root = tmp_path / "session"
+    shutil.copytree(tracked, root)
+    viewer, dock = _open(make_napari_viewer, root)
+    first = dock.ctl.state
+    viewer.dims.set_current_step(0, 3)
+    zoom_to_camera(viewer, "cam0")
+    T.wait_until(lambda: False, 0.3)
+    shown = len(layers_of(viewer)["labels"].data)
+    assert shown > 0
+    r = first.labels.iloc[0]
+    first.unname(r.camera, r.strand, int(r.stripe))
+    T.key(viewer, "Ctrl+S")  # saved: nothing for the autosave to bring back
+    assert first.saved and not first.recovered
+    viewer.layers.clear()  # the user closes the session's layers
+    assert dock.ctl.state is None
+    viewer.open(str(root), plugin="napari-hairlab")
+    viewer.dims.set_current_step(0, 3)
+    zoom_to_camera(viewer, "cam0")
+    T.wait_until(lambda: False, 0.3)
+    st = dock.ctl.bind()
+    assert st is not None and st is not first and not st.recovered  # read afresh from the files
+    assert len(st.labels) == len(first.labels)  # what was saved
+    have = layers_of(viewer)
+    for kind in ("labels", "camera_names", "selection", "proposals", "points", "names"):
+        assert kind in have, kind  # the names' texts, the marks and the cameras' names are back
+    assert len(have["labels"].data) == shown  # the same names, drawn as before
+    T.key(viewer, "T")
+    assert len(have["labels"].data) == 0  # T toggles the new layers' names
+    T.key(viewer, "T")
+    assert len(have["labels"].data) == shown
+
+
 def test_the_tracks_layer_holds_the_frames_round_the_shown_one(make_napari_viewer, tracked, monkeypatch):
     from napari_hairlab import _layers
     from napari_hairlab import _testing as T

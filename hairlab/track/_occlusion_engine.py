@@ -29,7 +29,7 @@ def _inside_quad(x, y, q):
     return True
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def visible_samples(spx, sdepth, need, qpx, qlo, qhi, qdepth, qstrand, pstrand, width, height, out):
     """spx (F, M, K, 2) band samples in pixels, sdepth (F, M) band distance, need (F, M);
     qpx (F, Q, 4, 2) occluder quads with bounding boxes qlo, qhi (F, Q, 2) and distance qdepth (F, Q),
@@ -71,7 +71,7 @@ def visible_samples(spx, sdepth, need, qpx, qlo, qhi, qdepth, qstrand, pstrand, 
             out[f, m, k] = seen
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def touching_same_dye(spx, vis, vlo, vhi, need, dye, pstrand, reach, out):
     """out (F, M) True where a visible sample of band m lies within `reach` pixels of a visible
     sample of another strand's band of the same dye (the detector sees one region); vlo, vhi

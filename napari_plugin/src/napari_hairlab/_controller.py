@@ -28,7 +28,6 @@ from ._layers import (
     one_names_update,
     show_proposals,
     show_selection,
-    tracks_payload,
     ui,
     update_text,
     world_point,
@@ -37,7 +36,7 @@ from ._layers import (
 )
 from ._naming import _NO_SESSION, NamingActions, _one_line
 from ._overlay import toggle_overlay
-from ._state import drop_position, state_for
+from ._state import drop_position, forget_state, session_of, state_for
 
 __all__ = ["Controller", "KEYS", "controller_for", "CLICK_PX", "PICK_PX", "OVERLAP_PX", "RING_PX"]
 
@@ -143,6 +142,7 @@ class Controller(NamingActions, QObject):
         viewer.mouse_drag_callbacks.append(self._on_drag)
         viewer.mouse_move_callbacks.append(self._on_move)
         viewer.layers.events.inserted.connect(lambda *_: self.bind())
+        viewer.layers.events.removed.connect(lambda *_: self._unbind_if_closed())
         self.bind()
 
     # -- session ---------------------------------------------------------------------------
@@ -162,11 +162,32 @@ class Controller(NamingActions, QObject):
         for layer in self.viewer.layers:
             self._own_delete(layer)
         self.viewer.dims.axis_labels = ("frame", *self.viewer.dims.axis_labels[1:])
+        from . import _worker
+
+        if _worker.enabled and st.session.output("detections").exists():
+            _worker.warm()  # the worker's start-up and imports, while the user looks
+            _worker.prepare(st)  # and the tracker, so the first correction retracks only what it changes
         if st.tracks is not None and st.tracks_outdated():
             self.say("the tracks on disk are older than your corrections: retracking")
             self._schedule_retrack()
         self.changed.emit()
         return st
+
+    def _unbind_if_closed(self) -> None:
+        """The session's last layer is gone: forget it, so that opening it again here starts afresh (its layers,
+        names and marks made anew, its files read again)."""
+        if self.state is None or session_of(self.viewer) is not None:
+            return
+        from ._layers import UI
+
+        if self.worker is not None:  # a retrack still running writes its tracks; this view no longer shows them
+            self._retrack_again = False
+        self.state = None
+        self.proposals = None
+        forget_state(self.viewer)
+        UI.pop(self.viewer, None)
+        self.say("the session's layers are closed; open it again to go on")
+        self.changed.emit()
 
     def _own_delete(self, layer) -> None:
         # Delete on one of our points layers is an edit of the session, never of the layer alone
@@ -494,12 +515,8 @@ class Controller(NamingActions, QObject):
         self.busy.emit(True)
         lay = layout_of(self.viewer)
 
-        def job(corrections):
-            tracks, frames = st.retrack(corrections)
-            return tracks, frames, tracks_payload(tracks, lay, st.points, st.colors)
-
-        self.worker = create_worker(job, st.corrections)
-        self.worker.returned.connect(lambda out: self._in_one_update(self._retracked, out, t0))
+        self.worker = create_worker(st.retrack, st.corrections, layout=lay)
+        self.worker.returned.connect(lambda out: self._in_one_update(self._retracked, out, t0, st))
         self.worker.errored.connect(self._retrack_failed)
         self.worker.start()
 
@@ -507,8 +524,11 @@ class Controller(NamingActions, QObject):
         with one_names_update(self.viewer):
             return fn(*args)
 
-    def _retracked(self, out, t0) -> None:
+    def _retracked(self, out, t0, st=None) -> None:
         tracks, frames, payload = out
+        if st is not None and st is not self.state:  # the session was closed meanwhile (its file is written)
+            self._worker_done()
+            return
         self.state.set_tracks(tracks, frames, payload)
         span = "all frames" if frames is None else (f"frames {frames.start}-{frames.stop - 1}" if len(frames)
                                                     else "nothing changed")

@@ -24,6 +24,18 @@ def _one_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
+def _stripe_step(names: pd.DataFrame) -> float | None:
+    """The median distance (pixels) between consecutive named stripes of a strand in one camera; None if no
+    two are named."""
+    named = names.dropna(subset=["x", "y"]).sort_values(["camera", "strand", "stripe"])
+    if len(named) < 2:
+        return None
+    xy = named[["x", "y"]].to_numpy(float)
+    key = named[["camera", "strand"]].to_numpy()
+    nxt = (key[1:] == key[:-1]).all(axis=1) & (np.diff(named.stripe.to_numpy()) == 1)
+    return float(np.median(np.hypot(*(xy[1:] - xy[:-1])[nxt].T))) if nxt.any() else None
+
+
 def points_left(state, camera: str) -> list[tuple[str, int]]:
     """Points of `camera` neither named nor marked not visible, in strand order."""
     done = state.status(camera)
@@ -241,10 +253,11 @@ class NamingActions:
         self.proposals = rows
         show_proposals(self.viewer, rows)
         show_selection(self.viewer, [])
-        n = int(rows.x.notna().sum())
+        n, hidden = int(rows.x.notna().sum()), int(rows.x.isna().sum())
+        unringed = f"; its {hidden} unringed stripes are taken as not visible" if hidden else ""
         self.say(f"{strand}:{stripe} and {n - 1} more names of {strand} proposed in {' and '.join(self.pair_for(cam))}"
-                 ": Enter (or a click on the next strand) accepts; drag a ring to fix it, H over it: not visible, "
-                 "a click on an unringed stripe of it adds it; Esc discards")
+                 f"{unringed}: Enter (or a click on the next strand) accepts; drag a ring to fix it, H over it: not "
+                 "visible, a click on an unringed stripe of it adds it; Esc discards")
         self.changed.emit()
 
     def _add_to_proposal(self, cam: str, frame: int, x: float, y: float, *, reach: float = 0.5) -> bool:
@@ -257,7 +270,8 @@ class NamingActions:
             return False
         strand = str(mine.strand.iloc[0])
         hit = stripe_at_click(x, y, mine, self.state.frame_detections(cam, frame), dyes=self.state.colors[strand],
-                              tolerance=self.state.config.labels.snap_tolerance, reach=reach)
+                              tolerance=self.state.config.labels.snap_tolerance, reach=reach,
+                              spacing_px=_stripe_step(pd.concat([self.state.labels, props])))
         if hit is None:
             return False
         j, sx, sy = hit

@@ -37,7 +37,7 @@ from hairlab.labels import add_correction, snap_click, unname_point
 from hairlab.session import Session
 from hairlab.tables import CORRECTIONS, DETECTIONS, LABELS, NOT_VISIBLE, REVIEW, TRACKS2D, conform, empty
 
-__all__ = ["SessionState", "History", "Edits", "state_for", "session_of"]
+__all__ = ["SessionState", "History", "Edits", "state_for", "forget_state", "session_of"]
 
 log = logging.getLogger(__name__)
 _STATES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
@@ -62,6 +62,12 @@ def state_for(viewer) -> "SessionState | None":
         st = SessionState(root)
         _STATES[viewer] = st
     return st
+
+
+def forget_state(viewer) -> None:
+    """Drop `viewer`'s :class:`SessionState` (its session's layers are gone): the next open reads the session
+    afresh (its saved files, and any unsaved edits from the autosave)."""
+    _STATES.pop(viewer, None)
 
 
 @dataclass(frozen=True)
@@ -152,6 +158,8 @@ class SessionState:
         self.tracks = read_tracks(self.session)
         self.review = read_review(self.session)
         self.tracker = None
+        self.generation = 0  # counts the names and outputs trackers were built on (a new one: a new tracker)
+        self.tracks_version = 0  # counts the tables :attr:`tracks` has held
         self._det = None
         self._det_by_key = None
         self._plates: dict = {}
@@ -222,7 +230,8 @@ class SessionState:
         """Show what the pipeline wrote (read by :func:`read_tracks`, :func:`read_review` after a run, off the
         UI thread); the tracker starts afresh."""
         self.tracks, self.review = tracks, review
-        self.tracker = None
+        self._drop_tracker()
+        self.tracks_version += 1
         self._det = self._det_by_key = self._models = None  # detection may have learnt new colour models
         self._live = {}
         self.tracks_changed.emit(None, payload)
@@ -310,7 +319,7 @@ class SessionState:
         self._status = None
         self._autosave({k for k in self._files() if getattr(old, k) is not getattr(new, k)})
         if not (_same(old.labels, new.labels) and _same(old.not_visible, new.not_visible)):
-            self.tracker = None  # its seeds changed
+            self._drop_tracker()  # its seeds changed
             self.labels_changed.emit()
         if not _same(old.corrections, new.corrections):
             self.corrections_changed.emit()
@@ -413,7 +422,8 @@ class SessionState:
         return got[0]
 
     # -- tracking ------------------------------------------------------------------------
-    def retrack(self, corrections: pd.DataFrame | None = None) -> tuple[pd.DataFrame, range | None]:
+    def retrack(self, corrections: pd.DataFrame | None = None, *, layout=None) -> tuple[pd.DataFrame, range | None,
+                                                                                       dict | None]:
         """Retrack with `corrections` (default: the current ones) and write the result; run it off the UI thread.
 
         The first call builds and runs the tracker on the current names and every
@@ -421,7 +431,18 @@ class SessionState:
         only the frames whose corrections differ from the last call's
         (:meth:`~hairlab.track.MultiviewTracker.set_corrections`: added, moved and
         taken back alike). The whole table is written to ``output/tracks2d.parquet``
-        (atomically), so what the user sees is what is on disk.
+        (atomically), so what the user sees is what is on disk. The tracker lives in
+        hairlab's worker process (:mod:`._worker`), so that its work never holds the
+        GIL the UI thread needs to draw; the tables are the same as in this thread's
+        (``_worker.enabled = False``, or where no process can be started).
+
+        Parameters
+        ----------
+        corrections : pandas.DataFrame, optional
+            CORRECTIONS rows; default: :attr:`corrections`.
+        layout : convert.Layout, optional
+            The viewer's layout: with it, the layers' payload
+            (:func:`._layers.tracks_payload`) is made too, off the UI thread.
 
         Returns
         -------
@@ -429,45 +450,93 @@ class SessionState:
             The whole TRACKS2D table after the retrack.
         frames : range or None
             The frames that changed (None: all).
+        payload : dict or None
+            What the layers need to show `tracks` (None without `layout`).
         """
-        from hairlab import registry
-        from hairlab.track import make_tracker, observation_quality, track
-
         corrections = self.corrections if corrections is None else corrections
-        trk = self.tracker  # the UI thread may drop it meanwhile (new names): keep the one this call uses
-        det = self.detections()
-        if det is None:
+        if self.detections() is None:
             raise HairlabError(self.session.output("detections"), "no detections yet: run detect first")
-        cfg = self.config
-        # the options of the pipeline's track stage (hairlab.pipeline.run_track)
-        kw = dict(hair=cfg.hair, n_frames=self.session.n_frames,
-                  cameras=self.session.calibration, options=cfg.track, snap_tolerance=cfg.labels.snap_tolerance,
-                  outlier_threshold=cfg.triangulate.outlier_threshold, corrections=corrections)
-        if not registry.method("tracker", cfg.track.method).flag("incremental"):  # rerun it whole
-            rows, frames = track(det, self.labels, **kw), None
-        elif trk is None:
-            trk = make_tracker(det, self.labels, **kw)
-            trk.run()
+        from . import _worker
+
+        if _worker.enabled:
+            try:
+                return _worker.retrack(self, corrections, layout)
+            except _worker.Unavailable as exc:  # no worker process here: retrack in this thread
+                log.warning("retracking in this process: %s", exc)
+                _worker.enabled = False
+        trk, generation = self.tracker, self.generation  # the UI thread may drop it meanwhile (new names)
+        tracks, frames, trk = retrack_tables(self.session, self.detections(), self.labels, self.tracks, trk,
+                                             corrections)
+        if self.generation == generation:  # else it was built on names that are gone
             self.tracker = trk
-            rows, frames = trk.tracks(), None
-        else:
-            rows = trk.set_corrections(corrections)
-            frames = range(int(rows.frame.min()), int(rows.frame.max()) + 1) if len(rows) else range(0)
-        tracks = _merge_tracks(self.tracks, rows, frames)
-        if frames is None or len(frames):
-            # what other strands hide of each band (tracks2d dx, dy, weight, flag), over the whole take as the
-            # pipeline's track stage does it (hairlab.track.track)
-            tracks = observation_quality(tracks[list(TRACKS2D)], self.session.calibration, hair=cfg.hair,
-                                         n_frames=self.session.n_frames, options=cfg.track,
-                                         band_width=cfg.agreement.width, band_length=cfg.agreement.band_length,
-                                         outlier_threshold=cfg.triangulate.outlier_threshold)
-            write_parquet(tracks, self.session.output("tracks2d"))
-        return tracks, frames
+        payload = None
+        if layout is not None:
+            from ._layers import tracks_payload
+
+            payload = tracks_payload(tracks, layout, self.points, self.colors)
+        return tracks, frames, payload
 
     def set_tracks(self, tracks: pd.DataFrame, frames: range | None, payload=None) -> None:
         """Take the retracked table (from :meth:`retrack`), and say which frames changed."""
         self.tracks = tracks
+        self.tracks_version += 1
         self.tracks_changed.emit(frames, payload)
+
+    def _drop_tracker(self) -> None:
+        self.tracker = None
+        self.generation += 1
+
+
+def _track_options(session: Session, corrections: pd.DataFrame) -> dict:
+    """The options of the pipeline's track stage (hairlab.pipeline.run_track)."""
+    cfg = session.config
+    return dict(hair=cfg.hair, n_frames=session.n_frames, cameras=session.calibration, options=cfg.track,
+                snap_tolerance=cfg.labels.snap_tolerance, outlier_threshold=cfg.triangulate.outlier_threshold,
+                corrections=corrections)
+
+
+def build_tracker(session: Session, detections: pd.DataFrame, labels: pd.DataFrame, corrections: pd.DataFrame):
+    """A tracker of `session` built on `labels` and run over the take, ready for
+    :meth:`~hairlab.track.MultiviewTracker.set_corrections`; None if the session's tracker
+    method is not incremental (each retrack then tracks the whole take)."""
+    from hairlab import registry
+    from hairlab.track import make_tracker
+
+    if not registry.method("tracker", session.config.track.method).flag("incremental"):
+        return None
+    tracker = make_tracker(detections, labels, **_track_options(session, corrections))
+    tracker.run()
+    return tracker
+
+
+def retrack_tables(session: Session, detections: pd.DataFrame, labels: pd.DataFrame, tracks: pd.DataFrame | None,
+                   tracker, corrections: pd.DataFrame) -> tuple[pd.DataFrame, range | None, object]:
+    """Retrack `session` with `corrections`, starting from `tracker` (None: build one on `labels`), and write
+    ``output/tracks2d.parquet``: what :meth:`SessionState.retrack` does, in whichever process holds the tracker.
+
+    Returns the whole TRACKS2D table, the frames that changed (None: all) and the tracker to keep.
+    """
+    from hairlab.track import observation_quality, track
+
+    cfg = session.config
+    if tracker is None:
+        tracker = build_tracker(session, detections, labels, corrections)
+        rows = tracker.tracks() if tracker is not None else track(detections, labels,
+                                                                  **_track_options(session, corrections))
+        frames = None
+    else:
+        rows = tracker.set_corrections(corrections)
+        frames = range(int(rows.frame.min()), int(rows.frame.max()) + 1) if len(rows) else range(0)
+    tracks = _merge_tracks(tracks, rows, frames)
+    if frames is None or len(frames):
+        # what other strands hide of each band (tracks2d dx, dy, weight, flag), over the whole take as the
+        # pipeline's track stage does it (hairlab.track.track)
+        tracks = observation_quality(tracks[list(TRACKS2D)], session.calibration, hair=cfg.hair,
+                                     n_frames=session.n_frames, options=cfg.track,
+                                     band_width=cfg.agreement.width, band_length=cfg.agreement.band_length,
+                                     outlier_threshold=cfg.triangulate.outlier_threshold)
+        write_parquet(tracks, session.output("tracks2d"))
+    return tracks, frames, tracker
 
 
 def read_tracks(session: Session) -> pd.DataFrame | None:

@@ -57,7 +57,7 @@ class SyncWidget(QWidget):
         layout.addStretch(1)
 
     def start(self) -> None:
-        """Run :func:`hairlab.sync.sync_session` on the open session in a worker thread."""
+        """Run :func:`hairlab.sync.sync_session` on the open session in hairlab's worker process."""
         from napari.qt.threading import create_worker
 
         from hairlab.sync import sync_session
@@ -73,9 +73,18 @@ class SyncWidget(QWidget):
         self.status.setText("tracking and placing each camera in time ...")
 
         def job():
-            """A generator: yields (done, total) while sync runs in its own thread, returns the result."""
+            """A generator: yields (done, total) while sync runs in hairlab's worker process (or, where none
+            can start, in a thread of its own), returns the result."""
             import queue
             import threading
+
+            from . import _worker
+
+            if _worker.enabled:
+                try:
+                    return (yield from _worker.calls(sync_session, session))
+                except _worker.Unavailable:
+                    _worker.enabled = False
 
             q: queue.Queue = queue.Queue()
             out = {}

@@ -85,7 +85,7 @@ def drag(viewer, start, end, *, shift: bool = False, steps: int = 5) -> None:
 
 
 def key(viewer, name: str) -> None:
-    """Press and release a key on the canvas, e.g. ``"Enter"``, ``"N"``, ``"Ctrl+Z"``, ``"Ctrl+Shift+Z"``."""
+    """Press and release a key on the canvas, e.g. ``"Enter"``, ``"N"``, ``"Right"``, ``"Ctrl+Shift+Z"``."""
     from qtpy.QtCore import QEvent, Qt
     from qtpy.QtGui import QKeyEvent
 
@@ -97,7 +97,9 @@ def key(viewer, name: str) -> None:
     k = parts[-1]
     special = {"Enter": Qt.Key.Key_Return, "Escape": Qt.Key.Key_Escape, "Delete": Qt.Key.Key_Delete,
                "Backspace": Qt.Key.Key_Backspace, ".": Qt.Key.Key_Period, ",": Qt.Key.Key_Comma}
-    code = special.get(k, getattr(Qt.Key, f"Key_{k.upper()}", None))
+    code = special.get(k, getattr(Qt.Key, f"Key_{k.upper() if len(k) == 1 else k}", None))  # "A"; "Right", "F1"
+    if code is None:
+        raise ValueError(f"name: no key {k!r}")
     if len(k) == 1:  # what the key types: a letter is upper case with Shift
         text = k.upper() if "Shift" in parts[:-1] else k.lower()
     else:

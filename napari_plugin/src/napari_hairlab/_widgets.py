@@ -36,8 +36,9 @@ from qtpy.QtWidgets import (
 
 from hairlab import registry
 
+from . import _worker
 from ._controller import KEYS, Controller, controller_for
-from ._layers import layers_of, layout_of, tracks_payload, zoom_to_camera, zoom_to_grid
+from ._layers import layers_of, layout_of, zoom_to_camera, zoom_to_grid
 from ._lazy import levels
 from ._naming import _NO_SESSION, _one_line, points_left
 from ._state import session_of
@@ -313,17 +314,6 @@ class _Progress(QObject):
 STAGES = tuple(stage.name for stage in registry.STAGES)
 
 
-def run_stages(session, stages, report=lambda stage, fraction: None):
-    """Run hairlab's pipeline `stages` in order on `session`; `report(stage, fraction)` as they go."""
-    for i, stage in enumerate(stages):
-        report(stage, i / len(stages))
-        kwargs = {}
-        if stage == "detect":
-            kwargs["on_progress"] = lambda d, t, i=i, stage=stage: report(stage, (i + d / t) / len(stages))
-        registry.stage(stage).run(session, **kwargs)
-    report("done", 1.0)
-
-
 def models_stale(state) -> bool:
     """True if the detector has not yet learnt its colour models from the current names."""
     from hairlab.pipeline import color_models_stale
@@ -417,6 +407,8 @@ class PipelineWidget(_SessionWidget):
         self.run_button.setEnabled(True)
         st = self.ctl.state
         st.take_outputs(*loaded)
+        if _worker.enabled:
+            _worker.prepare(st)  # the new tracks' tracker, before the first correction
         if "detect" in self._ran:
             _new_color_models(self.viewer, st)
         self.status.setText(f"finished: {', '.join(self._ran)}" + (
@@ -431,16 +423,17 @@ class PipelineWidget(_SessionWidget):
 
 
 def _run_and_load(root, stages, report, layout, points, colors):
-    """Run `stages`, read back what the plugin shows and convert it for the layers (off the UI thread)."""
-    from hairlab.session import Session
+    """Run `stages` and read back what the plugin shows, in hairlab's worker process (:mod:`._worker`) so that
+    the UI thread never waits for the GIL; in this thread if no process can be started."""
+    if _worker.enabled:
+        try:
+            return _worker.run(root, stages, report, layout, points, colors)
+        except _worker.Unavailable as exc:
+            import logging
 
-    from ._state import read_review, read_tracks
-
-    run_stages(root, stages, report)
-    s = Session(root)
-    tracks = read_tracks(s)
-    payload = tracks_payload(tracks, layout, points, colors) if tracks is not None else None
-    return tracks, read_review(s), payload
+            logging.getLogger(__name__).warning("running the stages in this process: %s", exc)
+            _worker.enabled = False
+    return _worker.run_and_load(root, stages, report, layout, points, colors)
 
 
 def _new_color_models(viewer, state) -> None:

@@ -362,7 +362,9 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
     it; a chain's end, or a point next to a gap, when its one segment is off and the
     neighbour's other segment is not (the neighbour is right, so the end is wrong). Two
     views that match the wrong detections can still agree with each other; they seldom
-    agree with the strand.
+    agree with the strand. A point farther from most of its strand's stripes two or more away
+    than the hair between them reaches (the segments' lengths in between, plus `tolerance`)
+    is wrong too: this sees a point whose neighbours were not measured.
 
     Parameters
     ----------
@@ -393,7 +395,8 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
     if J < 2:
         return points3d
     drop = np.zeros((F, S, J), bool)
-    two = (df.n_cameras <= 2).to_numpy().reshape(F, S, J)
+    cams = df.n_cameras.to_numpy().reshape(F, S, J)
+    two = cams <= 2
     for _ in range(passes):
         seg = np.linalg.norm(np.diff(X, axis=2), axis=-1)  # (F, S, J - 1), NaN where an end is unknown
         with warnings.catch_warnings():
@@ -417,7 +420,7 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
         # two views have no view to spare: they must fit the chain on one side at least
         fits = np.concatenate([no, fit], 2) | np.concatenate([fit, no], 2)
         weak = two & (has_prev | has_next) & ~fits
-        new = known & (both | end_prev | end_next | weak)
+        new = known & (both | end_prev | end_next | weak | _out_of_reach(X, length, tolerance, cams))
         if not new.any():
             break
         drop |= new
@@ -428,6 +431,40 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
     df.loc[flat, ["x", "y", "z", "reprojection_error"]] = np.nan
     df.loc[flat, "status"] = "missing"
     return conform(df, POINTS3D)
+
+
+def _out_of_reach(X: np.ndarray, length: np.ndarray, tolerance: float, cams: np.ndarray) -> np.ndarray:
+    """(F, S, J) points of `X` (F, S, J, 3; NaN unknown) farther from stripes of their strand two or more away
+    than the hair between them reaches: the sum of the segments' `length` (S, J - 1) in between, plus
+    `tolerance` of it (a hair does not stretch). Where a stripe's neighbours are unknown, the segment check
+    cannot see it; this one still can (three views that agree on another strand's band, next to a gap).
+
+    A point is blamed when it is out of reach of most of the other stripes it can be compared with (at least
+    two); of a lone pair out of reach, the one fewer cameras measured (neither on a tie)."""
+    F, S, J = X.shape[:3]
+    if J < 3:
+        return np.zeros((F, S, J), bool)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # no segment measured anywhere
+        fallback = np.nanmedian(length)
+    L = np.where(np.isfinite(length), length, fallback if np.isfinite(fallback) else np.inf)
+    cum = np.concatenate([np.zeros((S, 1)), np.cumsum(L, axis=1)], axis=1)  # (S, J): along the hair from stripe 0
+    known = np.isfinite(X).all(-1)
+    out = np.zeros((F, S, J), int)
+    compared = np.zeros((F, S, J), int)
+    pair_cams = np.zeros((F, S, J))  # a lone comparison: the other point's cameras
+    for k in range(2, J):  # stripes k apart (k = 1 is the segment check)
+        d = np.linalg.norm(X[:, :, k:] - X[:, :, :-k], axis=-1)  # (F, S, J - k)
+        reach = (1 + tolerance) * (cum[:, k:] - cum[:, :-k])
+        both = known[:, :, k:] & known[:, :, :-k]
+        far = both & (d > reach[None])
+        for a, b in ((slice(k, None), slice(None, -k)), (slice(None, -k), slice(k, None))):
+            out[:, :, a] += far
+            compared[:, :, a] += both
+            pair_cams[:, :, a] = np.where(both, cams[:, :, b], pair_cams[:, :, a])
+    most = (compared >= 2) & (2 * out > compared)
+    lone = (compared == 1) & (out == 1) & (cams < pair_cams)
+    return known & (most | lone)
 
 
 def _camera_lists(used: np.ndarray, names: list[str]) -> np.ndarray:

@@ -316,6 +316,39 @@ def test_a_stripe_on_the_wrong_strand_for_most_of_the_take_is_rejected_by_the_sp
     assert ((out.status == "missing") == wrong).all()
 
 
+def test_a_point_beyond_its_hairs_reach_is_rejected_next_to_a_gap():
+    """Three views that agree on another strand's band, beside a stripe nobody measured: no segment check sees
+    it, but no hair reaches that far from the stripes above (issue 23: 150 mm off on a clean windy capture)."""
+    from hairlab.triangulate import reject_chain_outliers
+
+    F, J = 8, 6
+    rows = [(f, "s", j, 0.002 * f, 0.0, 1.6 - 0.04 * j, 0.2, 5, "measured", "") for f in range(F) for j in range(J)]
+    pts = pd.DataFrame(rows, columns=list(POINTS3D))
+    at = (pts.frame == 1)
+    pts.loc[at & (pts.stripe == 4), ["x", "y", "z", "status", "n_cameras"]] = [np.nan, np.nan, np.nan, "missing", 0]
+    tip = at & (pts.stripe == 5)
+    pts.loc[tip, "n_cameras"] = 3
+    pts.loc[tip, "x"] += 0.15  # 15 cm: out of reach of stripes 0 to 3 (stripe 3: 8 cm of hair, allowed 9.6 cm)
+    near = (pts.frame == 6) & (pts.stripe == 5)
+    hole = (pts.frame == 6) & (pts.stripe == 4)
+    pts.loc[hole, ["x", "y", "z", "status", "n_cameras"]] = [np.nan] * 3 + ["missing", 0]
+    pts.loc[near, "x"] += 0.02  # 2 cm: a bend that long hair can make; within reach, kept
+    out = reject_chain_outliers(pts, tolerance=0.2, spacing=0.04)
+    gone = out[(out.status == "missing") & pts.status.eq("measured")][["frame", "stripe"]].values.tolist()
+    assert gone == [[1, 5]]
+    filled = fill_gaps(out, hair=_hair(J))
+    assert abs(filled.set_index(["frame", "stripe"]).loc[(1, 5), "x"] - 0.002) < 2e-3
+    # a lone pair out of reach: the point fewer cameras measured goes, the other stays
+    pair = pd.DataFrame([(0, "s", j, 0.0, 0.0, 1.6 - 0.04 * j, 0.2, 4, "measured", "") for j in range(4)]
+                        + [(1, "s", j, 0.0, 0.0, 1.6 - 0.04 * j, 0.2, 4, "measured", "") for j in range(4)],
+                        columns=list(POINTS3D))
+    lone = pair.frame.eq(1) & pair.stripe.isin([1, 2])
+    pair.loc[lone, ["x", "y", "z", "status", "n_cameras"]] = [np.nan] * 3 + ["missing", 0]
+    pair.loc[pair.frame.eq(1) & pair.stripe.eq(3), ["x", "n_cameras"]] = [0.2, 2]
+    out = reject_chain_outliers(pair, tolerance=0.2, spacing=0.04)
+    assert out[out.frame.eq(1)].status.tolist() == ["measured", "missing", "missing", "missing"]
+
+
 def test_a_two_view_point_is_kept_only_where_the_others_put_it():
     from hairlab.triangulate import gate_two_view
 

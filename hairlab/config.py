@@ -149,6 +149,10 @@ class TriangulateConfig:
     #: "robust": a point whose views kept weigh less than this in all (tracks2d ``weight``: partly hidden or
     #: merged views count for less) is not measured but filled; 0: any two views measure
     min_weight: float = 0.5
+    #: "robust": a point of four views or more is solved again with each view weighted by
+    #: 1 / (1 + (r / view_scale)^2) of its reprojection error r (pixels; 0: off), so views a few pixels off
+    #: count for less than those that agree
+    view_scale: float = 0.5
     #: a measured point whose segments to its strand neighbours are off their measured length (median over
     #: the take) by more than this share is rejected and filled (:func:`hairlab.triangulate.reject_chain_outliers`;
     #: 0: off)
@@ -418,6 +422,7 @@ _RANGES = {
     ("track", "gate"): (0, 10, False, True, "m"),
     ("track", "refine_gate"): (0, 10, False, True, "m"),
     ("triangulate", "outlier_threshold"): (0, 10_000, False, True, "px"),
+    ("triangulate", "view_scale"): (0, 10_000, True, True, "px; 0 = off"),
     ("triangulate", "max_interpolated_gap"): (0, 100_000, True, True, "frames"),
     ("smooth", "process_noise"): (0, 1e9, False, True, "m^2/s^5"),
     ("smooth", "levels"): (1, 20, True, True, ""),

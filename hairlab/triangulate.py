@@ -87,7 +87,7 @@ def _observations(tracks2d: pd.DataFrame, cameras: list[str], points: pd.MultiIn
 def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bool = True,
                        threshold: float = TriangulateConfig.outlier_threshold,
                        refine: bool = True, weights: np.ndarray | None = None,
-                       min_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                       min_weight: float = 0.0, scale: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """N-view triangulation, robust to wrong views, vectorised over all points.
 
     Per point: undistortion, DLT over every view; then, while the worst view
@@ -113,6 +113,12 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
         outlier test stays in pixels, whatever a view's weight.
     min_weight : float
         A point whose views kept add up to less weight than this is not measured (NaN).
+    scale : float
+        Pixels; 0: off. A point that four views or more measured is solved again, twice, each view's
+        weight times ``1 / (1 + (r / scale)^2)`` of its reprojection error ``r`` (Cauchy): a view a few
+        pixels off, inside `threshold`, no longer pulls the point as much as the views that agree. With
+        three views or two, one wrong view shares its error with the others, so their residuals do not
+        say which it is; those points keep their solution.
 
     Returns
     -------
@@ -158,6 +164,21 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
     used = np.empty((C, N), dtype=bool)
     triangulate_kernel(np.ascontiguousarray(p), np.ascontiguousarray(np.where(w > 0, w, 0.0)), K, dist, P, f, robust,
                        float(threshold), refine, 20, float(min_weight), X, used)
+    if scale < 0:
+        raise ValueError(f"scale: expected >= 0 pixels, got {scale}")
+    if scale > 0:
+        obs = np.asarray(points2d, dtype=np.float64)
+        for _ in range(2):
+            sub = np.flatnonzero((used.sum(axis=0) >= 4) & np.isfinite(X).all(axis=1))
+            if not len(sub):
+                break
+            r = cameras.reprojection_errors(X[sub], obs[:, sub])
+            ws = np.where(used[:, sub], w[:, sub] / (1.0 + (np.nan_to_num(r) / scale) ** 2), 0.0)
+            # the views kept stay kept (their weights say how much each counts): no second rejection
+            X2 = triangulate_points(cameras, obs[:, sub], robust=False, threshold=threshold, refine=refine,
+                                    weights=ws)[0]
+            ok = np.isfinite(X2).all(axis=1)
+            X[sub[ok]] = X2[ok]
     return X, used
 
 
@@ -226,9 +247,11 @@ def triangulate_robust(obs: np.ndarray, cameras: CameraGroup, options: Triangula
                        weights: np.ndarray | None = None):
     """``"robust"``: :func:`triangulate_points` with outlier views rejected beyond ``outlier_threshold``,
     each view weighted by `weights` (C, N) (the tracks' ``weight``); a point whose kept views weigh less
-    than ``min_weight`` in all is left to the filling."""
+    than ``min_weight`` in all is left to the filling; points of four views or more solved again with the
+    views weighted by their residuals (``view_scale``)."""
     return triangulate_points(cameras, obs, robust=True, threshold=options.outlier_threshold, weights=weights,
-                              min_weight=options.min_weight if weights is not None else 0.0)
+                              min_weight=options.min_weight if weights is not None else 0.0,
+                              scale=options.view_scale)
 
 
 def triangulate_dlt(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):

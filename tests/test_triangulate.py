@@ -1,5 +1,6 @@
 import numpy as np
 import pandas as pd
+import pytest
 
 from hairlab.config import HairConfig, TriangulateConfig
 from hairlab.evaluate import compare_points3d
@@ -227,6 +228,33 @@ def test_robust_triangulation_rejects_wrong_views():
     big = np.linalg.norm(p - group.project(X), axis=-1) > 10
     # wrong views with at least 3 good ones left are dropped
     assert not (used & big & (seen & ~big).sum(0)[None] >= 3).any()
+
+
+def test_views_a_few_pixels_off_count_for_less_among_four_or_more():
+    """``scale``: a point of four views or more solved again with each view weighted by its residual (Cauchy).
+    Views 1.5 to 2.5 px off (under the 3 px outlier threshold) pull the plain solution; reweighted, the point
+    follows the views that agree. With three views it keeps its solution."""
+    from hairlab.triangulate import triangulate_points
+
+    group = make_cameras(8, (1920, 1080), np.random.default_rng(0))
+    rng = np.random.default_rng(7)
+    N = 3000
+    X = rng.uniform(-0.15, 0.15, (N, 3)) + [0.0, 0.0, 1.47]
+    p = group.project(X) + rng.normal(0, 0.2, (8, N, 2))
+    p[rng.random((8, N)) < 0.3] = np.nan
+    off = rng.random((8, N)) < 0.15  # fibres, a highlight: a view a little off its band's centre
+    ang = rng.uniform(0, 2 * np.pi, int(off.sum()))
+    p[off] += rng.uniform(1.5, 2.5, len(ang))[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
+    plain, used = triangulate_points(group, p)
+    weighted, used_w = triangulate_points(group, p, scale=0.5)
+    ep, ew = (1000 * np.linalg.norm(Y - X, axis=1) for Y in (plain, weighted))
+    many = (used.sum(0) >= 4) & (off & used).any(0)
+    assert (used_w == used).all()  # the same views, weighted: none rejected again
+    assert np.sqrt(np.mean(ew[many] ** 2)) < 0.75 * np.sqrt(np.mean(ep[many] ** 2)), (ew[many].mean(), ep[many].mean())
+    three = used.sum(0) == 3
+    assert three.any() and np.array_equal(weighted[three], plain[three])
+    with pytest.raises(ValueError, match="scale"):
+        triangulate_points(group, p[:, :5], scale=-1.0)
 
 
 def test_identities_right_accuracy_small_capture(small_capture, tmp_path):

@@ -236,7 +236,9 @@ def observation_quality(tracks2d: pd.DataFrame, cameras, *, hair: HairConfig, n_
     if not len(t):
         return conform(t, {**TRACKS2D, **TRACKS2D_QUALITY})
     rows = _Rows(t, cameras, hair, n_frames)
-    tri = TriangulateConfig(outlier_threshold=outlier_threshold)
+    # the tracker's own 3D prediction, as it was tuned: every view at its track weight (view_scale is the
+    # triangulate stage's)
+    tri = TriangulateConfig(outlier_threshold=outlier_threshold, view_scale=0.0)
     off = {c: float((offsets or {}).get(c, 0.0)) for c in (cameras.names if cameras is not None else [])}
     for _ in range(options.occlusion_passes if cameras is not None else 0):
         cur = t.assign(dx=rows.dx, dy=rows.dy, weight=rows.weight)
@@ -280,7 +282,9 @@ def observation_quality_blocks(blocks, cameras, *, hair: HairConfig, n_frames: i
     """
     from ..triangulate import fill_gaps, triangulate_tracks
 
-    tri = TriangulateConfig(outlier_threshold=outlier_threshold)
+    # the tracker's own 3D prediction, as it was tuned: every view at its track weight (view_scale is the
+    # triangulate stage's)
+    tri = TriangulateConfig(outlier_threshold=outlier_threshold, view_scale=0.0)
     judge = dict(hair=hair, options=options, band_width=band_width, band_length=band_length)
     X = None
     for _ in range(options.occlusion_passes if cameras is not None else 0):

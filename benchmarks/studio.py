@@ -157,6 +157,9 @@ def main() -> None:
         print(row("before", m["raw"], m["truth_tip"]))
         print(row("smoothed", m["smoothed"], m["truth_tip"]))
         r = m["smoothed"]
+        print("  by status (smoothed; share of points / RMSE mm / share of the squared error): " + ", ".join(
+            f"{k} {100 * v['share']:.1f}% / {v['rmse_mm']:.2f} / {100 * v['squared']:.0f}%"
+            for k, v in r["by_status"].items()))
         if o.studio:
             goals = dict(GOALS, rmse_mm=RMSE_960 if o.size[0] <= 960 else GOALS["rmse_mm"])
             for key, goal in goals.items():

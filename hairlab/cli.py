@@ -722,6 +722,11 @@ def evaluate(session, truth, within, progress):
         "  (frame-to-frame second difference of the error)\n"
         f"error over time   {' '.join(f'{v:.2f}' for v in r['tenths_mm'])} mm per tenth of the take; "
         f"last / first {r['last_first']:.2f}")
+    if r["by_status"]:
+        click.echo("error by status   (share of points, RMSE, 95th percentile, share of the squared error)")
+        for kind, v in r["by_status"].items():
+            click.echo(f"  {kind:<15} {100 * v['share']:5.1f} %  {v['rmse_mm']:6.2f} mm  {v['p95_mm']:6.2f} mm  "
+                       f"{100 * v['squared']:5.1f} %")
 
 
 @main.command(context_settings=CONTEXT)

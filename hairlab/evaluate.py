@@ -15,8 +15,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 
-__all__ = ["compare_points3d", "point_errors", "jitter", "error_over_time", "compare_tracks2d", "oracle_tracks",
-           "compare_detections"]
+__all__ = ["compare_points3d", "point_errors", "jitter", "error_over_time", "error_by_status", "STATUS_KINDS",
+           "compare_tracks2d", "oracle_tracks", "compare_detections"]
 
 KEY = ["frame", "strand", "stripe"]
 
@@ -41,7 +41,7 @@ def compare_points3d(points3d: pd.DataFrame, truth3d: pd.DataFrame, *, within_mm
         measured points only (``measured_median_mm``, ``measured_rmse_mm``), the jitter
         (``jitter_p95_mm``, ``jitter_max_mm``: :func:`jitter`) and the error over time
         (``tenths_mm``: the mean error per tenth of the take, ``last_first``: the last tenth's
-        over the first's; :func:`error_over_time`).
+        over the first's; :func:`error_over_time`), and ``by_status``: :func:`error_by_status`.
     """
     m = point_errors(points3d, truth3d)
     e = m.error_mm.to_numpy()
@@ -66,7 +66,52 @@ def compare_points3d(points3d: pd.DataFrame, truth3d: pd.DataFrame, *, within_mm
         "jitter_max_mm": float(d2.max()) if len(d2) else float("nan"),
         "tenths_mm": tenths.tolist(),
         "last_first": float(tenths[-1] / tenths[0]) if len(tenths) and tenths[0] > 0 else float("nan"),
+        "by_status": error_by_status(m),
     }
+
+
+#: the kinds of :func:`error_by_status`, in its order
+STATUS_KINDS = ("measured 4+", "measured 3", "measured 2", "interpolated", "pattern", "held")
+
+
+def error_by_status(errors: pd.DataFrame) -> dict:
+    """Where the error is: the estimated points by how they were made.
+
+    Measured points by how many cameras measured them (four or more, three, two), filled ones by
+    how (``interpolated``, ``pattern``, ``held``).
+
+    Parameters
+    ----------
+    errors : pandas.DataFrame
+        :func:`point_errors`' table (``status`` and ``n_cameras`` from the estimates).
+
+    Returns
+    -------
+    dict
+        kind (:data:`STATUS_KINDS`) -> ``share`` (of the estimated points), ``rmse_mm``, ``p95_mm`` and
+        ``squared`` (the kind's share of the summed squared error: what it adds to the RMSE); kinds with
+        no point are left out.
+    """
+    e = errors.error_mm.to_numpy(dtype=float)
+    ok = np.isfinite(e)
+    if not ok.any() or "status" not in errors.columns:
+        return {}
+    status = errors.status.to_numpy(dtype=object)
+    n = errors.n_cameras.to_numpy(dtype=float) if "n_cameras" in errors.columns else np.full(len(e), np.nan)
+    measured = status == "measured"
+    masks = {"measured 4+": measured & (n >= 4), "measured 3": measured & (n == 3), "measured 2": measured & (n <= 2),
+             "interpolated": status == "interpolated", "pattern": status == "pattern", "held": status == "held"}
+    if not np.isfinite(n).any():  # estimates without camera counts: measured points in one kind
+        masks = {"measured": measured, **{k: v for k, v in masks.items() if not k.startswith("measured")}}
+    total = float(np.sum(e[ok] ** 2))
+    out = {}
+    for kind, k in masks.items():
+        x = e[k & ok]
+        if len(x):
+            out[kind] = {"share": float(len(x) / ok.sum()), "rmse_mm": float(np.sqrt(np.mean(x**2))),
+                         "p95_mm": float(np.percentile(x, 95)),
+                         "squared": float(np.sum(x**2) / total) if total > 0 else 0.0}
+    return out
 
 
 def jitter(errors: pd.DataFrame) -> dict:

@@ -32,6 +32,7 @@ def test_synth_run_evaluate_end_to_end(tmp_path):
     assert len(pts) == 6 * 13 * 6
     r = hairlab("evaluate", session, tmp_path / "cap" / "truth")
     assert r.returncode == 0 and "within 20 mm" in r.stdout
+    assert "error by status" in r.stdout and "measured 4+" in r.stdout
     # stages one by one give the same result
     for stage in ("detect", "track", "triangulate"):
         assert hairlab(stage, session, "-q").returncode == 0

@@ -2,7 +2,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from hairlab.evaluate import compare_points3d, compare_tracks2d, error_over_time, jitter, point_errors
+from hairlab.evaluate import (
+    compare_points3d,
+    compare_tracks2d,
+    error_by_status,
+    error_over_time,
+    jitter,
+    point_errors,
+)
 
 
 def _tables(F=20, offset=None):
@@ -52,6 +59,27 @@ def test_error_over_time_per_tenth():
     assert len(error_over_time(point_errors(est[est.frame < 4], truth[truth.frame < 4]))) == 4
     with pytest.raises(ValueError, match="parts"):
         error_over_time(point_errors(est, truth), parts=0)
+
+
+def test_error_by_status_says_where_the_error_is():
+    est, truth = _tables(F=10)
+    est["n_cameras"] = 5
+    two = est.stripe == 2
+    est.loc[two, "n_cameras"] = 2
+    est.loc[two, "x"] += 0.003  # two views: 3 mm off
+    fill = (est.frame == 4) & (est.stripe == 0)
+    est.loc[fill, "status"] = "pattern"
+    est.loc[fill, "z"] += 0.004  # a fill 4 mm off
+    r = compare_points3d(est, truth)["by_status"]
+    assert list(r) == ["measured 4+", "measured 2", "pattern"]
+    assert r["measured 2"]["share"] == pytest.approx(1 / 3) and r["measured 2"]["rmse_mm"] == pytest.approx(3.0)
+    assert r["measured 4+"]["rmse_mm"] == pytest.approx(0.0, abs=1e-9)
+    assert r["pattern"]["p95_mm"] == pytest.approx(4.0)
+    assert r["pattern"]["squared"] == pytest.approx(16 / (16 + 10 * 9))
+    assert sum(v["squared"] for v in r.values()) == pytest.approx(1.0)
+    assert error_by_status(point_errors(est.iloc[:0], truth)) == {}
+    # estimates without camera counts: one kind of measured points
+    assert "measured" in error_by_status(point_errors(est.drop(columns="n_cameras"), truth))
 
 
 def test_empty_estimates():

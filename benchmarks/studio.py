@@ -9,7 +9,9 @@ identity (share of truth points within 20 mm), median, RMSE and 95th percentile 
 jitter (95th percentile and max of the frame-to-frame second difference of the error vector, per
 point track), the mean error of the last tenth of the take over the first, the share of tracked 2D
 points more than 3 px from their stripe's true centre, and the peak tip speed of the truth and of
-the output (the fastest tip, and the median over strands of each tip's peak).
+the output (the fastest tip, and the median over strands of each tip's peak); then, of the smoothed
+output, the error by status (``hairlab.evaluate.error_by_status``: points measured by 4+, 3 or 2 cameras,
+interpolated, pattern-filled, held; each kind's share, RMSE and share of the squared error).
 
 Then every studio capture's default output (smoothed) is checked against the goals: RMSE <= 1.0 mm
 (1.3 mm at 960x540), p95 <= 2 mm, jitter p95 <= 2 mm, identity >= 99.9 %, last tenth within 20 % of

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -369,13 +371,19 @@ def test_partly_hidden_observations_are_shifted_back_or_down_weighted(tracked_sm
     assert part.sum() > 100 and np.median(after[part]) < 0.8 * np.median(before[part])
     counted = (m.weight >= 0.5).to_numpy()
     assert (after[counted] > 1.0).mean() < 0.35 * off.mean()
-    # and in 3D: the median error of the measured points falls by a quarter or more
-    errs = []
-    for t in (tracks, q):
-        pts = triangulate_tracks(t, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=cfg.triangulate)
-        e = point_errors(pts, truth3d)
-        errs.append(e.error_mm[e.status == "measured"].median())
-    assert errs[1] < 0.75 * errs[0], errs
+    # and in 3D: the median error of the measured points falls by a quarter or more with every view at its
+    # weight (as the occlusion pass triangulates); the default triangulation, which weights views by their
+    # residuals too (view_scale), already takes some of the off-centre views' pull away, and still gains
+    errs = {}
+    for scale in (0.0, cfg.triangulate.view_scale):
+        options = dataclasses.replace(cfg.triangulate, view_scale=scale)
+        for name, t in (("before", tracks), ("after", q)):
+            pts = triangulate_tracks(t, s.calibration, hair=cfg.hair, n_frames=s.n_frames, options=options)
+            e = point_errors(pts, truth3d)
+            errs[name, scale] = e.error_mm[e.status == "measured"].median()
+    assert errs["after", 0.0] < 0.75 * errs["before", 0.0], errs
+    w = cfg.triangulate.view_scale  # measured: 0.55 -> 0.36 mm at 0, 0.37 -> 0.32 mm by default
+    assert errs["after", w] < 0.95 * errs["before", w] and errs["after", w] <= errs["after", 0.0], errs
 
 
 @pytest.mark.parametrize("occluder_y, split", [(0.0075, False), (0.0, True)])

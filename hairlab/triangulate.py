@@ -87,7 +87,7 @@ def _observations(tracks2d: pd.DataFrame, cameras: list[str], points: pd.MultiIn
 def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bool = True,
                        threshold: float = TriangulateConfig.outlier_threshold,
                        refine: bool = True, weights: np.ndarray | None = None,
-                       min_weight: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+                       min_weight: float = 0.0, scale: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """N-view triangulation, robust to wrong views, vectorised over all points.
 
     Per point: undistortion, DLT over every view; then, while the worst view
@@ -113,6 +113,12 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
         outlier test stays in pixels, whatever a view's weight.
     min_weight : float
         A point whose views kept add up to less weight than this is not measured (NaN).
+    scale : float
+        Pixels; 0: off. A point that four views or more measured is solved again, twice, each view's
+        weight times ``1 / (1 + (r / scale)^2)`` of its reprojection error ``r`` (Cauchy): a view a few
+        pixels off, inside `threshold`, no longer pulls the point as much as the views that agree. With
+        three views or two, one wrong view shares its error with the others, so their residuals do not
+        say which it is; those points keep their solution.
 
     Returns
     -------
@@ -158,6 +164,21 @@ def triangulate_points(cameras: CameraGroup, points2d: np.ndarray, *, robust: bo
     used = np.empty((C, N), dtype=bool)
     triangulate_kernel(np.ascontiguousarray(p), np.ascontiguousarray(np.where(w > 0, w, 0.0)), K, dist, P, f, robust,
                        float(threshold), refine, 20, float(min_weight), X, used)
+    if scale < 0:
+        raise ValueError(f"scale: expected >= 0 pixels, got {scale}")
+    if scale > 0:
+        obs = np.asarray(points2d, dtype=np.float64)
+        for _ in range(2):
+            sub = np.flatnonzero((used.sum(axis=0) >= 4) & np.isfinite(X).all(axis=1))
+            if not len(sub):
+                break
+            r = cameras.reprojection_errors(X[sub], obs[:, sub])
+            ws = np.where(used[:, sub], w[:, sub] / (1.0 + (np.nan_to_num(r) / scale) ** 2), 0.0)
+            # the views kept stay kept (their weights say how much each counts): no second rejection
+            X2 = triangulate_points(cameras, obs[:, sub], robust=False, threshold=threshold, refine=refine,
+                                    weights=ws)[0]
+            ok = np.isfinite(X2).all(axis=1)
+            X[sub[ok]] = X2[ok]
     return X, used
 
 
@@ -226,9 +247,11 @@ def triangulate_robust(obs: np.ndarray, cameras: CameraGroup, options: Triangula
                        weights: np.ndarray | None = None):
     """``"robust"``: :func:`triangulate_points` with outlier views rejected beyond ``outlier_threshold``,
     each view weighted by `weights` (C, N) (the tracks' ``weight``); a point whose kept views weigh less
-    than ``min_weight`` in all is left to the filling."""
+    than ``min_weight`` in all is left to the filling; points of four views or more solved again with the
+    views weighted by their residuals (``view_scale``)."""
     return triangulate_points(cameras, obs, robust=True, threshold=options.outlier_threshold, weights=weights,
-                              min_weight=options.min_weight if weights is not None else 0.0)
+                              min_weight=options.min_weight if weights is not None else 0.0,
+                              scale=options.view_scale)
 
 
 def triangulate_dlt(obs: np.ndarray, cameras: CameraGroup, options: TriangulateConfig):
@@ -362,7 +385,9 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
     it; a chain's end, or a point next to a gap, when its one segment is off and the
     neighbour's other segment is not (the neighbour is right, so the end is wrong). Two
     views that match the wrong detections can still agree with each other; they seldom
-    agree with the strand.
+    agree with the strand. A point farther from most of its strand's stripes two or more away
+    than the hair between them reaches (the segments' lengths in between, plus `tolerance`)
+    is wrong too: this sees a point whose neighbours were not measured.
 
     Parameters
     ----------
@@ -393,7 +418,8 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
     if J < 2:
         return points3d
     drop = np.zeros((F, S, J), bool)
-    two = (df.n_cameras <= 2).to_numpy().reshape(F, S, J)
+    cams = df.n_cameras.to_numpy().reshape(F, S, J)
+    two = cams <= 2
     for _ in range(passes):
         seg = np.linalg.norm(np.diff(X, axis=2), axis=-1)  # (F, S, J - 1), NaN where an end is unknown
         with warnings.catch_warnings():
@@ -417,7 +443,7 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
         # two views have no view to spare: they must fit the chain on one side at least
         fits = np.concatenate([no, fit], 2) | np.concatenate([fit, no], 2)
         weak = two & (has_prev | has_next) & ~fits
-        new = known & (both | end_prev | end_next | weak)
+        new = known & (both | end_prev | end_next | weak | _out_of_reach(X, length, tolerance, cams))
         if not new.any():
             break
         drop |= new
@@ -428,6 +454,40 @@ def reject_chain_outliers(points3d: pd.DataFrame, *, tolerance: float = Triangul
     df.loc[flat, ["x", "y", "z", "reprojection_error"]] = np.nan
     df.loc[flat, "status"] = "missing"
     return conform(df, POINTS3D)
+
+
+def _out_of_reach(X: np.ndarray, length: np.ndarray, tolerance: float, cams: np.ndarray) -> np.ndarray:
+    """(F, S, J) points of `X` (F, S, J, 3; NaN unknown) farther from stripes of their strand two or more away
+    than the hair between them reaches: the sum of the segments' `length` (S, J - 1) in between, plus
+    `tolerance` of it (a hair does not stretch). Where a stripe's neighbours are unknown, the segment check
+    cannot see it; this one still can (three views that agree on another strand's band, next to a gap).
+
+    A point is blamed when it is out of reach of most of the other stripes it can be compared with (at least
+    two); of a lone pair out of reach, the one fewer cameras measured (neither on a tie)."""
+    F, S, J = X.shape[:3]
+    if J < 3:
+        return np.zeros((F, S, J), bool)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # no segment measured anywhere
+        fallback = np.nanmedian(length)
+    L = np.where(np.isfinite(length), length, fallback if np.isfinite(fallback) else np.inf)
+    cum = np.concatenate([np.zeros((S, 1)), np.cumsum(L, axis=1)], axis=1)  # (S, J): along the hair from stripe 0
+    known = np.isfinite(X).all(-1)
+    out = np.zeros((F, S, J), int)
+    compared = np.zeros((F, S, J), int)
+    pair_cams = np.zeros((F, S, J))  # a lone comparison: the other point's cameras
+    for k in range(2, J):  # stripes k apart (k = 1 is the segment check)
+        d = np.linalg.norm(X[:, :, k:] - X[:, :, :-k], axis=-1)  # (F, S, J - k)
+        reach = (1 + tolerance) * (cum[:, k:] - cum[:, :-k])
+        both = known[:, :, k:] & known[:, :, :-k]
+        far = both & (d > reach[None])
+        for a, b in ((slice(k, None), slice(None, -k)), (slice(None, -k), slice(k, None))):
+            out[:, :, a] += far
+            compared[:, :, a] += both
+            pair_cams[:, :, a] = np.where(both, cams[:, :, b], pair_cams[:, :, a])
+    most = (compared >= 2) & (2 * out > compared)
+    lone = (compared == 1) & (out == 1) & (cams < pair_cams)
+    return known & (most | lone)
 
 
 def _camera_lists(used: np.ndarray, names: list[str]) -> np.ndarray:

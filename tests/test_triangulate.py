@@ -1,5 +1,6 @@
 import numpy as np
 import pandas as pd
+import pytest
 
 from hairlab.config import HairConfig, TriangulateConfig
 from hairlab.evaluate import compare_points3d
@@ -229,6 +230,33 @@ def test_robust_triangulation_rejects_wrong_views():
     assert not (used & big & (seen & ~big).sum(0)[None] >= 3).any()
 
 
+def test_views_a_few_pixels_off_count_for_less_among_four_or_more():
+    """``scale``: a point of four views or more solved again with each view weighted by its residual (Cauchy).
+    Views 1.5 to 2.5 px off (under the 3 px outlier threshold) pull the plain solution; reweighted, the point
+    follows the views that agree. With three views it keeps its solution."""
+    from hairlab.triangulate import triangulate_points
+
+    group = make_cameras(8, (1920, 1080), np.random.default_rng(0))
+    rng = np.random.default_rng(7)
+    N = 3000
+    X = rng.uniform(-0.15, 0.15, (N, 3)) + [0.0, 0.0, 1.47]
+    p = group.project(X) + rng.normal(0, 0.2, (8, N, 2))
+    p[rng.random((8, N)) < 0.3] = np.nan
+    off = rng.random((8, N)) < 0.15  # fibres, a highlight: a view a little off its band's centre
+    ang = rng.uniform(0, 2 * np.pi, int(off.sum()))
+    p[off] += rng.uniform(1.5, 2.5, len(ang))[:, None] * np.stack([np.cos(ang), np.sin(ang)], 1)
+    plain, used = triangulate_points(group, p)
+    weighted, used_w = triangulate_points(group, p, scale=0.5)
+    ep, ew = (1000 * np.linalg.norm(Y - X, axis=1) for Y in (plain, weighted))
+    many = (used.sum(0) >= 4) & (off & used).any(0)
+    assert (used_w == used).all()  # the same views, weighted: none rejected again
+    assert np.sqrt(np.mean(ew[many] ** 2)) < 0.75 * np.sqrt(np.mean(ep[many] ** 2)), (ew[many].mean(), ep[many].mean())
+    three = used.sum(0) == 3
+    assert three.any() and np.array_equal(weighted[three], plain[three])
+    with pytest.raises(ValueError, match="scale"):
+        triangulate_points(group, p[:, :5], scale=-1.0)
+
+
 def test_identities_right_accuracy_small_capture(small_capture, tmp_path):
     """Detector + oracle identities + robust triangulation: the error budget of the 3D stage at 640x360."""
     import shutil
@@ -314,6 +342,39 @@ def test_a_stripe_on_the_wrong_strand_for_most_of_the_take_is_rejected_by_the_sp
     assert (reject_chain_outliers(pts, tolerance=0.2).status == "measured").sum() >= 37
     out = reject_chain_outliers(pts, tolerance=0.2, spacing=0.04)
     assert ((out.status == "missing") == wrong).all()
+
+
+def test_a_point_beyond_its_hairs_reach_is_rejected_next_to_a_gap():
+    """Three views that agree on another strand's band, beside a stripe nobody measured: no segment check sees
+    it, but no hair reaches that far from the stripes above (issue 23: 150 mm off on a clean windy capture)."""
+    from hairlab.triangulate import reject_chain_outliers
+
+    F, J = 8, 6
+    rows = [(f, "s", j, 0.002 * f, 0.0, 1.6 - 0.04 * j, 0.2, 5, "measured", "") for f in range(F) for j in range(J)]
+    pts = pd.DataFrame(rows, columns=list(POINTS3D))
+    at = (pts.frame == 1)
+    pts.loc[at & (pts.stripe == 4), ["x", "y", "z", "status", "n_cameras"]] = [np.nan, np.nan, np.nan, "missing", 0]
+    tip = at & (pts.stripe == 5)
+    pts.loc[tip, "n_cameras"] = 3
+    pts.loc[tip, "x"] += 0.15  # 15 cm: out of reach of stripes 0 to 3 (stripe 3: 8 cm of hair, allowed 9.6 cm)
+    near = (pts.frame == 6) & (pts.stripe == 5)
+    hole = (pts.frame == 6) & (pts.stripe == 4)
+    pts.loc[hole, ["x", "y", "z", "status", "n_cameras"]] = [np.nan] * 3 + ["missing", 0]
+    pts.loc[near, "x"] += 0.02  # 2 cm: a bend that long hair can make; within reach, kept
+    out = reject_chain_outliers(pts, tolerance=0.2, spacing=0.04)
+    gone = out[(out.status == "missing") & pts.status.eq("measured")][["frame", "stripe"]].values.tolist()
+    assert gone == [[1, 5]]
+    filled = fill_gaps(out, hair=_hair(J))
+    assert abs(filled.set_index(["frame", "stripe"]).loc[(1, 5), "x"] - 0.002) < 2e-3
+    # a lone pair out of reach: the point fewer cameras measured goes, the other stays
+    pair = pd.DataFrame([(0, "s", j, 0.0, 0.0, 1.6 - 0.04 * j, 0.2, 4, "measured", "") for j in range(4)]
+                        + [(1, "s", j, 0.0, 0.0, 1.6 - 0.04 * j, 0.2, 4, "measured", "") for j in range(4)],
+                        columns=list(POINTS3D))
+    lone = pair.frame.eq(1) & pair.stripe.isin([1, 2])
+    pair.loc[lone, ["x", "y", "z", "status", "n_cameras"]] = [np.nan] * 3 + ["missing", 0]
+    pair.loc[pair.frame.eq(1) & pair.stripe.eq(3), ["x", "n_cameras"]] = [0.2, 2]
+    out = reject_chain_outliers(pair, tolerance=0.2, spacing=0.04)
+    assert out[out.frame.eq(1)].status.tolist() == ["measured", "missing", "missing", "missing"]
 
 
 def test_a_two_view_point_is_kept_only_where_the_others_put_it():

@@ -110,10 +110,12 @@ def test_a_dropped_frame_is_a_gap_and_changes_nothing_before_it(dropped):
     _unchanged(m, before, columns=("x", "y"))
 
 
-@pytest.mark.xfail(strict=True, reason="issue 19, not met: on this 4-camera capture a dropped view changes the "
-                                        "tracker's matches after the gap (the frame after it, cam2 takes same-dye "
-                                        "neighbours' detections and keeps them); with every identity right nothing "
-                                        "changes (test below)")
+@pytest.mark.xfail(strict=True, reason="issue 19, not met: on this 4-camera capture (480x270, wind 1.5) 37 % of "
+                                        "the tracked views are another stripe's detection even without the drop "
+                                        "(21 % for the same scene in sync), so the views the gap takes away (points "
+                                        "left with one view, lost, searched for with the wide gate) change 762 of the "
+                                        "2106 statuses and points from 3 frames after it on; with every identity "
+                                        "right nothing changes (test below)")
 def test_a_dropped_frame_changes_nothing_after_its_gap(dropped):
     _, _, m, since = dropped
     _unchanged(m, since >= 3)

@@ -19,6 +19,7 @@ the first; and every clean capture's smoothed output against its unsmoothed one 
     .venv/bin/python benchmarks/studio.py --quick          # two 960x540 captures of 16 frames
     .venv/bin/python benchmarks/studio.py --keep /tmp/studio   # keep the captures; a rerun reuses them
     .venv/bin/python benchmarks/studio.py --keep /tmp/studio --reuse-output   # and the tracking (smoothing only)
+    .venv/bin/python benchmarks/studio.py --losses         # and where each capture loses identity
 """
 
 from __future__ import annotations
@@ -129,6 +130,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, help="Keep the captures in this folder (a rerun reuses them).")
     ap.add_argument("--reuse-output", action="store_true",
                     help="With --keep: evaluate the unsmoothed points3d of an earlier run again (no detect/track).")
+    ap.add_argument("--losses", action="store_true",
+                    help="Also print where each capture's losses of identity start (benchmarks/identity_losses.py).")
     a = ap.parse_args()
     tmp = None
     if a.keep is None:
@@ -175,6 +178,11 @@ def main() -> None:
     print("\ngoals (default output, smoothed): " + ("all met" if not failures else f"{len(failures)} missed"))
     for f in failures:
         print(f"  missed  {f}")
+    if a.losses:  # of the output as run (unsmoothed): what the tracker and the fills did
+        from identity_losses import report
+
+        for name in results:
+            print("\n".join(report(root / name / "session", root / name / "truth")), flush=True)
     if tmp:
         tmp.cleanup()
 

@@ -3,12 +3,12 @@
 For a session that has been run (``output/points3d.parquet`` and ``output/tracks2d.parquet``) and its
 capture's truth, prints one line per loss (a point's first frame beyond the tolerance after a frame
 within it, or at the take's start): the frame, the point (strand/stripe), its ``points3d`` status
-(``measured``, or the fill that placed it), how many cameras' tracked views it had in ``tracks2d``,
+(``measured``, the fill that placed it, or ``missing``), how many cameras' tracked views it had in ``tracks2d``,
 its error, the truth point it is nearest to (another strand's stripe: a swap; its own: a fill or a
 measurement gone astray) and how many frames the loss lasts. Then a summary: the share of the take's
 points beyond the tolerance, and how much of it (in point-frames) starts as a measured point with three
-views or more (the tracker's association took another stripe's detections), as a fill where the tracker
-had three views or more (the triangulate stage refused them), or as a fill with fewer.
+views or more (the tracker's association took another stripe's detections), as a fill (or no estimate)
+where the tracker had three views or more (the triangulate stage refused them), or with fewer.
 
     .venv/bin/python benchmarks/identity_losses.py SESSION TRUTH [SESSION TRUTH ...]
     .venv/bin/python benchmarks/identity_losses.py /tmp/studio/studio-960-s4-windy/session \
@@ -36,6 +36,7 @@ def losses(points3d: pd.DataFrame, tracks2d: pd.DataFrame, truth3d: pd.DataFrame
            within_mm: float = 20.0) -> tuple[pd.DataFrame, pd.DataFrame]:
     """(every truth point with its error and views, one row per loss start)."""
     m = point_errors(points3d, truth3d)
+    m["status"] = m.status.fillna("missing")  # a truth point without an estimate
     views = tracks2d[tracks2d.status.isin(SEEN)].groupby(KEY).size().rename("views")
     m = m.merge(views, left_on=KEY, right_index=True, how="left").fillna({"views": 0})
     m = m.sort_values(["strand", "stripe", "frame"]).reset_index(drop=True)
@@ -84,7 +85,7 @@ def report(session: Path, truth: Path, *, within_mm: float = 20.0) -> list[str]:
 
     lines.append(f"  lost point-frames that start as: measured with >= 3 views {share(measured & many)} (near another "
                  f"strand's stripe {share(measured & many & other)}), measured with fewer {share(measured & ~many)}, "
-                 f"a fill where the tracker had >= 3 views {share(~measured & many)}, a fill with fewer "
+                 f"filled (or missing) where the tracker had >= 3 views {share(~measured & many)}, with fewer "
                  f"{share(~measured & ~many)}; starting in the first two frames {share(starts.frame.to_numpy() <= 1)}")
     return lines
 

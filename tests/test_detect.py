@@ -431,3 +431,86 @@ def test_compiled_kmeans_gives_opencvs_labels():
             assert np.array_equal(got, want.ravel()), (n, k, shape, int((got != want.ravel()).sum()))
             cases += 1
     assert cases == 15
+
+
+def test_yuv_search_approximates_every_pixel_within_its_bound():
+    """The box search on a video's YUV planes (:func:`_engine.dyed_box_yuv`) is a superset of the RGB one
+    only if its conversion is within ``YUV_ERROR`` of FFmpeg's: checked on every (Y, U, V)."""
+    import av
+    from numba import njit
+
+    from hairlab.detect import _engine
+
+    @njit
+    def approx(Y, U, V):
+        out = np.empty((*Y.shape, 3), np.int32)
+        for y in range(Y.shape[0]):
+            for x in range(Y.shape[1]):
+                out[y, x, 0], out[y, x, 1], out[y, x, 2] = _engine._approx_rgb(Y, U, V, y, x)
+        return out
+
+    u, v = np.meshgrid(np.arange(256, dtype=np.uint8), np.arange(256, dtype=np.uint8), indexing="ij")
+    worst = 0
+    for y0 in range(0, 256, 4):  # the four pixels sharing a chroma sample: four luma levels
+        Y = np.empty((512, 512), np.uint8)
+        Y[0::2, 0::2], Y[0::2, 1::2], Y[1::2, 0::2], Y[1::2, 1::2] = y0, y0 + 1, y0 + 2, y0 + 3
+        frame = av.VideoFrame.from_ndarray(np.concatenate([Y.ravel(), u.ravel(), v.ravel()]).reshape(-1, 512),
+                                           format="yuv420p")
+        worst = max(worst, int(np.abs(approx(Y, u, v) - frame.to_ndarray(format="rgb24")).max()))
+    assert 0 < worst <= _engine.YUV_ERROR, worst  # measured 3
+
+
+def test_box_of_the_yuv_planes_converts_to_the_frames_own_pixels(small_capture):
+    from hairlab.video import VideoReader, rgb_of_box, yuv420_planes
+
+    s = Session(small_capture["session"])
+    rng = np.random.default_rng(3)
+    with VideoReader(s.video_path("cam2")) as v:
+        for _, frame in v.frames(0, 4, format=None):
+            planes = yuv420_planes(frame)
+            assert planes is not None and planes[0].shape == (360, 640) and planes[1].shape == (180, 320)
+            rgb = frame.to_ndarray(format="rgb24")
+            for _ in range(10):
+                x0, y0 = 2 * int(rng.integers(0, 300)), 2 * int(rng.integers(0, 170))
+                x1, y1 = min(x0 + 2 * int(rng.integers(1, 200)), 640), min(y0 + 2 * int(rng.integers(1, 100)), 360)
+                np.testing.assert_array_equal(rgb_of_box(planes, x0, y0, x1, y1), rgb[y0:y1, x0:x1])
+    with pytest.raises(ValueError, match="box"):
+        rgb_of_box(planes, 1, 0, 10, 10)
+    assert yuv420_planes(np.zeros((4, 4, 3), np.uint8)) is None  # not a decoded frame
+
+
+@pytest.mark.parametrize("options", [DetectConfig(), DetectConfig(coarse_area=50.0), PAPER],
+                         ids=["default", "coarse", "paper"])
+def test_detection_on_the_yuv_planes_is_the_rgb_frames(small_capture, options):
+    """detect_video reads the planes and converts only the hair's box: the table of every frame's RGB."""
+    from hairlab.detect.pixels import _hair_box, _hair_box_yuv
+    from hairlab.pipeline import color_models
+    from hairlab.video import VideoReader, yuv420_planes
+
+    s = Session(small_capture["session"])
+    models = color_models(s)
+    for cam, bg in (("cam3", background_plate(s.path(s.config.capture.background["cam3"]))), ("cam5", None)):
+        model = models[cam] if options.method == "default" else None
+        if options.coarse_area == 50.0:
+            assert model.stripe_area >= 50  # the half-resolution search runs on this small capture
+        got = detect_video(s.video_path(cam), camera=cam, background=bg, options=options, color_model=model)
+        with VideoReader(s.video_path(cam)) as v:
+            frames = list(v.frames(format=None))
+        want = pd.concat([detect_frame(f.to_ndarray(format="rgb24"), background=bg, options=options, frame=i,
+                                       camera=cam, color_model=model) for i, f in frames], ignore_index=True)
+        assert len(got) > 200
+        pd.testing.assert_frame_equal(got, want)
+        coarse = options.coarse_area == 50.0
+        for _, f in frames:  # the box searched on the planes holds the RGB frame's box
+            a = _hair_box(f.to_ndarray(format="rgb24"), bg, options, coarse=coarse)
+            b = _hair_box_yuv(yuv420_planes(f), bg, options, coarse=coarse)
+            assert b[0] <= a[0] and b[1] <= a[1] and b[2] >= a[2] and b[3] >= a[3], (a, b)
+
+
+def test_short_plates_take_the_median_without_a_stack():
+    from hairlab.detect.frames import _median_few
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3):
+        frames = [rng.integers(0, 256, (7, 9, 3)).astype(np.uint8) for _ in range(n)]
+        np.testing.assert_array_equal(_median_few(frames), np.median(np.stack(frames), axis=0).astype(np.uint8))

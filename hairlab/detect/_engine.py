@@ -119,6 +119,60 @@ def dyed_box(rgb, bg, use_bg, step, bg_threshold, min_brightness, ratio_permille
     return x0, y0, x1, y1
 
 
+#: the most a pixel's R, G or B from :func:`_approx_rgb` differs from FFmpeg's rgb24 conversion (8-bit levels,
+#: over every (Y, U, V): tests/test_detect.py checks each one)
+YUV_ERROR = 3
+
+
+@njit(cache=True, inline="always")
+def _approx_rgb(Y, U, V, y, x):
+    """BT.601 limited-range RGB (int32, in 8-bit levels) of pixel (y, x) of 4:2:0 planes, in 8-bit fixed point."""
+    luma = 298 * (np.int32(Y[y, x]) - 16) + 128
+    u = np.int32(U[y >> 1, x >> 1]) - 128
+    v = np.int32(V[y >> 1, x >> 1]) - 128
+    r = min(max((luma + 409 * v) >> 8, 0), 255)
+    g = min(max((luma - 100 * u - 208 * v) >> 8, 0), 255)
+    b = min(max((luma + 516 * u) >> 8, 0), 255)
+    return r, g, b
+
+
+@njit(cache=True, nogil=True)
+def dyed_box_yuv(Y, U, V, bg, use_bg, step, bg_threshold, min_brightness, ratio_permille, err):
+    """:func:`dyed_box` on a 4:2:0 frame's planes, a superset: every sampled pixel :func:`dyed_box` finds
+    in the frame's RGB is found, when no channel of :func:`_approx_rgb` is more than `err` off it.
+
+    `bg` holds the plate's sampled pixels only, ``plate[::step, ::step]`` (small, so it stays in cache).
+    Each test is loosened by what `err` can change in it (R+G+B by 3 `err`, a channel or its
+    difference to the plate by `err`, the spread of the channels by 2 `err`).
+    """
+    H, W = Y.shape
+    x0, y0, x1, y1 = W, H, -1, -1
+    e = np.int32(err)
+    for y in range(0, H, step):
+        for x in range(0, W, step):
+            r, g, b = _approx_rgb(Y, U, V, y, x)
+            total = r + g + b
+            top = max(r, max(g, b))
+            if total + 3 * e < min_brightness:
+                continue
+            if use_bg:
+                ys, xs = y // step, x // step
+                d = max(abs(r - np.int32(bg[ys, xs, 0])), max(abs(g - np.int32(bg[ys, xs, 1])),
+                                                                abs(b - np.int32(bg[ys, xs, 2]))))
+                if d + e < bg_threshold:
+                    continue
+            elif not (top - e < 255 - 2 * bg_threshold or top - min(r, min(g, b)) + 2 * e >= bg_threshold):
+                continue
+            if ratio_permille > 0:
+                if (top + e) * 1000 <= ratio_permille * (total - 3 * e):
+                    continue
+            elif (top + e) * 10 <= 4 * (total - 3 * e):
+                continue
+            x0, y0 = min(x0, x), min(y0, y)
+            x1, y1 = max(x1, x), max(y1, y)
+    return x0, y0, x1, y1
+
+
 @njit(cache=True, nogil=True)
 def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, levels, coarse, anywhere, lab, like,
            sums):
@@ -133,9 +187,18 @@ def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, le
     every coarse region are not classified at all.
     """
     H, W = like.shape
+    Hh, Wh = anywhere.shape
+    # each half-resolution row's first and last pixel in a region: the full rows visit only that span (in
+    # the same order, so the sums are the same), not the whole box's width
+    lo, hi = np.full(Hh, Wh, np.int64), np.full(Hh, -1, np.int64)
+    for yh in range(Hh):
+        for xh in range(Wh):
+            if anywhere[yh, xh] != 0:
+                lo[yh] = min(lo[yh], xh)
+                hi[yh] = xh
     for y in range(H):
         yh = y >> 1
-        for x in range(W):
+        for x in range(2 * lo[yh], min(2 * hi[yh] + 2, W)):
             xh = x >> 1
             if anywhere[yh, xh] == 0:
                 continue
@@ -291,24 +354,39 @@ def kmeans_labels(px, py, k, start, max_iter, eps2):
 
 @njit(cache=True, nogil=True)
 def region_pixels(lab, rgb, x0, y0, x1, y1, label):
-    """Pixel columns, rows (int64) and R+G+B (float64) of region `label` inside the box [x0, x1) x [y0, y1)."""
+    """Region `label`'s pixels inside the box [x0, x1) x [y0, y1): flat indices (row * width + column, int64),
+    columns and rows (float64, what the parting works in) and R+G+B (float64)."""
+    W = lab.shape[1]
     n = 0
     for y in range(y0, y1):
         for x in range(x0, x1):
             if lab[y, x] == label:
                 n += 1
-    xs = np.empty(n, np.int64)
-    ys = np.empty(n, np.int64)
+    pix = np.empty(n, np.int64)
+    xs = np.empty(n, np.float64)
+    ys = np.empty(n, np.float64)
     bright = np.empty(n, np.float64)
     j = 0
     for y in range(y0, y1):
         for x in range(x0, x1):
             if lab[y, x] == label:
+                pix[j] = y * W + x
                 xs[j] = x
                 ys[j] = y
                 bright[j] = np.float64(rgb[y, x, 0]) + np.float64(rgb[y, x, 1]) + np.float64(rgb[y, x, 2])
                 j += 1
-    return xs, ys, bright
+    return pix, xs, ys, bright
+
+
+@njit(cache=True, nogil=True)
+def shade_parts(px, py, bright, ax0, ay0, ax1, ay1, iters, contrast):
+    """(part, brightness contrast) of :func:`two_means` started across axis (ax0, ay0) (the long one), or
+    across (ax1, ay1) when that contrast is over `contrast` times the first's."""
+    best, best_score = two_means(px, py, bright, ax0, ay0, iters)
+    part, score = two_means(px, py, bright, ax1, ay1, iters)
+    if score > best_score * contrast:
+        return part, score
+    return best, best_score
 
 
 @njit(cache=True, nogil=True)

@@ -90,8 +90,7 @@ def _split_merged(rgb: np.ndarray, lab: np.ndarray, like: np.ndarray, stats: np.
         bx, by, bw, bh = stats[ids[i], :4]
         x0, y0 = max(bx - 1, 0), max(by - 1, 0)
         x1, y1 = min(bx + bw + 1, W_), min(by + bh + 1, H_)
-        xs, ys, bright = _engine.region_pixels(lab, rgb, x0, y0, x1, y1, ids[i])
-        return ys * W_ + xs, np.column_stack([xs, ys]).astype(np.float64), bright
+        return _engine.region_pixels(lab, rgb, x0, y0, x1, y1, ids[i])
 
     def outline(i):  # the region's boundary pixels: the same convex hull as all its pixels, far fewer
         bx, by, bw, bh = stats[ids[i], :4]
@@ -100,10 +99,10 @@ def _split_merged(rgb: np.ndarray, lab: np.ndarray, like: np.ndarray, stats: np.
         contours, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE, offset=(int(x0), int(y0)))
         return np.concatenate(contours).astype(np.float32)
 
-    def partition(i, k):  # (pixel indices, pixel centres (n, 2), part of each, brightness contrast of the parts)
-        pix, pts, bright = pixels(i)
-        return (pix, pts, *_best_partition(pts, bright if len(pts) >= _SHADE_PIXELS else None, k,
-                                           (cxx[i], cyy[i], cxy[i])))
+    def partition(i, k):  # (pixel indices, pixel columns, rows, part of each, brightness contrast of the parts)
+        pix, px, py, bright = pixels(i)
+        return (pix, px, py, *_parts(px, py, bright if len(px) >= _SHADE_PIXELS else None, k,
+                                     (cxx[i], cyy[i], cxy[i])))
 
     def solidity(i):
         hull = cv2.convexHull(outline(i))
@@ -121,7 +120,7 @@ def _split_merged(rgb: np.ndarray, lab: np.ndarray, like: np.ndarray, stats: np.
         # a large, elongated rectangle of one shade is one stripe near the camera: a stripe is a
         # band across its strand, longer than the strand is wide; two of one dye overlapping
         # seldom make one rectangle, and two side by side make a squarer one
-        if (k == 2 and area[i] >= _SHADE_PIXELS and p[3] <= _TWO_SHADES and elong[i] >= _ELONGATED
+        if (k == 2 and area[i] >= _SHADE_PIXELS and p[4] <= _TWO_SHADES and elong[i] >= _ELONGATED
                 and rectangular(i) >= _RECTANGLE):
             continue
         parts[int(i)] = p
@@ -132,16 +131,15 @@ def _split_merged(rgb: np.ndarray, lab: np.ndarray, like: np.ndarray, stats: np.
             parts[int(i)] = partition(i, 2)
         elif area[i] >= _SHADE_PIXELS:
             p = partition(i, 2)
-            if p[3] > _TWO_SHADES:
+            if p[4] > _TWO_SHADES:
                 parts[int(i)] = p
     if not parts:
         return regions
     out = regions.columns()
-    for pix, pts, part, _ in parts.values():
+    for pix, px, py, part, _ in parts.values():
         k = int(part.max()) + 1
         w = like.ravel()[pix].astype(np.float64)
         # every part's weighted moments at once
-        px, py = pts[:, 0], pts[:, 1]
         sums = [np.bincount(part, v, k) for v in (w, w * px, w * py, w * px * px, w * py * py, w * px * py)]
         cnt = np.bincount(part, None, k)
         for c in np.flatnonzero(cnt >= 3):
@@ -170,17 +168,20 @@ def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tup
     deterministic (the same in every worker process); more than two parts are OpenCV's k-means
     (:func:`_engine.kmeans_labels`, its labels compiled).
     """
+    return _parts(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), bright, k, cov)
+
+
+def _parts(px: np.ndarray, py: np.ndarray, bright: np.ndarray | None, k: int, cov: tuple) -> tuple[np.ndarray, float]:
+    """:func:`_best_partition` of pixel centres given as columns `px` and rows `py` (float64)."""
     if k == 2 and bright is not None:
         cxx, cyy, cxy = cov
         angle = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
-        px, py = np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1])
-        best, best_score = None, -1.0
-        for ax, ay in ((np.cos(angle), np.sin(angle)), (-np.sin(angle), np.cos(angle))):  # long axis first
-            part, score = _engine.two_means(px, py, bright, ax, ay, 20)
-            if score > best_score * _CONTRAST:  # the long axis's slices unless the other is clearly better
-                best, best_score = part, score
-        return best, best_score
-    pts = pts.astype(np.float32)  # OpenCV's k-means takes float32 (the pixel centres are exact in it)
+        # the long axis's slices unless the other's are clearly more unlike in brightness (one compiled call)
+        part, score = _engine.shade_parts(px, py, bright, np.cos(angle), np.sin(angle), -np.sin(angle),
+                                          np.cos(angle), 20, _CONTRAST)
+        return part, float(score)
+    # OpenCV's k-means takes float32 (the pixel centres are exact in it)
+    pts = np.column_stack([px, py]).astype(np.float32)
     axis = np.linalg.eigh(np.cov(pts.T))[1][:, -1]
     rank = np.empty(len(pts), np.int64)
     rank[np.argsort(pts @ axis.astype(np.float32))] = np.arange(len(pts))

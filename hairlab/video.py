@@ -29,12 +29,11 @@ from typing import Iterable, Iterator
 
 import av
 import numpy as np
-from av.video.reformatter import VideoReformatter
 
 from .errors import HairlabError
 
 __all__ = ["VideoReader", "ImageSequence", "write_video", "write_image_sequence", "fps_fraction", "is_sequence",
-           "sequence_problems", "footage_stamp", "yuv420_planes", "rgb_of_box"]
+           "sequence_problems", "footage_stamp"]
 
 
 def fps_fraction(fps: float) -> Fraction:
@@ -276,49 +275,6 @@ class VideoReader:
 # ---------------------------------------------------------------------------
 _PRINTF = re.compile(r"%(0?)(\d*)d")
 _GLOB = re.compile(r"[*?\[]")
-#: colour spaces and ranges whose rgb24 conversion is BT.601 at limited range (unspecified: FFmpeg's default)
-_BT601_SPACES, _LIMITED_RANGES = (2, 5, 6), (0, 1)
-
-
-def yuv420_planes(frame) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
-    """The Y, U and V planes of a decoded frame as (H, W), (H/2, W/2), (H/2, W/2) uint8 views (no copy).
-
-    Only for 8-bit 4:2:0 frames of even size whose conversion to ``"rgb24"`` is BT.601 at
-    limited range (the detector's search on the planes approximates that conversion within
-    a known bound, ``hairlab.detect._engine.YUV_ERROR``); None for any other frame (an image
-    sequence's too), which the caller converts whole.
-    """
-    if (not isinstance(frame, av.VideoFrame) or frame.format.name != "yuv420p" or frame.width % 2
-            or frame.height % 2 or frame.colorspace not in _BT601_SPACES or frame.color_range not in _LIMITED_RANGES):
-        return None
-    return tuple(np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, :p.width] for p in frame.planes)
-
-
-def rgb_of_box(planes: tuple[np.ndarray, np.ndarray, np.ndarray], x0: int, y0: int, x1: int, y1: int) -> np.ndarray:
-    """(y1 - y0, x1 - x0, 3) uint8: the box of a 4:2:0 frame (:func:`yuv420_planes`) converted to RGB.
-
-    The same pixels as converting the whole frame (``frame.to_ndarray(format="rgb24")[y0:y1, x0:x1]``,
-    the same converter on the box's planes; tested), for the pixels of the box only. The box's
-    corners must be even.
-    """
-    if (x0 | y0 | x1 | y1) & 1 or not (0 <= x0 < x1 and 0 <= y0 < y1):
-        raise ValueError(f"box: expected even corners x0 < x1, y0 < y1, got {(x0, y0, x1, y1)}")
-    Y, U, V = planes
-    w, h = x1 - x0, y1 - y0
-    buf = np.empty(w * h * 3 // 2, np.uint8)  # the box's I420 planes, one after the other
-    buf[:w * h].reshape(h, w)[:] = Y[y0:y1, x0:x1]
-    q = w * h // 4
-    buf[w * h:w * h + q].reshape(h // 2, w // 2)[:] = U[y0 // 2:y1 // 2, x0 // 2:x1 // 2]
-    buf[w * h + q:].reshape(h // 2, w // 2)[:] = V[y0 // 2:y1 // 2, x0 // 2:x1 // 2]
-    frame = av.VideoFrame.from_ndarray(buf.reshape(-1, w), format="yuv420p")
-    # one converter for every box: it keeps its scaler while the box's size stays (a new one per frame
-    # costs as much as the conversion)
-    return _REFORMATTER.reformat(frame, format="rgb24").to_ndarray()
-
-
-_REFORMATTER = VideoReformatter()
-
-
 #: image formats an image sequence may hold (EXR only where the installed OpenCV reads it)
 SEQUENCE_SUFFIXES = (".png", ".tif", ".tiff", ".jpg", ".jpeg", ".exr")
 

@@ -119,60 +119,6 @@ def dyed_box(rgb, bg, use_bg, step, bg_threshold, min_brightness, ratio_permille
     return x0, y0, x1, y1
 
 
-#: the most a pixel's R, G or B from :func:`_approx_rgb` differs from FFmpeg's rgb24 conversion (8-bit levels,
-#: over every (Y, U, V): tests/test_detect.py checks each one)
-YUV_ERROR = 3
-
-
-@njit(cache=True, inline="always")
-def _approx_rgb(Y, U, V, y, x):
-    """BT.601 limited-range RGB (int32, in 8-bit levels) of pixel (y, x) of 4:2:0 planes, in 8-bit fixed point."""
-    luma = 298 * (np.int32(Y[y, x]) - 16) + 128
-    u = np.int32(U[y >> 1, x >> 1]) - 128
-    v = np.int32(V[y >> 1, x >> 1]) - 128
-    r = min(max((luma + 409 * v) >> 8, 0), 255)
-    g = min(max((luma - 100 * u - 208 * v) >> 8, 0), 255)
-    b = min(max((luma + 516 * u) >> 8, 0), 255)
-    return r, g, b
-
-
-@njit(cache=True, nogil=True)
-def dyed_box_yuv(Y, U, V, bg, use_bg, step, bg_threshold, min_brightness, ratio_permille, err):
-    """:func:`dyed_box` on a 4:2:0 frame's planes, a superset: every sampled pixel :func:`dyed_box` finds
-    in the frame's RGB is found, when no channel of :func:`_approx_rgb` is more than `err` off it.
-
-    `bg` holds the plate's sampled pixels only, ``plate[::step, ::step]`` (small, so it stays in cache).
-    Each test is loosened by what `err` can change in it (R+G+B by 3 `err`, a channel or its
-    difference to the plate by `err`, the spread of the channels by 2 `err`).
-    """
-    H, W = Y.shape
-    x0, y0, x1, y1 = W, H, -1, -1
-    e = np.int32(err)
-    for y in range(0, H, step):
-        for x in range(0, W, step):
-            r, g, b = _approx_rgb(Y, U, V, y, x)
-            total = r + g + b
-            top = max(r, max(g, b))
-            if total + 3 * e < min_brightness:
-                continue
-            if use_bg:
-                ys, xs = y // step, x // step
-                d = max(abs(r - np.int32(bg[ys, xs, 0])), max(abs(g - np.int32(bg[ys, xs, 1])),
-                                                                abs(b - np.int32(bg[ys, xs, 2]))))
-                if d + e < bg_threshold:
-                    continue
-            elif not (top - e < 255 - 2 * bg_threshold or top - min(r, min(g, b)) + 2 * e >= bg_threshold):
-                continue
-            if ratio_permille > 0:
-                if (top + e) * 1000 <= ratio_permille * (total - 3 * e):
-                    continue
-            elif (top + e) * 10 <= 4 * (total - 3 * e):
-                continue
-            x0, y0 = min(x0, x), min(y0, y)
-            x1, y1 = max(x1, x), max(y1, y)
-    return x0, y0, x1, y1
-
-
 @njit(cache=True, nogil=True)
 def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, levels, coarse, anywhere, lab, like,
            sums):
@@ -187,31 +133,33 @@ def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, le
     every coarse region are not classified at all.
     """
     H, W = like.shape
-    Hh, Wh = anywhere.shape
-    # each half-resolution row's first and last pixel in a region: the full rows visit only that span (in
-    # the same order, so the sums are the same), not the whole box's width
-    lo, hi = np.full(Hh, Wh, np.int64), np.full(Hh, -1, np.int64)
-    for yh in range(Hh):
-        for xh in range(Wh):
-            if anywhere[yh, xh] != 0:
-                lo[yh] = min(lo[yh], xh)
-                hi[yh] = xh
+    Wh = min(anywhere.shape[1], (W + 1) >> 1)
     for y in range(H):
         yh = y >> 1
-        for x in range(2 * lo[yh], min(2 * hi[yh] + 2, W)):
-            xh = x >> 1
+        fy = np.float64(y)
+        for xh in range(Wh):  # each half-resolution pixel's two in this row (the same raster order)
             if anywhere[yh, xh] == 0:
                 continue
-            cell = _dye_cell(rgb, bg, use_bg, y, x, bg_threshold, min_brightness, levels)
-            if cell < 0 or lut_code[cell] == 0:
-                continue
-            k = lut_code[cell] - 1
-            L = coarse[k, yh, xh]
-            if L == 0:
-                continue
-            lab[k, y, x] = L
-            like[y, x] = lut_like[cell]
-            _add_moments(sums[k], L, lut_like[cell], x, y)
+            for x in range(2 * xh, min(2 * xh + 2, W)):
+                cell = _dye_cell(rgb, bg, use_bg, y, x, bg_threshold, min_brightness, levels)
+                if cell < 0 or lut_code[cell] == 0:
+                    continue
+                k = lut_code[cell] - 1
+                L = coarse[k, yh, xh]
+                if L == 0:
+                    continue
+                lab[k, y, x] = L
+                w = lut_like[cell]
+                like[y, x] = w
+                # :func:`_add_moments` on sums[k], indexed in place (a view of it per pixel costs more)
+                ww, fx = np.float64(w), np.float64(x)
+                sums[k, 0, L] += ww
+                sums[k, 1, L] += ww * fx
+                sums[k, 2, L] += ww * fy
+                sums[k, 3, L] += ww * fx * fx
+                sums[k, 4, L] += ww * fy * fy
+                sums[k, 5, L] += ww * fx * fy
+                sums[k, 6, L] += 1.0
 
 
 @njit(cache=True, inline="always")

@@ -128,22 +128,17 @@ def _moments(s, sx, sy, sxx, syy, sxy, cnt):
     return s[1:], mx[1:], my[1:], cxx[1:], cyy[1:], cxy[1:], cnt[1:]
 
 
-def default_regions(rgb, background, options, *, roi: bool = True, color_model=None,
-                    origin: tuple[int, int] = (0, 0)) -> Regions:
-    """The default detector: colour models, weighted moments, split and merged stripes.
-
-    `origin` is the (x, y) of `rgb`'s top-left pixel in the frame (a box of it), added to the regions.
-    """
+def default_regions(rgb, background, options, *, roi: bool = True, color_model=None) -> Regions:
+    """The default detector: colour models, weighted moments, split and merged stripes."""
     model = color_model
     rgb = np.asarray(rgb)
     _check_frame(rgb, background)
-    ox, oy = origin
+    ox = oy = 0
     if roi:
         cropped = _crop_to_hair(rgb, background, options, _is_coarse(options, model))
         if cropped is None:
             return Regions.empty()
-        rgb, background, (cx, cy) = cropped
-        ox, oy = ox + cx, oy + cy
+        rgb, background, (ox, oy) = cropped
     per_dye = _regions(rgb, background, options, model)
     if not per_dye:
         return Regions.empty()

@@ -12,11 +12,11 @@ from tqdm.auto import tqdm
 
 from ..config import DetectConfig
 from ..tables import DETECTION_SHAPE, DETECTIONS, DYES, empty
-from ..video import ImageSequence, VideoReader, rgb_of_box, yuv420_planes
+from ..video import VideoReader
 from .color import ColorModel
 from .default import _is_coarse, _regions
 from .paper import _cleaned_masks
-from .pixels import _crop_to_hair, _hair_box_yuv, _sampled_plate
+from .pixels import _crop_to_hair
 from .regions import Regions
 
 
@@ -102,31 +102,13 @@ def dye_labels(rgb: np.ndarray, *, background: np.ndarray | None = None,
     return out
 
 
-def _detector(options):
-    """`options.method`'s detector function (:func:`hairlab.registry.method`)."""
-    from .. import registry
-
-    return registry.method("detector", options.method).load()
-
-
 def _detect_regions(rgb, background, options, roi, model=None) -> Regions:
     """The regions of `options.method`'s detector (:func:`hairlab.registry.method`)."""
+    from .. import registry
+
     if background is not None and background.dtype != np.asarray(rgb).dtype:  # both in 8-bit levels
         background = background.astype(np.asarray(rgb).dtype)
-    return _detector(options)(rgb, background, options, roi=roi, color_model=model)
-
-
-def _detect_planes(planes, background, options, model, sampled=None) -> Regions:
-    """The regions of a built-in detector in a 4:2:0 frame (:func:`hairlab.video.yuv420_planes`), the same as
-    in its RGB frame, converting only the box that can hold them (:func:`.pixels._hair_box_yuv`; `sampled`:
-    its :func:`.pixels._sampled_plate`)."""
-    box = _hair_box_yuv(planes, background, options, coarse=_is_coarse(options, model), sampled=sampled)
-    if box is None:
-        return Regions.empty()
-    x0, y0, x1, y1 = box
-    bg = background[y0:y1, x0:x1] if background is not None else None
-    return _detector(options)(rgb_of_box(planes, x0, y0, x1, y1), bg, options, roi=True, color_model=model,
-                              origin=(x0, y0))
+    return registry.method("detector", options.method).load()(rgb, background, options, roi=roi, color_model=model)
 
 
 #: the frames of an empty-backdrop video that make its plate (:func:`background_plate`)
@@ -240,15 +222,7 @@ def _detect_ranges(video, camera, ranges, background, options, color_model, prog
         return
     expected = [_expected(video, a, b) for a, b in ranges]
     fields = [f.name for f in dataclasses.fields(Regions)]
-    # the built-in detectors read a video's YUV planes and convert only the box around the hair (the
-    # conversion of the whole frame costs a sixth of decoding it); image sequences and plug-ins get RGB
-    from .default import default_regions
-    from .paper import paper_regions
-
-    planar = (not isinstance(video, ImageSequence) and _detector(options) in (default_regions, paper_regions)
-              and (background is None or background.dtype == np.uint8))
-    frames = video.frames(ranges[0][0], ranges[-1][1], format=None if planar else "rgb")
-    sampled = _sampled_plate(background, options, _is_coarse(options, color_model)) if planar else None
+    frames = video.frames(ranges[0][0], ranges[-1][1], format="rgb")
     bar = tqdm(frames, total=sum(expected), desc=f"detect {camera}", unit="frame", disable=not progress, leave=False)
     j, parts = 0, []
 
@@ -268,12 +242,6 @@ def _detect_ranges(video, camera, ranges, background, options, color_model, prog
         while ranges[j][1] is not None and i >= ranges[j][1]:  # the ranges before this frame are done
             yield ranges[j], table(j, parts)
             j, parts = j + 1, []
-        planes = yuv420_planes(img) if planar else None
-        if planes is not None:
-            parts.append((i, _detect_planes(planes, background, options, color_model, sampled)))
-            continue
-        if planar:  # another pixel format or colour space: the whole frame to RGB
-            img = img.to_ndarray(format="rgb24")
         if background is not None and background.dtype != img.dtype:  # 16-bit or float footage: 8-bit levels
             background = background.astype(img.dtype)
         parts.append((i, _detect_regions(img, background, options, True, color_model)))

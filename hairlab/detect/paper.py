@@ -29,29 +29,24 @@ def _cleaned_masks(rgb, background, options) -> list[np.ndarray]:
     return out
 
 
-def paper_regions(rgb, background, options, *, roi: bool = True, color_model=None,
-                  origin: tuple[int, int] = (0, 0)) -> Regions:
-    """The paper's detector (§4.2): regions ordered by dye, then row, then column; no shape measured.
-
-    `origin` is the (x, y) of `rgb`'s top-left pixel in the frame (a box of it), added to the regions.
-    """
-    x, y, area, code = _paper_arrays(rgb, background, options, roi, origin)
+def paper_regions(rgb, background, options, *, roi: bool = True, color_model=None) -> Regions:
+    """The paper's detector (§4.2): regions ordered by dye, then row, then column; no shape measured."""
+    x, y, area, code = _paper_arrays(rgb, background, options, roi)
     return Regions.centroids(x, y, area, code)
 
 
-def _paper_arrays(rgb, background, options, roi, origin=(0, 0)):
+def _paper_arrays(rgb, background, options, roi):
     """The paper's detector: (x, y, area, dye code) arrays, ordered by dye, then row, then column."""
     rgb = np.asarray(rgb)
     _check_frame(rgb, background)
     e = np.empty(0)
     none = e, e, np.empty(0, np.int64), np.empty(0, np.int64)
-    ox, oy = origin
+    ox = oy = 0
     if roi:
         cropped = _crop_to_hair(rgb, background, options)
         if cropped is None:
             return none
-        rgb, background, (cx, cy) = cropped
-        ox, oy = ox + cx, oy + cy
+        rgb, background, (ox, oy) = cropped
     xs, ys, areas, codes = [], [], [], []
     for ch, m in enumerate(_cleaned_masks(rgb, background, options)):
         n, _, stats, centroids = cv2.connectedComponentsWithStats(m, connectivity=8)

@@ -25,11 +25,7 @@ def _bright_subject(planes, background, options) -> tuple[np.ndarray, np.ndarray
     return _foreground(planes, background, options.background_threshold) & (total >= options.min_brightness), total
 
 
-#: pixels around the dyed ones that :func:`_hair_box` keeps (beyond what the opening and median take)
-_MARGIN = 8
-
-
-def _hair_box(rgb, background, options, *, margin: int = _MARGIN, coarse: bool = False):
+def _hair_box(rgb, background, options, *, margin: int = 8, coarse: bool = False):
     """(x0, y0, x1, y1) around every region the paper's steps can keep; None if there is none.
 
     A region that survives the opening (erosion by a k x k square) holds a whole k x k
@@ -53,48 +49,6 @@ def _hair_box(rgb, background, options, *, margin: int = _MARGIN, coarse: bool =
     if coarse:  # on even pixels: the half-resolution grid is the frame's, wherever the box falls
         x0, y0 = x0 & ~1, y0 & ~1
     return x0, y0, min(x1 + 1 + pad, W), min(y1 + 1 + pad, H)
-
-
-def _box_step(options, coarse: bool) -> int:
-    """The pixel step of :func:`_hair_box`'s search."""
-    return max(int(options.morph_kernel), 1) * (2 if coarse else 1)
-
-
-def _sampled_plate(background, options, coarse: bool = False):
-    """The background plate's pixels :func:`_hair_box_yuv` compares (None: no plate), once per video."""
-    if background is None:
-        return None
-    k = _box_step(options, coarse)
-    return np.ascontiguousarray(background[::k, ::k])
-
-
-def _hair_box_yuv(planes, background, options, *, coarse: bool = False, sampled=None):
-    """(x0, y0, x1, y1) of a 4:2:0 frame (:func:`hairlab.video.yuv420_planes`) that holds :func:`_hair_box`
-    of its RGB frame and the margin that box's own search needs around it; None if nothing may be dyed.
-
-    Found on the planes without converting them (:func:`_engine.dyed_box_yuv`, tests loosened
-    by the conversion's error), so only this box is converted. Its corners are even and its
-    top-left lies on the grid :func:`_hair_box` samples, so that :func:`_hair_box` of the box's
-    RGB (padded as on the whole frame) is the frame's own box, the same pixels. `sampled` is
-    :func:`_sampled_plate` of `background`, if the caller keeps it.
-    """
-    Y = planes[0]
-    H, W = Y.shape
-    k = _box_step(options, coarse)
-    ratio = int(round(options.ratio_threshold * 1000)) if options.method == "paper" else 0
-    if background is not None and sampled is None:
-        sampled = _sampled_plate(background, options, coarse)
-    bg = sampled if background is not None else np.zeros((1, 1, 3), np.uint8)
-    x0, y0, x1, y1 = _engine.dyed_box_yuv(Y, planes[1], planes[2], bg, background is not None, k,
-                                          int(options.background_threshold), int(options.min_brightness), ratio,
-                                          _engine.YUV_ERROR)
-    if x1 < 0:
-        return None
-    pad = _MARGIN + k + options.median_size
-    grid = int(np.lcm(k, 2))
-    x0, y0 = max(x0 - pad, 0) // grid * grid, max(y0 - pad, 0) // grid * grid
-    x1, y1 = min(x1 + 1 + pad, W), min(y1 + 1 + pad, H)
-    return x0, y0, min(x1 + (x1 & 1), W), min(y1 + (y1 & 1), H)
 
 
 def _crop_to_hair(rgb, background, options, coarse: bool = False):

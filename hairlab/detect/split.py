@@ -101,8 +101,8 @@ def _split_merged(rgb: np.ndarray, lab: np.ndarray, like: np.ndarray, stats: np.
 
     def partition(i, k):  # (pixel indices, pixel columns, rows, part of each, brightness contrast of the parts)
         pix, px, py, bright = pixels(i)
-        return (pix, px, py, *_parts(px, py, bright if len(px) >= _SHADE_PIXELS else None, k,
-                                     (cxx[i], cyy[i], cxy[i])))
+        return (pix, px, py, *_best_partition(px, py, bright if len(px) >= _SHADE_PIXELS else None, k,
+                                               (cxx[i], cyy[i], cxy[i])))
 
     def solidity(i):
         hull = cv2.convexHull(outline(i))
@@ -151,10 +151,11 @@ def _split_merged(rgb: np.ndarray, lab: np.ndarray, like: np.ndarray, stats: np.
     return RegionStats.from_columns(out, set(parts))
 
 
-def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tuple) -> tuple[np.ndarray, float]:
+def _best_partition(px: np.ndarray, py: np.ndarray, bright: np.ndarray | None, k: int,
+                    cov: tuple) -> tuple[np.ndarray, float]:
     """(part of each pixel, brightness contrast of the parts) of a region holding `k` stripes.
 
-    Its pixel centres `pts` (n, 2) float64 are parted by k-means started from k slices across the
+    Its pixel centres, columns `px` and rows `py` (n,) float64, are parted by k-means started from k slices across the
     region's long axis (from its moments `cov`: xx, yy, xy), or, for two parts, across its
     short axis when those parts differ clearly more in brightness. `bright` (n,), the pixels'
     R+G+B, is given for regions of `_SHADE_PIXELS` and more; smaller ones, and more parts,
@@ -168,11 +169,6 @@ def _best_partition(pts: np.ndarray, bright: np.ndarray | None, k: int, cov: tup
     deterministic (the same in every worker process); more than two parts are OpenCV's k-means
     (:func:`_engine.kmeans_labels`, its labels compiled).
     """
-    return _parts(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), bright, k, cov)
-
-
-def _parts(px: np.ndarray, py: np.ndarray, bright: np.ndarray | None, k: int, cov: tuple) -> tuple[np.ndarray, float]:
-    """:func:`_best_partition` of pixel centres given as columns `px` and rows `py` (float64)."""
     if k == 2 and bright is not None:
         cxx, cyy, cxy = cov
         angle = 0.5 * np.arctan2(2 * cxy, cxx - cyy)

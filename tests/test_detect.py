@@ -431,3 +431,12 @@ def test_compiled_kmeans_gives_opencvs_labels():
             assert np.array_equal(got, want.ravel()), (n, k, shape, int((got != want.ravel()).sum()))
             cases += 1
     assert cases == 15
+
+
+def test_short_plates_take_the_median_without_a_stack():
+    from hairlab.detect.frames import _median_few
+
+    rng = np.random.default_rng(5)
+    for n in (1, 2, 3):
+        frames = [rng.integers(0, 256, (7, 9, 3)).astype(np.uint8) for _ in range(n)]
+        np.testing.assert_array_equal(_median_few(frames), np.median(np.stack(frames), axis=0).astype(np.uint8))

@@ -133,22 +133,33 @@ def refine(rgb, bg, use_bg, bg_threshold, min_brightness, lut_code, lut_like, le
     every coarse region are not classified at all.
     """
     H, W = like.shape
+    Wh = min(anywhere.shape[1], (W + 1) >> 1)
     for y in range(H):
         yh = y >> 1
-        for x in range(W):
-            xh = x >> 1
+        fy = np.float64(y)
+        for xh in range(Wh):  # each half-resolution pixel's two in this row (the same raster order)
             if anywhere[yh, xh] == 0:
                 continue
-            cell = _dye_cell(rgb, bg, use_bg, y, x, bg_threshold, min_brightness, levels)
-            if cell < 0 or lut_code[cell] == 0:
-                continue
-            k = lut_code[cell] - 1
-            L = coarse[k, yh, xh]
-            if L == 0:
-                continue
-            lab[k, y, x] = L
-            like[y, x] = lut_like[cell]
-            _add_moments(sums[k], L, lut_like[cell], x, y)
+            for x in range(2 * xh, min(2 * xh + 2, W)):
+                cell = _dye_cell(rgb, bg, use_bg, y, x, bg_threshold, min_brightness, levels)
+                if cell < 0 or lut_code[cell] == 0:
+                    continue
+                k = lut_code[cell] - 1
+                L = coarse[k, yh, xh]
+                if L == 0:
+                    continue
+                lab[k, y, x] = L
+                w = lut_like[cell]
+                like[y, x] = w
+                # :func:`_add_moments` on sums[k], indexed in place (a view of it per pixel costs more)
+                ww, fx = np.float64(w), np.float64(x)
+                sums[k, 0, L] += ww
+                sums[k, 1, L] += ww * fx
+                sums[k, 2, L] += ww * fy
+                sums[k, 3, L] += ww * fx * fx
+                sums[k, 4, L] += ww * fy * fy
+                sums[k, 5, L] += ww * fx * fy
+                sums[k, 6, L] += 1.0
 
 
 @njit(cache=True, inline="always")
@@ -291,24 +302,39 @@ def kmeans_labels(px, py, k, start, max_iter, eps2):
 
 @njit(cache=True, nogil=True)
 def region_pixels(lab, rgb, x0, y0, x1, y1, label):
-    """Pixel columns, rows (int64) and R+G+B (float64) of region `label` inside the box [x0, x1) x [y0, y1)."""
+    """Region `label`'s pixels inside the box [x0, x1) x [y0, y1): flat indices (row * width + column, int64),
+    columns and rows (float64, what the parting works in) and R+G+B (float64)."""
+    W = lab.shape[1]
     n = 0
     for y in range(y0, y1):
         for x in range(x0, x1):
             if lab[y, x] == label:
                 n += 1
-    xs = np.empty(n, np.int64)
-    ys = np.empty(n, np.int64)
+    pix = np.empty(n, np.int64)
+    xs = np.empty(n, np.float64)
+    ys = np.empty(n, np.float64)
     bright = np.empty(n, np.float64)
     j = 0
     for y in range(y0, y1):
         for x in range(x0, x1):
             if lab[y, x] == label:
+                pix[j] = y * W + x
                 xs[j] = x
                 ys[j] = y
                 bright[j] = np.float64(rgb[y, x, 0]) + np.float64(rgb[y, x, 1]) + np.float64(rgb[y, x, 2])
                 j += 1
-    return xs, ys, bright
+    return pix, xs, ys, bright
+
+
+@njit(cache=True, nogil=True)
+def shade_parts(px, py, bright, ax0, ay0, ax1, ay1, iters, contrast):
+    """(part, brightness contrast) of :func:`two_means` started across axis (ax0, ay0) (the long one), or
+    across (ax1, ay1) when that contrast is over `contrast` times the first's."""
+    best, best_score = two_means(px, py, bright, ax0, ay0, iters)
+    part, score = two_means(px, py, bright, ax1, ay1, iters)
+    if score > best_score * contrast:
+        return part, score
+    return best, best_score
 
 
 @njit(cache=True, nogil=True)

@@ -124,12 +124,26 @@ def background_plate(path: str | os.PathLike, *, max_frames: int = BACKGROUND_FR
         from ..errors import HairlabError
 
         raise HairlabError(path, "background video has no frames")
+    if frames[0].dtype == np.uint8 and len(frames) <= 3:
+        return _median_few(frames)
     stack = np.stack(frames)
     if stack.dtype == np.uint8:
         from . import _engine
 
         return _engine.median_u8(stack)
     return np.median(stack, axis=0).astype(frames[0].dtype)
+
+
+def _median_few(frames: list[np.ndarray]) -> np.ndarray:
+    """``np.median(np.stack(frames), axis=0).astype(np.uint8)`` of one to three uint8 frames, by minima and
+    maxima (a short empty-backdrop video: no stack, no sort)."""
+    if len(frames) == 1:
+        return frames[0].copy()
+    if len(frames) == 2:  # the mean of the two, truncated as astype(uint8) truncates it
+        a, b = frames
+        return (a >> 1) + (b >> 1) + (a & b & 1)
+    a, b, c = frames
+    return cv2.max(cv2.min(a, b), cv2.min(cv2.max(a, b), c))
 
 
 def detect_video(path: str | os.PathLike, *, camera: str, background: np.ndarray | None = None,

@@ -149,27 +149,42 @@ def naming(session: Path, truth2d: pd.DataFrame, rows: dict) -> None:
 
 
 def correcting(viewer, dock, rows: dict) -> None:
+    """Three drags, L and Ctrl+Z in one camera at 3x its fitted zoom (where a user corrects: a 6 px move is
+    about 6 screen pixels there, beyond a click's 3), each centred on its point first."""
     from napari_hairlab import _testing as T
-    from napari_hairlab._layers import world_point, zoom_to_camera
+    from napari_hairlab._layers import _view, world_point, zoom_to_camera
 
     ctl, st = dock.ctl, dock.ctl.state
     frame = 8
     viewer.dims.set_current_step(0, frame)
     zoom_to_camera(viewer, "cam3")
-    T.wait_until(lambda: False, 0.3)
+    view = _view(viewer)
+    view.zoom = 3 * view.zoom
+
+    def centre_on(r):
+        view.center = tuple(world_point(viewer, "cam3", r.x, r.y, frame)[1:])
+        T.wait_until(lambda: False, 0.3)
+
     t = st.tracks
     pts = t[(t.camera == "cam3") & (t.frame == frame) & (t.status == "tracked")]
     drags, losts, undos = [], [], []
     for i in range(3):
         r = pts.iloc[4 * i]
+        centre_on(r)
         a = world_point(viewer, "cam3", r.x, r.y, frame)
         b = world_point(viewer, "cam3", r.x + 6, r.y + 2, frame)
         n = len(st.corrections)
         drags.append(stall(lambda a=a, b=b: T.drag(viewer, a, b),
                            lambda n=n: ctl.worker is None and len(st.corrections) > n))
+        if len(st.corrections) <= n:
+            raise RuntimeError(f"drag {i}: no correction made (taken as a click?)")
         q = pts.iloc[4 * i + 2]
+        centre_on(q)
         T.click(viewer, world_point(viewer, "cam3", q.x, q.y, frame))
+        n = len(st.corrections)
         losts.append(stall(lambda: T.key(viewer, "L"), lambda: ctl.worker is None))
+        if len(st.corrections) <= n:
+            raise RuntimeError(f"L {i}: nothing marked lost (no point selected?)")
         undos.append(stall(lambda: T.key(viewer, "Ctrl+Z"), lambda: ctl.worker is None))
     rows["drag (retracked, written)"] = drags
     rows["L (lost, retracked)"] = losts

@@ -187,6 +187,10 @@ class Session:
     def labels(self) -> pd.DataFrame:
         """The first-frame labels, validated (:data:`~hairlab.tables.LABELS`)."""
         path = self.labels_path
+        if not path.is_file():
+            raise HairlabError(path, "file not found: name the first frame's points in two cameras first (the "
+                                     "napari plugin's Name tab, or a CSV of camera, frame, strand, stripe, x, y); "
+                                     "hairlab detect runs without them")
         _raise(path, self._label_problems())
         return conform(_stripped(read_csv(path, list(LABELS)))[list(LABELS)], LABELS)
 

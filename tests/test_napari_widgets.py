@@ -234,6 +234,7 @@ def test_a_session_closed_and_opened_again_in_the_same_window_starts_afresh(make
     shutil.copytree(tracked, root)
     viewer, dock = _open(make_napari_viewer, root)
     first = dock.ctl.state
+    assert dock.currentWidget() is dock.review  # a tracked session opens for proofreading
     viewer.dims.set_current_step(0, 3)
     zoom_to_camera(viewer, "cam0")
     T.wait_until(lambda: False, 0.3)

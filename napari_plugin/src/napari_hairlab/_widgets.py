@@ -604,3 +604,8 @@ class HairlabWidget(QTabWidget):
             self.naming.active.setChecked(True)
             self.ctl.say("new session: click the first stripe you see of the strand named in the dock, in any "
                          "camera; hairlab proposes the rest, Enter accepts (Keys tab: every key)")
+        elif st.tracks is not None:  # tracked already: what is left is proofreading
+            self.setCurrentWidget(self.review)
+            if not st.recovered:  # else the recovery's message stands
+                self.ctl.say(f"tracked session: N goes to the next of {len(st.review)} problems in the review list, "
+                             "drag a point to correct it, L marks it lost (Keys tab: every key)")

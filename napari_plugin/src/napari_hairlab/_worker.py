@@ -286,8 +286,10 @@ _HELD: "OrderedDict[str, _Held]" = OrderedDict()
 
 def _main(fd: int) -> None:
     """The worker's loop: a request, its progress reports, its answer; until napari's end of the pipe closes."""
+    import os
     from multiprocessing.connection import Connection
 
+    os.nice(10)  # napari's drawing (its process and the software renderer's threads) comes first
     conn = Connection(fd)
     while True:
         try:

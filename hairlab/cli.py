@@ -740,6 +740,9 @@ def evaluate(session, truth, within, progress):
 
     s = Session(session)
     est = read_parquet(s.output("points3d"), list(POINTS3D))
+    if not (Path(truth) / "points3d.parquet").is_file():
+        raise HairlabError(truth, "not a truth folder: no points3d.parquet (hairlab synth writes the truth "
+                                  "beside the session, in OUT/truth)")
     ref = read_parquet(Path(truth) / "points3d.parquet", list(TRUTH3D))
     r = compare_points3d(est, ref, within_mm=within)
     click.echo(

@@ -34,6 +34,8 @@ def test_synth_run_evaluate_end_to_end(tmp_path):
     r = hairlab("evaluate", session, tmp_path / "cap" / "truth")
     assert r.returncode == 0 and "within 20 mm" in r.stdout
     assert "error by status" in r.stdout and "measured 4+" in r.stdout
+    r = hairlab("evaluate", session, session)  # the session given twice: no truth there
+    assert r.returncode == 2 and "not a truth folder" in r.stderr and len(r.stderr.splitlines()) == 1, r.stderr
     # stages one by one give the same result
     for stage in ("detect", "track", "triangulate"):
         assert hairlab(stage, session, "-q").returncode == 0

@@ -312,7 +312,16 @@ def test_the_review_list_holds_every_problem_of_a_long_take(qtbot):
 
 def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
     from napari_hairlab import _testing as T
-    from napari_hairlab._layers import PLATE, POINT_RADIUS, TEXT_BOX, layers_of, to_screen, zoom_to_camera, zoom_to_grid
+    from napari_hairlab._layers import (
+        PLATE,
+        POINT_RADIUS,
+        TEXT_BOX,
+        layers_of,
+        layout_of,
+        to_screen,
+        zoom_to_camera,
+        zoom_to_grid,
+    )
 
     viewer, dock = _open(make_napari_viewer, tracked)
     texts = layers_of(viewer)["labels"]
@@ -340,6 +349,18 @@ def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
             assert np.mean(over) <= 0.05, np.mean(over)
         viewer.screenshot(str(tmp_path / f"{name}.png"), canvas_only=False)
     assert counts["camera"] >= 10 and counts["camera"] >= counts["grid"]
+    # at 4x only the names in and round the view are drawn (every text costs each draw); a pan brings the
+    # names of where it goes
+    h, w = viewer.canvas.size
+    x, y = to_screen(viewer, texts.data[:, 1], texts.data[:, 2])
+    assert len(x) and (np.abs(x - w / 2) <= w).all() and (np.abs(y - h / 2) <= h).all()
+    lay = layout_of(viewer)
+    i = int(lay.index(["cam6"])[0])
+    viewer.scene.camera.center = tuple(lay.offsets[i] + lay.sizes[i] / 2)  # a pan, at the same zoom, to cam6
+    T.wait_until(lambda: False, 0.2)
+    cam = layers_of(viewer)["labels"].data
+    x, y = to_screen(viewer, cam[:, 1], cam[:, 2])
+    assert len(x) and (np.abs(x - w / 2) <= w).all() and (np.abs(y - h / 2) <= h).all()
     T.key(viewer, "T")
     T.wait_until(lambda: False, 0.1)
     assert len(texts.data) == 0  # T hides the names

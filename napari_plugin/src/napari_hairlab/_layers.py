@@ -453,6 +453,11 @@ def update_text(viewer) -> None:
     frame = int(viewer.dims.current_step[0]) if viewer.dims.ndim else 0
     cand = _candidates(viewer, frame) if u["texts"] else _candidates(viewer, frame).iloc[:0]
     zoom = float(_view(viewer).zoom)
+    # only the names in and round the view: each text drawn costs the renderer (its glyphs redone at every
+    # change), and at one camera's zoom most of the mosaic is out of sight
+    box = u["texts_box"] = _visible_box(viewer, grow=TEXT_MARGIN)
+    cand = cand[(cand.row.to_numpy(float) >= box[0]) & (cand.row.to_numpy(float) <= box[1])
+                & (cand.col.to_numpy(float) >= box[2]) & (cand.col.to_numpy(float) <= box[3])]
     keep, where = place_labels(cand.row.to_numpy(float), cand.col.to_numpy(float), cand.priority.to_numpy(float),
                                width=TEXT_BOX[0] / zoom, height=TEXT_BOX[1] / zoom, offsets=plate_offsets(zoom),
                                clearance=POINT_RADIUS / zoom)
@@ -478,6 +483,31 @@ def update_text(viewer) -> None:
         layer.text.translation = -np.r_[0.0, PLATE["row"], PLATE["side"] / 2 - PLATE["pad"]] / zoom
     layer.text.refresh(layer.features)
     layer.refresh()
+
+
+#: names are drawn this share of the view beyond each of its sides, so that a pan redraws them only once it
+#: goes further
+TEXT_MARGIN = 0.5
+
+
+def _visible_box(viewer, *, grow: float = 0.0) -> tuple[float, float, float, float]:
+    """Rows and columns (row0, row1, col0, col1) of the mosaic in the canvas, `grow` of its size added on each
+    side."""
+    cam = _view(viewer)
+    h, w = _canvas_size(viewer)
+    zoom = float(cam.zoom)
+    cy, cx = np.asarray(cam.center, float)[-2:]
+    dh, dw = (0.5 + grow) * h / zoom, (0.5 + grow) * w / zoom
+    return cy - dh, cy + dh, cx - dw, cx + dw
+
+
+def _view_left_names_box(viewer) -> bool:
+    """Whether the view reaches past the region the names were last drawn for."""
+    box = ui(viewer).get("texts_box")
+    if box is None:
+        return True
+    r0, r1, c0, c1 = _visible_box(viewer)
+    return r0 < box[0] or r1 > box[1] or c0 < box[2] or c1 > box[3]
 
 
 def plate_offsets(zoom: float) -> np.ndarray:
@@ -551,6 +581,11 @@ def follow_state(viewer, state, later=lambda fn, **_: fn()) -> None:
     if "labels" in layers_of(viewer):
         layers_of(viewer)["labels"].events.visible.connect(texts)
     _view(viewer).events.zoom.connect(texts)
+    _view(viewer).events.center.connect(lambda *_: texts() if ref() is not None and _view_left_names_box(ref())
+                                        else None)
+    canvas = getattr(viewer, "canvas", None)  # napari >= 0.9: a bigger canvas shows more of the mosaic
+    if canvas is not None:
+        canvas.events.size.connect(texts)
     # on a new frame at once, not at the next turn: the draw that shows the frame then shows its names
     # (deferred, a move drew the canvas twice)
     viewer.dims.events.current_step.connect(lambda *_: (show_frame_points(ref()), show_frame_tracks(ref()),

@@ -254,7 +254,7 @@ def test_a_session_closed_and_opened_again_in_the_same_window_starts_afresh(make
     assert st is not None and st is not first and not st.recovered  # read afresh from the files
     assert len(st.labels) == len(first.labels)  # what was saved
     have = layers_of(viewer)
-    for kind in ("labels", "camera_names", "selection", "proposals", "points", "names"):
+    for kind in ("labels", "plates", "camera_names", "selection", "proposals", "points", "names"):
         assert kind in have, kind  # the names' texts, the marks and the cameras' names are back
     assert len(have["labels"].data) == shown  # the same names, drawn as before
     T.key(viewer, "T")
@@ -330,22 +330,26 @@ def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
                        ("4x", lambda: setattr(viewer.scene.camera, "zoom", viewer.scene.camera.zoom * 4))):
         view()
         T.wait_until(lambda: False, 0.2)
-        named = texts.features.label.to_numpy() != ""  # a name's text is on its plate's first square
-        x, y = to_screen(viewer, texts.data[named, 1], texts.data[named, 2])
+        plates = layers_of(viewer)["plates"]
+        x, y = to_screen(viewer, texts.data[:, 1], texts.data[:, 2])  # each name's text: its plate's first square
+        assert (texts.features.label.to_numpy() != "").all()  # a text for each name, none for the plates
         overlap = (np.abs(x[:, None] - x[None]) < TEXT_BOX[0]) & (np.abs(y[:, None] - y[None]) < TEXT_BOX[1])
         assert overlap.sum() == len(x)  # no two names on top of each other
         # each name on a plate as wide as its text (squares TEXT_BOX[1] or so apart, on the name's row)
-        per_name = np.diff(np.r_[np.flatnonzero(named), len(named)])
-        chars = texts.features.label.str.len().to_numpy()[named]
+        which = plates.features.name.to_numpy()
+        per_name = np.bincount(which, minlength=len(x))
+        chars = texts.features.label.str.len().to_numpy()
         assert (per_name >= np.ceil(chars * PLATE["char"] / PLATE["step"]) - 1).all()
+        first = np.r_[0, np.flatnonzero(np.diff(which)) + 1]
+        np.testing.assert_allclose(plates.data[first], texts.data)  # the text sits on its plate's first square
         counts[name] = len(x)
         if name == "4x":  # where there is room, a name's plate keeps off the other points
             pts = layers_of(viewer)["points"]
             px, py = to_screen(viewer, pts.data[:, 1], pts.data[:, 2])
-            sx, sy = to_screen(viewer, texts.data[:, 1], texts.data[:, 2])
+            sx, sy = to_screen(viewer, plates.data[:, 1], plates.data[:, 2])
             half = PLATE["side"] / 2 + POINT_RADIUS - 1
-            over = [((np.abs(px[:, None] - sx[None, a:b]) < half) & (np.abs(py[:, None] - sy[None, a:b]) < half)).any()
-                    for a, b in zip(np.flatnonzero(named), np.r_[np.flatnonzero(named)[1:], len(named)])]
+            near = (np.abs(px[:, None] - sx[None]) < half) & (np.abs(py[:, None] - sy[None]) < half)  # (P, squares)
+            over = np.bincount(which, weights=near.any(axis=0), minlength=len(x)) > 0
             assert np.mean(over) <= 0.05, np.mean(over)
         viewer.screenshot(str(tmp_path / f"{name}.png"), canvas_only=False)
     assert counts["camera"] >= 10 and counts["camera"] >= counts["grid"]
@@ -363,7 +367,7 @@ def test_names_are_legible_at_every_zoom(make_napari_viewer, tracked, tmp_path):
     assert len(x) and (np.abs(x - w / 2) <= w).all() and (np.abs(y - h / 2) <= h).all()
     T.key(viewer, "T")
     T.wait_until(lambda: False, 0.1)
-    assert len(texts.data) == 0  # T hides the names
+    assert len(texts.data) == 0 and len(layers_of(viewer)["plates"].data) == 0  # T hides the names
 
 
 def test_a_click_names_the_stripe_its_dye_says_unless_the_target_was_picked(make_napari_viewer, fresh_session):

@@ -45,7 +45,8 @@ TEXT_BOX = (54.0, 13.0)
 #: a point's radius on screen (px) that a name's plate keeps clear of, where it can (points are 9 px)
 POINT_RADIUS = 5.0
 #: white names on dark plates, so that a name reads on the white backdrop and on dark hair alike. A plate
-#: is a row of squares in the names' own layer (markers: where a halo of shifted texts cost four more texts);
+#: is a row of squares in a layer of their own under the names (markers: a halo of shifted texts cost four
+#: more texts);
 #: screen px: the squares' side and step (a marker is drawn a pixel smaller than its size), the plates'
 #: centre row from the text's anchor (napari puts the text just above it), the width of a character of
 #: the names' font and the margin left and right
@@ -112,7 +113,7 @@ def _set_points(layer, data, kwargs) -> None:
 def _add(viewer, data, kwargs, kind: str):
     # above the cameras and their stripes, below the marks the widgets add
     layer = viewer.add_points(data, **kwargs) if kind != "tracks" else viewer.add_tracks(data, **kwargs)
-    order = ["video", "stripes", "tracks", "names", "points", "proposals", "labels", "selection"]
+    order = ["video", "stripes", "tracks", "names", "points", "proposals", "plates", "labels", "selection"]
     want = sorted(range(len(viewer.layers)), key=lambda i: order.index(viewer.layers[i].metadata.get("kind"))
                   if viewer.layers[i].metadata.get("kind") in order else len(order))
     if want != list(range(len(viewer.layers))):
@@ -331,10 +332,16 @@ def ensure_marks(viewer) -> None:
         if kind not in have:
             _add(viewer, np.empty((0, 3)), {"name": kind, "face_color": "transparent", "border_width": 0.22,
                                             **style, "metadata": meta(root, kind, lay)}, kind)
-    if "labels" not in have:  # the names' plates (squares), each name's text on its plate's first square
-        _add(viewer, np.empty((0, 3)), {"name": "names (text)", "size": 1, "symbol": "square",
+    if "plates" not in have:  # the names' plates: a row of squares under each name
+        _add(viewer, np.empty((0, 3)), {"name": "names (plates)", "size": 1, "symbol": "square",
                                         "face_color": PLATE["color"], "border_width": 0,
-                                        "canvas_size_limits": (0, 10000), "text": _TEXT,
+                                        "canvas_size_limits": (0, 10000),
+                                        "features": pd.DataFrame({"name": pd.Series(dtype=int)}),
+                                        "metadata": meta(root, "plates", lay)}, "plates")
+    if "labels" not in have:  # each name's text, on its plate's first square (a point of its own: no text is
+        # drawn for the plate's other squares, each of which costs the renderer as much as a name)
+        _add(viewer, np.empty((0, 3)), {"name": "names (text)", "size": 1, "face_color": "transparent",
+                                        "border_width": 0, "text": _TEXT,
                                         "features": pd.DataFrame({"label": pd.Series(dtype=str)}),
                                         "metadata": meta(root, "labels", lay)}, "labels")
     if "camera_names" not in have:  # which tile is which camera: its name above its top-left corner
@@ -471,14 +478,19 @@ def update_text(viewer) -> None:
     if not layer.visible:
         return
     centres, first, side = plate_squares(data.reshape(-1, 3), [len(t) for t in labels], zoom, where=where)
-    texts = np.full(len(centres), "", dtype=object)
-    texts[first] = labels
+    plates = have.get("plates")
+    if plates is not None:
+        with plates.events.blocker_all():
+            plates.data = centres
+            plates.features = pd.DataFrame({"name": np.repeat(np.arange(len(first)),
+                                                              np.diff(np.r_[first, len(centres)]))})
+            if len(centres):
+                plates.size = side
+                plates.face_color = PLATE["color"]
+        plates.refresh()
     with layer.events.blocker_all():
-        layer.data = centres
-        layer.features = pd.DataFrame({"label": pd.Series(texts, dtype=str)})
-        if len(centres):
-            layer.size = side
-            layer.face_color = PLATE["color"]
+        layer.data = centres[first]
+        layer.features = pd.DataFrame({"label": pd.Series(labels, dtype=str)})
         # the text's point is its plate's first square: move the text back to where the name goes
         layer.text.translation = -np.r_[0.0, PLATE["row"], PLATE["side"] / 2 - PLATE["pad"]] / zoom
     layer.text.refresh(layer.features)
@@ -579,7 +591,11 @@ def follow_state(viewer, state, later=lambda fn, **_: fn()) -> None:
     state.tracks_changed.connect(on(lambda v, frames, payload=None: refresh_tracks(v, state, payload, later=later)))
     layers_of(viewer)["proposals"].events.data.connect(texts)
     if "labels" in layers_of(viewer):
-        layers_of(viewer)["labels"].events.visible.connect(texts)
+        names = layers_of(viewer)["labels"]
+        names.events.visible.connect(texts)
+        if "plates" in layers_of(viewer):  # the plates show and hide with their names
+            plates = layers_of(viewer)["plates"]
+            names.events.visible.connect(lambda *_: setattr(plates, "visible", names.visible))
     _view(viewer).events.zoom.connect(texts)
     _view(viewer).events.center.connect(lambda *_: texts() if ref() is not None and _view_left_names_box(ref())
                                         else None)

@@ -289,19 +289,15 @@ def propose_strand(detections: pd.DataFrame, cameras, *, stripe_colors: dict[str
 
 
 def stripe_at_click(x: float, y: float, proposed: pd.DataFrame, detections: pd.DataFrame, *, dyes: list[str],
-                    tolerance: float = 12.0, reach: float = 0.8,
-                    spacing_px: float | None = None) -> tuple[int, float, float] | None:
+                    tolerance: float = 12.0, reach: float = 0.8) -> tuple[int, float, float] | None:
     """Which unnamed stripe of a proposed strand a click in one camera names, if any.
 
     While a strand's names are proposed, a click on a stripe the proposal left unnamed
     adds it: the click snaps to the nearest detection (of any dye, within `tolerance`
     px), and names the unnamed stripe of that dye whose named neighbours in this camera
-    put it nearest the click, within `reach` of their spacing. Where a stripe's only
-    named neighbour is next to it (the proposal found nothing else in this camera), it
-    is named if the click lies within ``(1 + reach) * spacing_px`` of that neighbour
-    (any distance without `spacing_px`); with a stripe of the dye free on both sides
-    of it, the tipward one. A click anywhere else is not about this strand (None): a
-    stripe with no named neighbour in this camera is not guessed at.
+    put it nearest the click, within `reach` of their spacing. A click anywhere else is
+    not about this strand (None): a stripe with no named neighbour on either side in
+    this camera is not guessed at.
 
     Parameters
     ----------
@@ -314,8 +310,6 @@ def stripe_at_click(x: float, y: float, proposed: pd.DataFrame, detections: pd.D
         :data:`~hairlab.tables.DETECTIONS` of that camera and frame.
     dyes : list of str
         The strand's dyes, root to tip.
-    spacing_px : float, optional
-        Consecutive stripes' distance in this camera (pixels), where known.
 
     Returns
     -------
@@ -332,14 +326,6 @@ def stripe_at_click(x: float, y: float, proposed: pd.DataFrame, detections: pd.D
     >>> stripe_at_click(11.0, 19.0, rows, det, dyes=["red", "green", "blue"])
     (1, 10.0, 20.0)
     >>> stripe_at_click(60.0, 19.0, rows, det, dyes=["red", "green", "blue"]) is None
-    True
-
-    Only the root named: the green stripe next to it is stripe 1.
-
-    >>> alone = rows.assign(x=[10.0, np.nan, np.nan], y=[0.0, np.nan, np.nan])
-    >>> stripe_at_click(11.0, 19.0, alone, det, dyes=["red", "green", "blue"], spacing_px=20.0)
-    (1, 10.0, 20.0)
-    >>> stripe_at_click(11.0, 41.0, alone, det, dyes=["red", "green", "blue"], spacing_px=20.0) is None
     True
     """
     from .track.proposals import _between
@@ -361,13 +347,4 @@ def stripe_at_click(x: float, y: float, proposed: pd.DataFrame, detections: pd.D
         off = np.hypot(sx - where[0], sy - where[1]) if step > 0 else np.inf
         if off <= reach * step and (best is None or off < best[0]):
             best = (off, int(rows.stripe.iloc[j]), sx, sy)
-    if best is None:  # a neighbour named alone: no spacing to place it by, only the dye and the distance
-        have = np.isfinite(named).all(axis=1)
-        limit = np.inf if spacing_px is None or not spacing_px > 0 else (1 + reach) * spacing_px
-        for j in np.flatnonzero(~have)[::-1]:  # tipward first
-            if dyes[int(rows.stripe.iloc[j])] != dye or _between(named, int(j))[1] > 0:
-                continue
-            for n in (j - 1, j + 1):
-                if 0 <= n < len(named) and have[n] and np.hypot(sx - named[n, 0], sy - named[n, 1]) <= limit:
-                    return int(rows.stripe.iloc[j]), sx, sy
     return (best[1], best[2], best[3]) if best else None

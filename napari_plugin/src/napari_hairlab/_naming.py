@@ -24,18 +24,6 @@ def _one_line(exc: BaseException) -> str:
     return text[0] if text else type(exc).__name__
 
 
-def _stripe_step(names: pd.DataFrame) -> float | None:
-    """The median distance (pixels) between consecutive named stripes of a strand in one camera; None if no
-    two are named."""
-    named = names.dropna(subset=["x", "y"]).sort_values(["camera", "strand", "stripe"])
-    if len(named) < 2:
-        return None
-    xy = named[["x", "y"]].to_numpy(float)
-    key = named[["camera", "strand"]].to_numpy()
-    nxt = (key[1:] == key[:-1]).all(axis=1) & (np.diff(named.stripe.to_numpy()) == 1)
-    return float(np.median(np.hypot(*(xy[1:] - xy[:-1])[nxt].T))) if nxt.any() else None
-
-
 def points_left(state, camera: str) -> list[tuple[str, int]]:
     """Points of `camera` neither named nor marked not visible, in strand order."""
     done = state.status(camera)
@@ -270,8 +258,7 @@ class NamingActions:
             return False
         strand = str(mine.strand.iloc[0])
         hit = stripe_at_click(x, y, mine, self.state.frame_detections(cam, frame), dyes=self.state.colors[strand],
-                              tolerance=self.state.config.labels.snap_tolerance, reach=reach,
-                              spacing_px=_stripe_step(pd.concat([self.state.labels, props])))
+                              tolerance=self.state.config.labels.snap_tolerance, reach=reach)
         if hit is None:
             return False
         j, sx, sy = hit

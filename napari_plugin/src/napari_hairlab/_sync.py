@@ -75,33 +75,9 @@ class SyncWidget(QWidget):
         def job():
             """A generator: yields (done, total) while sync runs in hairlab's worker process (or, where none
             can start, in a thread of its own), returns the result."""
-            import queue
-            import threading
-
             from . import _worker
 
-            if _worker.enabled:
-                try:
-                    return (yield from _worker.calls(sync_session, session))
-                except _worker.Unavailable:
-                    _worker.enabled = False
-
-            q: queue.Queue = queue.Queue()
-            out = {}
-
-            def run():
-                try:
-                    out["result"] = sync_session(session, progress=lambda a, b: q.put((a, b)))
-                except BaseException as exc:  # handed to the GUI thread by the worker
-                    out["error"] = exc
-                q.put(None)
-
-            threading.Thread(target=run, daemon=True, name="hairlab-sync").start()
-            while (item := q.get()) is not None:
-                yield item
-            if "error" in out:
-                raise out["error"]
-            return out["result"]
+            return (yield from _worker.calls(sync_session, session))
 
         worker = create_worker(job)
         worker.yielded.connect(self._step)

@@ -424,16 +424,8 @@ class PipelineWidget(_SessionWidget):
 
 def _run_and_load(root, stages, report, layout, points, colors):
     """Run `stages` and read back what the plugin shows, in hairlab's worker process (:mod:`._worker`) so that
-    the UI thread never waits for the GIL; in this thread if no process can be started."""
-    if _worker.enabled:
-        try:
-            return _worker.run(root, stages, report, layout, points, colors)
-        except _worker.Unavailable as exc:
-            import logging
-
-            logging.getLogger(__name__).warning("running the stages in this process: %s", exc)
-            _worker.enabled = False
-    return _worker.run_and_load(root, stages, report, layout, points, colors)
+    the UI thread never waits for the GIL; in a thread of this process if no process can be started."""
+    return _worker.run(root, stages, report, layout, points, colors)
 
 
 def _new_color_models(viewer, state) -> None:

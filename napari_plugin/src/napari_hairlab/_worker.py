@@ -219,17 +219,30 @@ def retrack(state, corrections: pd.DataFrame, layout=None) -> tuple[pd.DataFrame
 
 
 def calls(fn, *args, **kwargs):
-    """A generator: ``fn(*args, progress=..., **kwargs)`` in the worker process; yields each tuple `fn`
-    passes to ``progress(...)``, and returns what `fn` returns (``result = yield from calls(...)``).
+    """A generator: ``fn(*args, progress=..., **kwargs)`` in the worker process (in a thread of this one where
+    none can start, or with ``enabled = False``); yields each tuple `fn` passes to ``progress(...)``, and
+    returns what `fn` returns (``result = yield from calls(...)``).
 
     `fn` is a module-level function (sent by name). Blocks between reports (a worker thread's call).
     """
+    global enabled
+    if enabled:
+        try:
+            return (yield from _streamed(lambda report: _worker().request(fn, args, kwargs, progress=report)))
+        except Unavailable as exc:
+            log.warning("running %s in this process: %s", getattr(fn, "__name__", fn), exc)
+            enabled = False
+    return (yield from _streamed(lambda report: fn(*args, progress=lambda *a: report(a), **kwargs)))
+
+
+def _streamed(call):
+    """A generator: ``call(report)`` in a thread of its own; yields what it reports, returns what it returns."""
     reports: queue.Queue = queue.Queue()
     out: dict = {}
 
     def run():
         try:
-            out["value"] = _worker().request(fn, args, kwargs, progress=reports.put)
+            out["value"] = call(reports.put)
         except _Died as exc:
             out["error"] = Unavailable(f"the worker process died ({exc})")
         except BaseException as exc:  # noqa: BLE001  raised in the caller's thread below

@@ -160,6 +160,7 @@ class SessionState:
         self.tracker = None
         self.generation = 0  # counts the names and outputs trackers were built on (a new one: a new tracker)
         self.tracks_version = 0  # counts the tables :attr:`tracks` has held
+        self.worker_holds = None  # (root, generation, tracks_version) the worker process holds (:mod:`._worker`)
         self._det = None
         self._det_by_key = None
         self._plates: dict = {}

@@ -391,7 +391,7 @@ class PipelineWidget(_SessionWidget):
         self.run_button.setEnabled(False)
         self.bar.setValue(0)
         self._ran = stages
-        self.worker = create_worker(_run_and_load, st.root, stages, self._progress.step.emit,
+        self.worker = create_worker(_worker.run, st.root, stages, self._progress.step.emit,
                                     layout_of(self.viewer), st.points, st.colors)
         self.worker.returned.connect(self._done)
         self.worker.errored.connect(self._failed)
@@ -420,12 +420,6 @@ class PipelineWidget(_SessionWidget):
         self.run_button.setEnabled(True)
         self.bar.setValue(0)
         self.status.setText(f"failed: {_one_line(exc)}")
-
-
-def _run_and_load(root, stages, report, layout, points, colors):
-    """Run `stages` and read back what the plugin shows, in hairlab's worker process (:mod:`._worker`) so that
-    the UI thread never waits for the GIL; in a thread of this process if no process can be started."""
-    return _worker.run(root, stages, report, layout, points, colors)
 
 
 def _new_color_models(viewer, state) -> None:

@@ -182,17 +182,17 @@ def prepare(state) -> None:
     """Build `state`'s tracker in the worker now (without waiting), so that the first correction retracks only
     the frames it changes instead of the whole take."""
     key = (str(state.root), state.generation, state.tracks_version)
-    if state.tracks is None or not len(state.labels) or getattr(state, "_worker_holds", None) == key:
+    if state.tracks is None or not len(state.labels) or state.worker_holds == key:
         return
-    state._worker_holds = key  # if building fails there, the retrack is told and sends everything again
+    state.worker_holds = key  # if building fails there, the retrack is told and sends everything again
     _background(_prepare, *key, (state.labels, state.tracks), state.corrections)
 
 
-def _submit(fn, *args, progress=None):
+def _submit(fn, *args):
     """`fn(*args)` in the worker; a worker that died is replaced once."""
     for attempt in range(2):
         try:
-            return _worker().request(fn, args, progress=progress)
+            return _worker().request(fn, args)
         except _Died as exc:
             if attempt:
                 raise Unavailable(f"the worker process died twice ({exc})") from None
@@ -208,12 +208,12 @@ def retrack(state, corrections: pd.DataFrame, layout=None) -> tuple[pd.DataFrame
     """
     key = (str(state.root), state.generation, state.tracks_version)
     for attempt in range(2):
-        send = getattr(state, "_worker_holds", None) != key or attempt  # what the worker may lack
+        send = state.worker_holds != key or attempt  # what the worker may lack
         whole = (state.labels, state.tracks) if send else None
         out = _submit(_serve, *key, whole, corrections, layout, state.points, state.colors)
         if isinstance(out, str) and out == _NEED_STATE:  # it lost them (a new worker, or other sessions)
             continue
-        state._worker_holds = (key[0], key[1], key[2] + 1)  # the table after this one is the worker's too
+        state.worker_holds = (key[0], key[1], key[2] + 1)  # the table after this one is the worker's too
         return out
     raise Unavailable("the worker process did not take the session")
 
